@@ -1,0 +1,35 @@
+# make setup: system packages (apt-get, only missing ones), .venv with the project editable, model files.
+# make test:  setup + ruff + the whole test suite.     make run: setup + the main job.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: setup test run lint models bench
+setup: $(STAMP) models
+
+$(STAMP): pyproject.toml scripts/system-deps.sh
+	bash scripts/system-deps.sh
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -U pip
+	$(PY) -m pip install -q --disable-pip-version-check -e ".[dev,sim]"
+	touch $(STAMP)
+
+models: $(STAMP)
+	@bash scripts/system-deps.sh
+	$(VENV)/bin/tar-gcs models install
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+test: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/pytest
+
+run: setup
+	bash scripts/run.sh
+
+bench: setup
+	for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done

@@ -1,0 +1,1 @@
+"""Flight side: vehicle (MAVSDK), servoing and the offboard session. Knows nothing of vision or web."""

@@ -1,0 +1,4 @@
+"""Vision pipeline: segmentation (SAM family), description (DINO ViT), detection, tracking.
+
+Knows nothing of flight, the web or the simulator.
+"""

@@ -1,0 +1,113 @@
+"""The GCS's settings: one validated pydantic-settings model.
+
+Loaded by `load_settings(path)`: defaults < configs/default.yaml (or the given YAML) < env vars
+(`TAR_GCS_<SECTION>__<FIELD>`, e.g. `TAR_GCS_FLIGHT__MAX_HORIZONTAL_M_S=1.5`). Unsafe values are refused.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from server.pipeline.types import RedetectLevel
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class ModelSettings(Section):
+    """Where the model files live. Empty paths mean the embedded defaults in the cache dir."""
+
+    cache_dir: Path | None = None
+    dino_path: Path | None = None
+    sam_encoder_path: Path | None = None
+    sam_decoder_path: Path | None = None
+    threads: int = Field(2, ge=1, le=64)
+
+
+class VisionSettings(Section):
+    """Detection, tracking and re-detection."""
+
+    redetect: RedetectLevel = RedetectLevel.AUTO
+    tracker: str = "csrt"
+    proposals: str = "guided"
+    tau_frames: int = Field(10, ge=1, le=10_000)
+    memory_size: int = Field(32, ge=1, le=1024)
+    similarity_threshold: float = Field(0.6, ge=-1.0, le=1.0)
+    margin: float = Field(0.02, ge=0.0, le=1.0)
+
+
+class FlightSettings(Section):
+    """Servo gains, limits, watchdog and geofence."""
+
+    max_horizontal_m_s: float = Field(2.0, gt=0.0, le=15.0)
+    max_vertical_m_s: float = Field(1.0, gt=0.0, le=5.0)
+    max_yawspeed_deg_s: float = Field(45.0, gt=0.0, le=180.0)
+    stale_after_s: float = Field(0.3, gt=0.0, le=2.0)
+    hold_after_s: float = Field(3.0, gt=0.0, le=60.0)
+    geofence_radius_m: float = Field(50.0, gt=0.0, le=1000.0)
+    min_alt_m: float = Field(1.0, ge=0.0, le=100.0)
+    max_alt_m: float = Field(30.0, gt=0.0, le=120.0)
+    takeoff_alt_m: float = Field(5.0, gt=0.5, le=120.0)
+
+
+class ServerSettings(Section):
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=1, le=65535)
+    viser_port: int = Field(8081, ge=1, le=65535)
+    token: str | None = None
+
+
+class ConnectionSettings(Section):
+    """Where the drone is: video, MAVLink and (optionally) a ground-truth / mocap stream."""
+
+    video_url: str = "rtsp://127.0.0.1:8554/live"
+    mavlink_url: str = "udpin://0.0.0.0:14540"
+    truth_url: str | None = None
+    connect_timeout_s: float = Field(10.0, gt=0.0, le=120.0)
+
+
+class Settings(BaseSettings):
+    """All settings of the GCS."""
+
+    model_config = SettingsConfigDict(env_prefix="TAR_GCS_", env_nested_delimiter="__", extra="forbid")
+
+    models: ModelSettings = Field(default_factory=ModelSettings)
+    vision: VisionSettings = Field(default_factory=VisionSettings)
+    flight: FlightSettings = Field(default_factory=FlightSettings)
+    server: ServerSettings = Field(default_factory=ServerSettings)
+    connection: ConnectionSettings = Field(default_factory=ConnectionSettings)
+
+
+def load_settings(path: str | Path | None = None, **overrides: Any) -> Settings:
+    """Load settings from a YAML file (optional), then env vars, then keyword overrides.
+
+    Raises:
+        ValueError: the file is unreadable or a value is invalid/unsafe (pydantic's message).
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            loaded = yaml.safe_load(p.read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ValueError(f"cannot read settings file {p}: {exc}") from exc
+        if not isinstance(loaded, dict):
+            raise ValueError(f"settings file {p} must hold a mapping")
+        data.update(loaded)
+    # Init kwargs win over env in pydantic-settings; merge by hand so env beats the file, overrides beat env.
+    env_only = Settings()
+    merged = _deep_merge(data, env_only.model_dump(exclude_defaults=True))
+    return Settings(**_deep_merge(merged, overrides))
+
+
+def _deep_merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
