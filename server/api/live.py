@@ -1,0 +1,39 @@
+"""Live WebSockets: state (JSON) and video (binary: u32 LE header length, JSON header, JPEG)."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from server.api.deps import WsMissionDep, ws_token_ok
+
+router = APIRouter(tags=["live"])
+
+
+@router.websocket("/ws/state")
+async def state_ws(websocket: WebSocket, mission: WsMissionDep) -> None:
+    """Push the state snapshot at the engine's publish rate (>= 10 Hz)."""
+    if not await ws_token_ok(websocket):
+        return
+    await websocket.accept()
+    try:
+        async for snap in mission.states():
+            await websocket.send_text(json.dumps(snap))
+    except (WebSocketDisconnect, RuntimeError):
+        return
+
+
+@router.websocket("/ws/video")
+async def video_ws(websocket: WebSocket, mission: WsMissionDep) -> None:
+    """Push each new camera frame as JPEG; a slow client gets the latest frame, never a backlog."""
+    if not await ws_token_ok(websocket):
+        return
+    await websocket.accept()
+    try:
+        async for header, jpeg in mission.frames():
+            head = json.dumps(header).encode()
+            await websocket.send_bytes(struct.pack("<I", len(head)) + head + jpeg)
+    except (WebSocketDisconnect, RuntimeError):
+        return

@@ -1,0 +1,26 @@
+"""Recorded runs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, status
+
+from server.api.deps import Authorized, MissionDep
+
+router = APIRouter(prefix="/api/runs", tags=["runs"], dependencies=[Authorized])
+
+
+@router.get("")
+async def list_runs(mission: MissionDep) -> dict[str, Any]:
+    """All recorded runs, newest first: id, started, duration_s, mean_dtw_m (when scored), redetections."""
+    return {"runs": mission.list_runs()}
+
+
+@router.get("/{run_id}")
+async def get_run(run_id: str, mission: MissionDep) -> dict[str, Any]:
+    """One run's metadata, summary and trajectories; 404 when unknown."""
+    try:
+        return mission.get_run(run_id)
+    except KeyError as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from exc

@@ -1,0 +1,63 @@
+"""create_app(settings): the FastAPI app. The lifespan builds and owns the long-lived parts."""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.api import flight, live, runs, status, target
+from server.api import settings as settings_api
+from server.settings import Settings
+
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+
+MissionFactory = Callable[[Settings], Any]
+
+
+def operator_token(settings: Settings) -> str:
+    """The operator token: settings, else env TAR_GCS_TOKEN, else a fresh random one."""
+    return settings.server.token or os.environ.get("TAR_GCS_TOKEN") or secrets.token_urlsafe(18)
+
+
+def _default_mission(settings: Settings) -> Any:
+    from server.mission import Mission
+
+    return Mission(settings)
+
+
+def create_app(
+    settings: Settings, *, mission_factory: MissionFactory | None = None, token: str | None = None
+) -> FastAPI:
+    """Build the app. `mission_factory(settings)` makes the engine (tests pass a fake one)."""
+    factory = mission_factory or _default_mission
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        mission = factory(settings)
+        await mission.start()
+        app.state.mission = mission
+        try:
+            yield
+        finally:
+            await mission.stop()
+
+    app = FastAPI(title="TAR GCS", version="0.1.0", lifespan=lifespan)
+    app.state.token = token or operator_token(settings)
+    app.state.settings = settings
+    for module in (status, target, flight, settings_api, runs, live):
+        app.include_router(module.router)
+    app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
+
+    @app.get("/", include_in_schema=False)
+    async def index() -> FileResponse:
+        return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-store"})
+
+    return app

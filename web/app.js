@@ -1,0 +1,355 @@
+// TAR GCS operator page. No framework, no CDN: works offline.
+// Talks to the GCS: REST under /api (token in the Authorization header), state and video over WebSockets.
+"use strict";
+
+const params = new URLSearchParams(location.search);
+if (params.get("token")) sessionStorage.setItem("tar-token", params.get("token"));
+const TOKEN = sessionStorage.getItem("tar-token") || "";
+const $ = (id) => document.getElementById(id);
+const video = $("video");
+const vctx = video.getContext("2d");
+const state = { latest: null, frameW: 640, frameH: 480, drag: null, traj: { drone: [], target: [] },
+  dtw: [], paint: [], lastFrameAt: 0 };
+window.tarStats = { paintLatencyMs: state.paint, frames: 0 };
+
+function wsUrl(path) {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  return `${proto}//${location.host}${path}?token=${encodeURIComponent(TOKEN)}`;
+}
+
+async function api(method, path, body, isForm) {
+  const headers = { Authorization: `Bearer ${TOKEN}` };
+  const init = { method, headers };
+  if (body !== undefined) {
+    if (isForm) init.body = body;
+    else { headers["Content-Type"] = "application/json"; init.body = JSON.stringify(body); }
+  }
+  let resp;
+  try { resp = await fetch(path, init); } catch (err) { say(`GCS unreachable: ${err}`, true); throw err; }
+  const text = await resp.text();
+  let data = null;
+  try { data = text ? JSON.parse(text) : null; } catch (_) { data = { detail: text }; }
+  if (!resp.ok) {
+    const detail = data && data.detail ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : resp.statusText;
+    say(`${path}: ${detail}`, true);
+    throw new Error(detail);
+  }
+  return data;
+}
+
+function say(text, bad) {
+  const m = $("message");
+  m.textContent = text;
+  m.className = bad ? "msg bad" : "msg";
+}
+
+function chip(id, text, cls) {
+  const el = $(id);
+  if (el.textContent !== text) el.textContent = text;
+  el.className = `chip ${cls || ""}`;
+}
+
+// ---------- state ----------
+function applyState(s) {
+  state.latest = s;
+  const v = s.vehicle || {};
+  chip("link-state", v.connected ? "link: connected" : "link: disconnected", v.connected ? "ok" : "bad");
+  const tr = (s.track && s.track.state) || "idle";
+  const score = s.track && s.track.score != null ? ` ${s.track.score.toFixed(2)}` : "";
+  chip("track-state", `track: ${tr}${score}`,
+    tr === "tracking" ? "ok" : tr === "lost" ? "bad" : tr === "idle" ? "" : "warn");
+  chip("armed-state", v.armed ? "ARMED" : "disarmed", v.armed ? "warn" : "");
+  chip("flight-mode", `mode: ${v.flight_mode || "-"}`, v.flight_mode === "OFFBOARD" ? "ok" : "");
+  const alt = v.relative_alt_m != null ? v.relative_alt_m : (v.position_ned ? -v.position_ned[2] : null);
+  chip("altitude", `alt: ${alt != null ? alt.toFixed(1) : "-"} m`);
+  const batt = v.battery;
+  chip("battery", `batt: ${batt != null ? Math.round(batt) + "%" : "-"}`, batt != null && batt < 25 ? "bad" : "");
+  chip("gps", `gps: ${v.gps_fix || "-"}${v.local_position_ok ? " pos ok" : ""}`, v.local_position_ok ? "ok" : "warn");
+  const st = s.stream || {};
+  chip("stream-state", st.connected ? `video: ${(st.fps || 0).toFixed(0)} fps ${Math.round(st.latency_ms || 0)} ms`
+    : `video: ${st.error ? "down" : "-"}`, st.connected ? "ok" : "bad");
+  const ob = s.offboard || {};
+  chip("offboard-state", `offboard: ${ob.engaged ? "engaged" : "off"}${ob.reason ? " (" + ob.reason + ")" : ""}`,
+    ob.engaged ? (ob.stale ? "warn" : "ok") : "");
+  if (st.width && st.height && (st.width !== state.frameW || st.height !== state.frameH)) setFrameSize(st.width, st.height);
+  if (s.truth) pushTraj(s.truth);
+  else if (v.position_ned) pushTraj({ drone: v.position_ned, target: null });
+  if (s.dtw && s.dtw.mean_m != null) {
+    $("dtw-now").textContent = `DTW: ${s.dtw.mean_m.toFixed(2)} m`;
+    state.dtw.push(s.dtw.mean_m);
+    if (state.dtw.length > 600) state.dtw.shift();
+  }
+}
+
+function setFrameSize(w, h) {
+  state.frameW = w; state.frameH = h;
+  video.width = w; video.height = h;
+  video.dataset.frameWidth = String(w); video.dataset.frameHeight = String(h);
+  video.style.aspectRatio = `${w} / ${h}`;
+}
+
+function pushTraj(t) {
+  const add = (arr, p) => {
+    if (!p) return;
+    const last = arr[arr.length - 1];
+    if (!last || Math.hypot(last[0] - p[0], last[1] - p[1]) > 0.02) arr.push([p[0], p[1]]);
+    if (arr.length > 3000) arr.shift();
+  };
+  add(state.traj.drone, t.drone);
+  add(state.traj.target, t.target);
+}
+
+function connectState() {
+  const ws = new WebSocket(wsUrl("/ws/state"));
+  ws.onmessage = (ev) => { try { applyState(JSON.parse(ev.data)); } catch (err) { console.error(err); } };
+  ws.onclose = () => { chip("link-state", "link: GCS unreachable", "bad"); setTimeout(connectState, 1000); };
+}
+
+// ---------- video ----------
+function connectVideo() {
+  const ws = new WebSocket(wsUrl("/ws/video"));
+  ws.binaryType = "arraybuffer";
+  let busy = false;
+  ws.onmessage = async (ev) => {
+    if (busy) return;  // latest frame wins: drop frames while one is being decoded
+    busy = true;
+    try {
+      const buf = ev.data;
+      const hlen = new DataView(buf).getUint32(0, true);
+      const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, hlen)));
+      const bmp = await createImageBitmap(new Blob([new Uint8Array(buf, 4 + hlen)], { type: "image/jpeg" }));
+      if (bmp.width !== state.frameW || bmp.height !== state.frameH) setFrameSize(bmp.width, bmp.height);
+      vctx.drawImage(bmp, 0, 0);
+      bmp.close();
+      drawOverlay(header);
+      requestAnimationFrame(() => {
+        if (header.capture_wall_ms) {
+          state.paint.push(Date.now() - header.capture_wall_ms);
+          if (state.paint.length > 2000) state.paint.shift();
+        }
+        window.tarStats.frames += 1;
+        window.tarStats.lastHeader = header;
+      });
+    } catch (err) { console.error(err); } finally { busy = false; }
+  };
+  ws.onclose = () => setTimeout(connectVideo, 1000);
+}
+
+function drawOverlay(header) {
+  const s = state.latest;
+  const tr = header.track || (s && s.track) || {};
+  const k = state.frameW / 640;
+  vctx.lineWidth = Math.max(2, 2 * k);
+  if (tr.outline && tr.outline.length > 2) {
+    vctx.strokeStyle = "rgba(88,166,255,0.9)";
+    vctx.beginPath();
+    tr.outline.forEach(([x, y], i) => (i ? vctx.lineTo(x, y) : vctx.moveTo(x, y)));
+    vctx.closePath(); vctx.stroke();
+  }
+  if (tr.box) {
+    const [x0, y0, x1, y1] = tr.box;
+    vctx.strokeStyle = tr.state === "tracking" ? "#2ea043" : "#d29922";
+    vctx.strokeRect(x0, y0, x1 - x0, y1 - y0);
+    const label = `${tr.state}${tr.score != null ? " " + tr.score.toFixed(2) : ""}`;
+    vctx.font = `${Math.round(14 * k)}px system-ui`;
+    vctx.fillStyle = "rgba(0,0,0,0.6)";
+    vctx.fillRect(x0, Math.max(0, y0 - 18 * k), vctx.measureText(label).width + 8, 18 * k);
+    vctx.fillStyle = "#fff";
+    vctx.fillText(label, x0 + 4, Math.max(14 * k, y0 - 4 * k));
+  }
+  if (state.drag) {
+    const d = state.drag;
+    vctx.strokeStyle = "#58a6ff"; vctx.setLineDash([6, 4]);
+    vctx.strokeRect(d.x0, d.y0, d.x1 - d.x0, d.y1 - d.y0);
+    vctx.setLineDash([]);
+  }
+}
+
+function framePoint(ev) {
+  const r = video.getBoundingClientRect();
+  return { x: ((ev.clientX - r.left) * state.frameW) / r.width, y: ((ev.clientY - r.top) * state.frameH) / r.height };
+}
+
+video.addEventListener("mousedown", (ev) => {
+  const p = framePoint(ev);
+  state.drag = { x0: p.x, y0: p.y, x1: p.x, y1: p.y, sx: ev.clientX, sy: ev.clientY };
+});
+video.addEventListener("mousemove", (ev) => {
+  if (!state.drag) return;
+  const p = framePoint(ev);
+  state.drag.x1 = p.x; state.drag.y1 = p.y;
+});
+window.addEventListener("mouseup", async (ev) => {
+  const d = state.drag;
+  if (!d) return;
+  state.drag = null;
+  const moved = Math.hypot(ev.clientX - d.sx, ev.clientY - d.sy);
+  try {
+    if (moved < 6) {
+      await api("POST", "/api/target/click", { x: Math.round(d.x0), y: Math.round(d.y0) });
+      say(`click query at ${Math.round(d.x0)}, ${Math.round(d.y0)}`);
+    } else {
+      const box = [Math.min(d.x0, d.x1), Math.min(d.y0, d.y1), Math.max(d.x0, d.x1), Math.max(d.y0, d.y1)].map(Math.round);
+      await api("POST", "/api/target/box", { box });
+      say(`box query ${box.join(", ")}`);
+    }
+  } catch (_) { /* said */ }
+});
+
+$("template-input").addEventListener("change", async (ev) => {
+  const file = ev.target.files[0];
+  if (!file) return;
+  const form = new FormData();
+  form.append("image", file);
+  try { await api("POST", "/api/target/template", form, true); say(`template query: ${file.name}`); } catch (_) { /* said */ }
+  ev.target.value = "";
+});
+document.body.addEventListener("dragover", (ev) => ev.preventDefault());
+document.body.addEventListener("drop", async (ev) => {
+  ev.preventDefault();
+  const file = ev.dataTransfer.files[0];
+  if (!file) return;
+  const form = new FormData();
+  form.append("image", file);
+  try { await api("POST", "/api/target/template", form, true); say(`template query: ${file.name}`); } catch (_) { /* said */ }
+});
+$("clear-target").addEventListener("click", async () => {
+  try { await api("DELETE", "/api/target"); say("target cleared"); } catch (_) { /* said */ }
+});
+
+// ---------- flight ----------
+const CONFIRM = { arm: "Arm the motors?", takeoff: "Take off to the configured altitude?",
+  engage: "Engage offboard follow of the tracked target?", land: "Land now?", rtl: "Return to launch?" };
+let pendingAction = null;
+async function flight(action) {
+  try { await api("POST", `/api/flight/${action}`); say(`${action}: sent`); } catch (_) { /* said */ }
+}
+document.querySelectorAll("[data-action]").forEach((btn) => btn.addEventListener("click", () => {
+  const action = btn.dataset.action;
+  if (CONFIRM[action]) {
+    pendingAction = action;
+    $("confirm-text").textContent = CONFIRM[action];
+    $("confirm-dialog").showModal();
+  } else flight(action);
+}));
+$("confirm-yes").addEventListener("click", () => {
+  $("confirm-dialog").close();
+  if (pendingAction) flight(pendingAction);
+  pendingAction = null;
+});
+$("confirm-no").addEventListener("click", () => { $("confirm-dialog").close(); pendingAction = null; });
+window.addEventListener("keydown", (ev) => { if (ev.key === " " && ev.target === document.body) { ev.preventDefault(); flight("hold"); } });
+
+// ---------- settings ----------
+async function loadSettings() {
+  let data;
+  try { data = await api("GET", "/api/settings"); } catch (_) { return; }
+  const form = $("settings-form");
+  form.innerHTML = "";
+  for (const [section, fields] of Object.entries(data.values || {})) {
+    const h = document.createElement("div");
+    h.className = "sect"; h.textContent = section;
+    form.appendChild(h);
+    for (const [name, value] of Object.entries(fields)) {
+      if (value !== null && typeof value === "object") continue;
+      const label = document.createElement("label");
+      label.textContent = name; label.htmlFor = `set-${section}-${name}`;
+      const choices = (data.choices || {})[`${section}.${name}`];
+      let input;
+      if (choices) {
+        input = document.createElement("select");
+        choices.forEach((c) => { const o = document.createElement("option"); o.value = c; o.textContent = c; input.appendChild(o); });
+        input.value = value;
+      } else if (typeof value === "boolean") {
+        input = document.createElement("input"); input.type = "checkbox"; input.checked = value;
+      } else {
+        input = document.createElement("input");
+        input.type = typeof value === "number" ? "number" : "text";
+        if (typeof value === "number") input.step = "any";
+        input.value = value === null ? "" : value;
+      }
+      input.id = `set-${section}-${name}`; input.dataset.section = section; input.dataset.field = name;
+      input.dataset.kind = typeof value;
+      form.appendChild(label); form.appendChild(input);
+    }
+  }
+}
+$("settings-save").addEventListener("click", async (ev) => {
+  ev.preventDefault();
+  const body = {};
+  $("settings-form").querySelectorAll("[data-field]").forEach((el) => {
+    const sect = (body[el.dataset.section] = body[el.dataset.section] || {});
+    sect[el.dataset.field] = el.type === "checkbox" ? el.checked : el.dataset.kind === "number" ? Number(el.value) : el.value;
+  });
+  try { await api("PUT", "/api/settings", body); $("settings-msg").textContent = "applied"; }
+  catch (err) { $("settings-msg").textContent = `refused: ${err.message}`; }
+});
+
+// ---------- dashboard ----------
+function drawTraj() {
+  const c = $("traj"), g = c.getContext("2d");
+  g.clearRect(0, 0, c.width, c.height);
+  const pts = state.traj.drone.concat(state.traj.target);
+  if (pts.length) {
+    let [minN, maxN, minE, maxE] = [Infinity, -Infinity, Infinity, -Infinity];
+    pts.forEach(([n, e]) => { minN = Math.min(minN, n); maxN = Math.max(maxN, n); minE = Math.min(minE, e); maxE = Math.max(maxE, e); });
+    const span = Math.max(maxN - minN, maxE - minE, 2) * 1.15;
+    const cn = (minN + maxN) / 2, ce = (minE + maxE) / 2;
+    const sc = Math.min(c.width, c.height) / span;
+    // East to the right, north up.
+    const xy = ([n, e]) => [c.width / 2 + (e - ce) * sc, c.height / 2 - (n - cn) * sc];
+    const line = (arr, color) => {
+      g.strokeStyle = color; g.lineWidth = 2; g.beginPath();
+      arr.forEach((p, i) => { const [x, y] = xy(p); if (i) g.lineTo(x, y); else g.moveTo(x, y); });
+      g.stroke();
+    };
+    line(state.traj.target, "#d29922");
+    line(state.traj.drone, "#58a6ff");
+    g.fillStyle = "#8b949e"; g.font = "11px system-ui";
+    g.fillText(`${span.toFixed(1)} m across`, 6, c.height - 6);
+  }
+  const d = $("dtw-plot"), h = d.getContext("2d");
+  h.clearRect(0, 0, d.width, d.height);
+  if (state.dtw.length > 1) {
+    const mx = Math.max(...state.dtw, 0.1);
+    h.strokeStyle = "#2ea043"; h.beginPath();
+    state.dtw.forEach((v, i) => {
+      const x = (i / (state.dtw.length - 1)) * d.width, y = d.height - (v / mx) * (d.height - 10);
+      if (i) h.lineTo(x, y); else h.moveTo(x, y);
+    });
+    h.stroke();
+    h.fillStyle = "#8b949e"; h.font = "11px system-ui"; h.fillText(`max ${mx.toFixed(2)} m`, 6, 12);
+  }
+  requestAnimationFrame(drawTraj);
+}
+
+async function loadRuns() {
+  try {
+    const runs = await api("GET", "/api/runs");
+    const body = $("runs-body");
+    body.innerHTML = "";
+    (runs.runs || []).slice(0, 20).forEach((r) => {
+      const tr = document.createElement("tr");
+      const cells = [r.id, r.started || "", r.duration_s != null ? r.duration_s.toFixed(0) : "",
+        r.mean_dtw_m != null ? r.mean_dtw_m.toFixed(2) : "-", r.redetections != null ? r.redetections : "-"];
+      cells.forEach((c) => { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); });
+      body.appendChild(tr);
+    });
+  } catch (_) { /* said */ }
+}
+
+async function init() {
+  try {
+    const st = await (await fetch("/api/status")).json();
+    if (st.viser_url) $("viser").src = st.viser_url;
+    if (st.stream && st.stream.width) setFrameSize(st.stream.width, st.stream.height);
+  } catch (_) { say("GCS unreachable", true); }
+  if (!TOKEN) say("no operator token: open the URL printed by `tar-gcs serve` (…?token=…)", true);
+  connectState();
+  connectVideo();
+  loadSettings();
+  loadRuns();
+  setInterval(loadRuns, 5000);
+  requestAnimationFrame(drawTraj);
+}
+init();
