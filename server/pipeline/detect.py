@@ -1,0 +1,358 @@
+"""The detector (the paper's Detection section): queries -> descriptors, frames -> scored object regions.
+
+A query (click, box, template) becomes a mask-pooled DINO descriptor. Detection proposes object regions
+(SAM masks), pools each region's DINO features and compares it by cosine similarity with the query
+descriptors; each region takes its most similar query; a region is kept if its similarity reaches the
+threshold and beats the runner-up region by the margin.
+
+Two proposal modes:
+- "everything": the FAn baseline, a whole-frame grid of SAM point prompts + NMS, every mask pooled.
+- "guided" (default): peaks of the DINO similarity map to the queries -> a few SAM point prompts. When no
+  patch of the frame reaches `peak_floor`, guided detection returns [] without running SAM at all.
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from server.pipeline import proposals as prop
+from server.pipeline.errors import QueryError, UnsupportedQueryError
+from server.pipeline.types import Box, Click, Frame, Mask, Query, Template, Text
+
+if TYPE_CHECKING:
+    from server.settings import Settings
+
+PROPOSAL_MODES = ("guided", "everything")
+DESCRIPTOR_DIM = 384
+TEXT_UNSUPPORTED = (
+    "no text backend installed: text queries need a CLIP-like model, none ships on this machine"
+)
+
+
+@dataclass(frozen=True)
+class QueryEncoding:
+    """What a query or a region becomes.
+
+    Attributes:
+        descriptor: (384,) float32, unit L2 norm (mask-pooled DINO features).
+        mask: frame-size mask for click/box/region encodings, None for templates.
+        box: tight XYXY pixel box of `mask`, None for templates.
+        score: SAM's predicted IoU of the mask (1.0 for templates; 0.0 when a box had to stand in for an
+            empty mask).
+    """
+
+    descriptor: np.ndarray
+    mask: Mask | None
+    box: Box | None
+    score: float
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One found object region.
+
+    Attributes:
+        box: tight XYXY pixel box of `mask`.
+        mask: the region (frame pixels); mask.score is SAM's predicted IoU.
+        score: cosine similarity of the region's pooled descriptor to the query it was assigned to.
+        query_index: which query (row of `descriptors`) the region took.
+        runner_up: best similarity to that query among the other candidate regions, None if none.
+    """
+
+    box: Box
+    mask: Mask
+    score: float
+    query_index: int
+    runner_up: float | None
+
+
+@dataclass
+class _FrameCache:
+    embedding: Any = None
+    features: Any = None
+
+
+class Detector:
+    """Encodes queries and detects them in frames, with real (or fake) Segmenter and Describer.
+
+    Not thread-safe: call it from one worker thread. Per-frame SAM embeddings and DINO feature maps are
+    cached (the last `cache_frames` frames, keyed by frame.index plus a pixel fingerprint), so encode,
+    describe_region and detect on the same frame pay the encoders once.
+    """
+
+    def __init__(
+        self,
+        segmenter: Any,
+        describer: Any,
+        *,
+        proposals: str = "guided",
+        threshold: float = 0.6,
+        margin: float = 0.02,
+        max_prompts: int = 8,
+        peak_floor: float = 0.3,
+        min_mask_score: float = 0.5,
+        dedupe_iou: float = 0.7,
+        same_object: float = 0.5,
+        cache_frames: int = 2,
+    ) -> None:
+        """Args:
+        segmenter: a Segmenter (embed, predict, point, box, everything).
+        describer: a Describer (features -> FeatureMap with pool, similarity).
+        proposals: "guided" or "everything".
+        threshold: least cosine similarity of a detection.
+        margin: least lead of a detection's similarity over its runner-up.
+        max_prompts: guided mode: at most this many SAM prompts per frame.
+        peak_floor: guided mode: similarity-map peaks below this are not prompted.
+        min_mask_score: SAM masks with a lower predicted IoU are not proposals.
+        dedupe_iou: proposals overlapping a better one by more IoU are dropped.
+        same_object: containment (intersection / smaller area) above which two regions count as one object.
+        cache_frames: how many frames' encoder outputs to keep.
+        """
+        if proposals not in PROPOSAL_MODES:
+            raise ValueError(f"proposals must be one of {PROPOSAL_MODES}, got {proposals!r}")
+        self.segmenter = segmenter
+        self.describer = describer
+        self.proposals = proposals
+        self.threshold = float(threshold)
+        self.margin = float(margin)
+        self.max_prompts = int(max_prompts)
+        self.peak_floor = float(peak_floor)
+        self.min_mask_score = float(min_mask_score)
+        self.dedupe_iou = float(dedupe_iou)
+        self.same_object = float(same_object)
+        self.cache_frames = max(1, int(cache_frames))
+        self._cache: OrderedDict[tuple, _FrameCache] = OrderedDict()
+        self.last_timings_ms: dict[str, float] = {}
+
+    def reset(self) -> None:
+        """Forget cached frames and timings."""
+        self._cache.clear()
+        self.last_timings_ms = {}
+
+    # ---- queries ------------------------------------------------------------------------------------
+
+    def encode(self, frame: Frame, query: Query) -> QueryEncoding:
+        """Turn an operator query into a descriptor.
+
+        Click/Box -> SAM prompt on `frame` -> mask -> pooled descriptor. Template -> descriptor of the
+        picture's dominant object (`frame` unused). Text -> UnsupportedQueryError.
+
+        Raises:
+            QueryError: the click/box lies outside the frame, the box is empty, the template is malformed,
+                or a click hits no object.
+            UnsupportedQueryError: a Text query.
+        """
+        if isinstance(query, Text):
+            raise UnsupportedQueryError(TEXT_UNSUPPORTED)
+        if isinstance(query, Template):
+            return self.encode_template(query)
+        if isinstance(query, Click):
+            return self._encode_click(frame, query)
+        if isinstance(query, Box):
+            return self.describe_region(frame, query)
+        raise QueryError(f"unknown query kind {type(query).__name__}")
+
+    def _encode_click(self, frame: Frame, click: Click) -> QueryEncoding:
+        click.validate(frame.width, frame.height)
+        mask = self.segmenter.point(self._embedding(frame), float(click.x), float(click.y))
+        box = mask.box()
+        if box is None:
+            raise QueryError(f"no object found at click ({click.x:g}, {click.y:g})")
+        return QueryEncoding(self._features(frame).pool(mask.mask), mask, box, float(mask.score))
+
+    def describe_region(self, frame: Frame, box: Box) -> QueryEncoding:
+        """SAM box prompt -> mask (kept within the box grown by 10 %) -> pooled descriptor.
+
+        When SAM finds nothing in the box, the box itself stands in for the mask (score 0.0).
+
+        Raises:
+            QueryError: the box is empty or outside the frame.
+        """
+        box.validate(frame.width, frame.height)
+        box = box.clipped(frame.width, frame.height)
+        mask = self.segmenter.box(self._embedding(frame), box)
+        m = mask.mask & _box_mask(_grow(box, 0.1), frame.width, frame.height)
+        score = float(mask.score)
+        if not m.any():
+            m, score = _box_mask(box, frame.width, frame.height), 0.0
+        region = Mask(m, score)
+        return QueryEncoding(self._features(frame).pool(m), region, region.box(), score)
+
+    def encode_template(self, template: Template) -> QueryEncoding:
+        """Descriptor of a template picture's dominant object.
+
+        Candidates: a point prompt at the picture's centre and a box prompt over the picture inset by 5 %;
+        the one with the best predicted IoU wins among masks with score >= min_mask_score that cover
+        2-98 % of the picture. Without such a mask the whole picture is pooled.
+
+        Raises:
+            QueryError: the template is not an HxWx3 uint8 image of at least 8x8.
+        """
+        template.validate()
+        img = np.ascontiguousarray(template.image)
+        h, w = img.shape[:2]
+        emb = self.segmenter.embed(img)
+        inset = Box(0.05 * w, 0.05 * h, 0.95 * w, 0.95 * h)
+        best: Mask | None = None
+        for cand in (self.segmenter.point(emb, w / 2.0, h / 2.0), self.segmenter.box(emb, inset)):
+            frac = cand.area / float(h * w)
+            if cand.score >= self.min_mask_score and 0.02 <= frac <= 0.98:
+                best = cand if best is None or cand.score > best.score else best
+        feats = self.describer.features(img)
+        chosen = best.mask if best is not None else np.ones((h, w), bool)
+        return QueryEncoding(_unit(feats.pool(chosen)), None, None, 1.0)
+
+    # ---- detection ----------------------------------------------------------------------------------
+
+    def detect(self, frame: Frame, descriptors: np.ndarray) -> list[Detection]:
+        """Find the queries' objects in a frame.
+
+        Args:
+            frame: the frame.
+            descriptors: (Q, 384) or (384,) query descriptors (normalised here again).
+
+        Returns:
+            Regions with score >= threshold and score - runner_up >= margin, best first, none of them the
+            same object as a better one. [] when nothing qualifies.
+        """
+        out: list[Detection] = []
+        for d in self.candidates(frame, descriptors):
+            if not prop.accepted(d.score, d.runner_up, self.threshold, self.margin):
+                continue
+            if all(_containment(d.mask.mask, k.mask.mask) <= self.same_object for k in out):
+                out.append(d)
+        return out
+
+    def candidates(self, frame: Frame, descriptors: np.ndarray) -> list[Detection]:
+        """Every proposed region, scored and assigned, best first, before threshold and margin.
+
+        Raises:
+            ValueError: descriptors of the wrong shape or not finite.
+        """
+        queries = prop.unit_rows(descriptors)
+        self.last_timings_ms = {}
+        t0 = time.perf_counter()
+        masks = self._guided(frame, queries) if self.proposals == "guided" else self._everything(frame)
+        t1 = time.perf_counter()
+        self.last_timings_ms["proposals"] = (t1 - t0) * 1e3
+        masks = [m for m in masks if m.score >= self.min_mask_score and m.area > 0]
+        if not masks:
+            return []
+        iou, cont = prop.overlap_matrices([m.mask for m in masks])
+        keep = prop.dedupe(np.array([m.score for m in masks]), iou, self.dedupe_iou)
+        masks = [masks[i] for i in keep]
+        cont = cont[np.ix_(keep, keep)]
+        feats = self._features(frame)
+        descs = np.stack([_unit(feats.pool(m.mask)) for m in masks])
+        scored = prop.assign(descs, queries, cont > self.same_object)
+        self.last_timings_ms["score"] = (time.perf_counter() - t1) * 1e3
+        return [
+            Detection(masks[s.region].box(), masks[s.region], s.score, s.query, s.runner_up) for s in scored
+        ]
+
+    def _guided(self, frame: Frame, queries: np.ndarray) -> list[Mask]:
+        """Masks from SAM point prompts at the strongest peaks of the similarity map to any query."""
+        feats = self._features(frame)
+        sim = np.max(np.stack([feats.similarity(q) for q in queries]), axis=0)
+        peaks = prop.find_peaks(sim, self.max_prompts, self.peak_floor)
+        self.last_timings_ms["peaks"] = float(len(peaks))
+        if not peaks:
+            return []
+        xy = prop.grid_to_pixels(peaks, sim.shape, (frame.width, frame.height))
+        emb = self._embedding(frame)
+        masks: list[Mask] = []
+        for x, y in xy:
+            xi, yi = min(int(x), frame.width - 1), min(int(y), frame.height - 1)
+            # A peak inside an object already segmented would only segment it again.
+            if any(m.mask[yi, xi] for m in masks):
+                continue
+            masks.append(self.segmenter.point(emb, float(x), float(y)))
+        self.last_timings_ms["prompts"] = float(len(masks))
+        return masks
+
+    def _everything(self, frame: Frame) -> list[Mask]:
+        """The FAn baseline: whole-frame grid prompts + NMS (the segmenter's everything())."""
+        masks = list(self.segmenter.everything(self._embedding(frame)))
+        self.last_timings_ms["prompts"] = float(len(masks))
+        return masks
+
+    # ---- per-frame cache ----------------------------------------------------------------------------
+
+    def _entry(self, frame: Frame) -> _FrameCache:
+        img = frame.image
+        # frame.index alone can repeat across sources; a strided pixel checksum tells frames apart cheaply.
+        key = (frame.index, img.shape, zlib.crc32(np.ascontiguousarray(img[::16, ::16]).tobytes()))
+        entry = self._cache.get(key)
+        if entry is None:
+            entry = self._cache[key] = _FrameCache()
+            while len(self._cache) > self.cache_frames:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return entry
+
+    def _embedding(self, frame: Frame) -> Any:
+        entry = self._entry(frame)
+        if entry.embedding is None:
+            t0 = time.perf_counter()
+            entry.embedding = self.segmenter.embed(frame.image)
+            self.last_timings_ms["embed"] = (time.perf_counter() - t0) * 1e3
+        return entry.embedding
+
+    def _features(self, frame: Frame) -> Any:
+        entry = self._entry(frame)
+        if entry.features is None:
+            t0 = time.perf_counter()
+            entry.features = self.describer.features(frame.image)
+            self.last_timings_ms["features"] = (time.perf_counter() - t0) * 1e3
+        return entry.features
+
+
+def build_detector(settings: Settings) -> Detector:
+    """A Detector on the real models named by `settings` (vision section for its parameters).
+
+    Raises:
+        ModelError: a model file is missing or corrupt (the message names the fixing command).
+    """
+    from server.pipeline.models import load_describer, load_segmenter
+
+    v = settings.vision
+    return Detector(
+        load_segmenter(settings.models),
+        load_describer(settings.models),
+        proposals=v.proposals,
+        threshold=v.similarity_threshold,
+        margin=v.margin,
+    )
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, np.float32).ravel()
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else v
+
+
+def _grow(box: Box, frac: float) -> Box:
+    dx, dy = frac * (box.x1 - box.x0), frac * (box.y1 - box.y0)
+    return Box(box.x0 - dx, box.y0 - dy, box.x1 + dx, box.y1 + dy)
+
+
+def _box_mask(box: Box, width: int, height: int) -> np.ndarray:
+    """HxW bool, True inside the box (clipped to the frame)."""
+    m = np.zeros((height, width), bool)
+    x0, y0 = max(0, int(np.floor(box.x0))), max(0, int(np.floor(box.y0)))
+    x1, y1 = min(width, int(np.ceil(box.x1))), min(height, int(np.ceil(box.y1)))
+    m[y0:y1, x0:x1] = True
+    return m
+
+
+def _containment(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over the smaller area of two HxW bool masks (subsampled)."""
+    _, cont = prop.overlap_matrices([a, b])
+    return float(cont[0, 1])

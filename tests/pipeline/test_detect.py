@@ -1,0 +1,241 @@
+"""Detector tests: pure helpers and the detector's logic on fakes, then the real models on real photos."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from server.pipeline import proposals as prop
+from server.pipeline.detect import Detector
+from server.pipeline.errors import QueryError, UnsupportedQueryError
+from server.pipeline.types import Box, Click, Frame, Mask, Template, Text
+
+# ---- pure helpers -----------------------------------------------------------------------------------
+
+
+def _bumps(shape: tuple[int, int], centres: list[tuple[int, int, float]]) -> np.ndarray:
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    sim = np.zeros(shape, np.float32)
+    for r, c, a in centres:
+        sim = np.maximum(sim, a * np.exp(-((yy - r) ** 2 + (xx - c) ** 2) / 4.0))
+    return sim
+
+
+def test_find_peaks_orders_by_value_and_respects_floor_and_k() -> None:
+    sim = _bumps((24, 32), [(5, 6, 0.9), (18, 25, 0.7), (12, 15, 0.2)])
+    peaks = prop.find_peaks(sim, k=8, floor=0.3)
+    assert [(p.row, p.col) for p in peaks] == [(5, 6), (18, 25)]
+    assert peaks[0].value == pytest.approx(0.9, abs=1e-6)
+    assert len(prop.find_peaks(sim, k=1, floor=0.0)) == 1
+    assert prop.find_peaks(sim, k=8, floor=0.95) == []
+
+
+def test_find_peaks_plateau_gives_one_peak() -> None:
+    sim = np.zeros((10, 10), np.float32)
+    sim[4:6, 4:6] = 0.8
+    peaks = prop.find_peaks(sim, k=8, floor=0.5)
+    assert len(peaks) == 1
+    assert 4 <= peaks[0].row <= 5
+    assert 4 <= peaks[0].col <= 5
+
+
+def test_grid_to_pixels_maps_cell_centres() -> None:
+    xy = prop.grid_to_pixels([prop.Peak(0, 0, 1.0), prop.Peak(23, 31, 1.0)], (24, 32), (640, 480))
+    np.testing.assert_allclose(xy, [[10.0, 10.0], [630.0, 470.0]])
+
+
+def _rect(x0: int, y0: int, x1: int, y1: int, shape: tuple[int, int] = (40, 40)) -> np.ndarray:
+    m = np.zeros(shape, bool)
+    m[y0:y1, x0:x1] = True
+    return m
+
+
+def test_overlap_and_dedupe() -> None:
+    big, part, far, dup = _rect(0, 0, 20, 20), _rect(0, 0, 8, 8), _rect(28, 28, 40, 40), _rect(0, 0, 20, 19)
+    iou, cont = prop.overlap_matrices([big, part, far, dup], step=1)
+    assert iou[0, 2] == 0.0
+    assert cont[0, 1] == pytest.approx(1.0)
+    assert iou[0, 1] == pytest.approx(64 / 400)
+    assert iou[0, 3] == pytest.approx(380 / 400)
+    kept = prop.dedupe(np.array([0.9, 0.8, 0.7, 0.95]), iou, max_iou=0.7)
+    assert kept == [3, 1, 2]  # the duplicate with the better score wins over `big`
+
+
+def test_assign_takes_most_similar_query_and_skips_same_object_runner_up() -> None:
+    e = np.eye(3, dtype=np.float32)
+    regions = prop.unit_rows(np.stack([e[0] + 0.1 * e[1], e[1], e[0] + 0.3 * e[2]]))
+    queries = np.stack([e[0], e[1]])
+    same = np.zeros((3, 3), bool)
+    scored = prop.assign(regions, queries, same)
+    by_region = {s.region: s for s in scored}
+    assert by_region[0].query == 0
+    assert by_region[1].query == 1
+    assert by_region[2].query == 0
+    assert by_region[0].runner_up == pytest.approx(float(regions[2, 0]))
+    same[0, 2] = same[2, 0] = True  # region 2 is a part of region 0: not a rival
+    by_region = {s.region: s for s in prop.assign(regions, queries, same)}
+    assert by_region[0].runner_up == pytest.approx(float(regions[1, 0]))
+    assert [s.score for s in scored] == sorted((s.score for s in scored), reverse=True)
+
+
+@pytest.mark.parametrize(
+    ("score", "runner_up", "ok"),
+    [(0.8, None, True), (0.8, 0.7, True), (0.8, 0.79, False), (0.55, None, False), (0.6, 0.58, True)],
+)
+def test_accepted_threshold_and_margin(score: float, runner_up: float | None, ok: bool) -> None:
+    assert prop.accepted(score, runner_up, threshold=0.6, margin=0.02) is ok
+
+
+def test_unit_rows_rejects_bad_shapes() -> None:
+    np.testing.assert_allclose(np.linalg.norm(prop.unit_rows(np.ones(4)), axis=1), [1.0])
+    with pytest.raises(ValueError, match="rows"):
+        prop.unit_rows(np.ones((2, 5)), dim=4)
+    with pytest.raises(ValueError, match="non-zero"):
+        prop.unit_rows(np.zeros((1, 4)))
+
+
+# ---- fakes: colour blobs stand in for objects, colour for DINO features -----------------------------
+
+BG = (128, 128, 128)
+
+
+def _colour_desc(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 -> (..., 4) unit descriptors; grey background maps near a fixed direction."""
+    c = rgb.astype(np.float32) / 255.0
+    d = np.concatenate([c - 0.5, np.full((*c.shape[:-1], 1), 0.05, np.float32)], axis=-1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+class FakeFeatures:
+    def __init__(self, image: np.ndarray, cell: int = 8) -> None:
+        self.pix = _colour_desc(image)
+        h, w = image.shape[0] // cell, image.shape[1] // cell
+        grid = cv2.resize(self.pix, (w, h), interpolation=cv2.INTER_AREA)
+        self.grid = grid / np.linalg.norm(grid, axis=-1, keepdims=True)
+
+    def pool(self, mask: np.ndarray) -> np.ndarray:
+        v = self.pix[mask].mean(axis=0)
+        return (v / np.linalg.norm(v)).astype(np.float32)
+
+    def similarity(self, d: np.ndarray) -> np.ndarray:
+        return self.grid @ d
+
+
+class FakeDescriber:
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def features(self, image: np.ndarray) -> FakeFeatures:
+        self.calls += 1
+        return FakeFeatures(image)
+
+
+class FakeSegmenter:
+    """Masks are connected regions of one colour; the embedding is the image itself."""
+
+    def __init__(self) -> None:
+        self.embeds = 0
+
+    def embed(self, image: np.ndarray) -> np.ndarray:
+        self.embeds += 1
+        return image
+
+    def point(self, emb: np.ndarray, x: float, y: float) -> Mask:
+        same = np.all(emb == emb[int(y), int(x)], axis=-1).astype(np.uint8)
+        _, labels = cv2.connectedComponents(same)
+        return Mask(labels == labels[int(y), int(x)], 0.95)
+
+    def box(self, emb: np.ndarray, box: Box) -> Mask:
+        x, y = box.center
+        return self.point(emb, x, y)
+
+    def everything(self, emb: np.ndarray) -> list[Mask]:
+        fg = np.any(emb != BG, axis=-1).astype(np.uint8)
+        n, labels = cv2.connectedComponents(fg)
+        return [Mask(labels == i, 0.9) for i in range(1, n)]
+
+
+def _scene(blobs: list[tuple[tuple[int, int, int, int], tuple[int, int, int]]]) -> np.ndarray:
+    img = np.full((120, 160, 3), BG, np.uint8)
+    for (x0, y0, x1, y1), colour in blobs:
+        img[y0:y1, x0:x1] = colour
+    return img
+
+
+RED, GREEN, BLUE, DARK_RED = (220, 30, 30), (30, 200, 40), (40, 40, 210), (200, 40, 35)
+
+
+@pytest.fixture
+def fake() -> Detector:
+    return Detector(FakeSegmenter(), FakeDescriber(), threshold=0.8, margin=0.02)
+
+
+def test_click_then_detect_in_another_frame(fake: Detector) -> None:
+    f1 = Frame(_scene([((10, 10, 40, 40), RED), ((100, 60, 140, 100), GREEN)]), 0, 0.0)
+    enc = fake.encode(f1, Click(20, 20))
+    assert enc.box == Box(10, 10, 40, 40)
+    assert enc.score == pytest.approx(0.95)
+    f2 = Frame(_scene([((90, 20, 130, 50), RED), ((10, 60, 50, 100), BLUE)]), 1, 0.033)
+    for mode in ("guided", "everything"):
+        fake.proposals = mode
+        found = fake.detect(f2, enc.descriptor)
+        assert [d.box for d in found] == [Box(90, 20, 130, 50)], mode
+        assert found[0].score > 0.99
+        assert found[0].query_index == 0
+
+
+def test_absent_object_and_look_alike_give_nothing(fake: Detector) -> None:
+    q = fake.encode(Frame(_scene([((10, 10, 40, 40), RED)]), 0, 0.0), Box(5, 5, 45, 45)).descriptor
+    assert fake.detect(Frame(_scene([((10, 10, 40, 40), GREEN)]), 1, 0.0), q) == []
+    twins = Frame(_scene([((10, 10, 40, 40), RED), ((100, 60, 140, 100), DARK_RED)]), 2, 0.0)
+    cands = fake.candidates(twins, q)
+    assert len(cands) == 2
+    assert cands[0].score - cands[0].runner_up < fake.margin
+    assert fake.detect(twins, q) == []  # ambiguous: the margin test refuses to pick one
+
+
+def test_several_queries_label_regions(fake: Detector) -> None:
+    f = Frame(_scene([((10, 10, 40, 40), RED), ((100, 60, 140, 100), BLUE)]), 0, 0.0)
+    qs = np.stack([fake.encode(f, Click(110, 70)).descriptor, fake.encode(f, Click(20, 20)).descriptor])
+    f2 = Frame(_scene([((100, 10, 130, 40), RED), ((10, 60, 50, 100), BLUE)]), 1, 0.0)
+    found = {d.query_index: d.box for d in fake.detect(f2, qs)}
+    assert found == {0: Box(10, 60, 50, 100), 1: Box(100, 10, 130, 40)}
+
+
+def test_encoders_run_once_per_frame(fake: Detector) -> None:
+    f = Frame(_scene([((10, 10, 40, 40), RED)]), 7, 0.0)
+    d = fake.encode(f, Click(20, 20)).descriptor
+    fake.describe_region(f, Box(5, 5, 45, 45))
+    fake.detect(f, d)
+    assert fake.segmenter.embeds == 1
+    assert fake.describer.calls == 1
+    other = Frame(_scene([((50, 10, 80, 40), RED)]), 7, 0.0)  # same index, other pixels: not a cache hit
+    assert fake.detect(other, d)[0].box == Box(50, 10, 80, 40)
+
+
+def test_guided_without_a_peak_skips_sam(fake: Detector) -> None:
+    q = fake.encode(Frame(_scene([((10, 10, 40, 40), RED)]), 0, 0.0), Click(20, 20)).descriptor
+    fake.peak_floor = 0.9
+    before = fake.segmenter.embeds
+    assert fake.detect(Frame(_scene([((10, 10, 40, 40), BLUE)]), 1, 0.0), q) == []
+    assert fake.segmenter.embeds == before
+
+
+def test_template_and_bad_queries(fake: Detector) -> None:
+    tpl = _scene([((40, 30, 120, 90), RED)])
+    enc = fake.encode(Frame(tpl, 0, 0.0), Template(tpl))
+    assert enc.mask is None
+    assert enc.score == 1.0
+    assert float(enc.descriptor @ _colour_desc(np.array(RED, np.uint8))) > 0.99  # object, not background
+    f = Frame(tpl, 0, 0.0)
+    with pytest.raises(UnsupportedQueryError, match="no text backend installed"):
+        fake.encode(f, Text("a red square"))
+    with pytest.raises(QueryError, match="outside"):
+        fake.encode(f, Click(500, 20))
+    with pytest.raises(QueryError, match="empty"):
+        fake.encode(f, Box(10, 10, 10, 30))
+    with pytest.raises(QueryError, match="too small"):
+        fake.encode(f, Template(np.zeros((4, 4, 3), np.uint8)))
+    with pytest.raises(ValueError, match="proposals"):
+        Detector(FakeSegmenter(), FakeDescriber(), proposals="grid")
