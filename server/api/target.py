@@ -42,7 +42,7 @@ async def read_image_upload(image: UploadFile) -> np.ndarray:
     """Read an uploaded picture (<= 10 MB) and decode it to HxWx3 uint8 RGB, or raise 413/415."""
     data = await image.read(MAX_UPLOAD_BYTES + 1)
     if len(data) > MAX_UPLOAD_BYTES:
-        raise HTTPException(status.HTTP_413_REQUEST_ENTITY_TOO_LARGE, "template larger than 10 MB")
+        raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, "template larger than 10 MB")
     decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
     if decoded is None:
         raise HTTPException(

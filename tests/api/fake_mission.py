@@ -1,0 +1,90 @@
+"""A fake mission engine for API unit tests (the real one is tested end to end elsewhere)."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from typing import Any
+
+import numpy as np
+
+from server.flight.types import FlightError
+from server.pipeline.types import Box, Click, Query, Template
+from server.settings import Settings
+
+
+class FakeMission:
+    """Records what the API asked for; validates queries against a 640x480 frame like the real one."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.queries: list[Query] = []
+        self.actions: list[str] = []
+        self.started = False
+        self.stopped = False
+        self.refuse: set[str] = set()
+
+    async def start(self) -> None:
+        self.started = True
+
+    async def stop(self) -> None:
+        self.stopped = True
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "vehicle": {
+                "connected": True,
+                "armed": False,
+                "flight_mode": "HOLD",
+                "in_air": False,
+                "position_ned": [0.0, 0.0, 0.0],
+                "battery": 99.0,
+            },
+            "track": {"state": "idle", "box": None, "score": None},
+            "stream": {"fps": 30.0, "latency_ms": 40.0, "connected": True, "width": 640, "height": 480},
+        }
+
+    async def set_target(self, query: Query) -> None:
+        if isinstance(query, Click | Box):
+            query.validate(640, 480)
+        if isinstance(query, Template):
+            query.validate()
+        self.queries.append(query)
+
+    async def clear_target(self) -> None:
+        self.queries.clear()
+
+    async def flight(self, action: str) -> dict[str, Any]:
+        if action in self.refuse:
+            raise FlightError(f"{action} refused: vehicle not armed")
+        self.actions.append(action)
+        return {"detail": "ok"}
+
+    async def update_settings(self, patch: dict[str, Any]) -> Settings:
+        merged = self.settings.model_dump()
+        for section, values in patch.items():
+            merged[section].update(values)
+        self.settings = Settings(**merged)
+        return self.settings
+
+    async def states(self) -> AsyncIterator[dict[str, Any]]:
+        for _ in range(3):
+            yield self.snapshot()
+            await asyncio.sleep(0.01)
+
+    async def frames(self) -> AsyncIterator[tuple[dict[str, Any], bytes]]:
+        import cv2
+
+        ok, jpeg = cv2.imencode(".jpg", np.zeros((480, 640, 3), np.uint8))
+        assert ok
+        for i in range(2):
+            yield {"frame": i, "capture_wall_ms": 0}, jpeg.tobytes()
+            await asyncio.sleep(0.01)
+
+    def list_runs(self) -> list[dict[str, Any]]:
+        return [{"id": "run-1", "started": "2026-01-01T00:00:00", "duration_s": 3.0}]
+
+    def get_run(self, run_id: str) -> dict[str, Any]:
+        if run_id != "run-1":
+            raise KeyError(run_id)
+        return {"id": run_id}
