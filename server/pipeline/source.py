@@ -1,0 +1,409 @@
+"""Frame sources: an RTSP stream (PyAV, low latency), a video file, a camera.
+
+Every source yields `Frame`s (HxWx3 uint8 RGB) through `read(timeout_s)` and reports `stats()`. Live
+sources (RTSP, camera) read on their own thread into a one-frame slot: the latest frame wins, so a slow
+consumer never builds a backlog (frames it never saw count as `dropped`). The RTSP reader reconnects with
+exponential backoff (0.5 s .. 5 s) and never blocks longer than its timeout.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Protocol, Self, runtime_checkable
+
+import av
+import numpy as np
+
+from server.pipeline.errors import SourceError
+from server.pipeline.types import Frame
+
+BACKOFF_MIN_S = 0.5
+BACKOFF_MAX_S = 5.0
+_FPS_WINDOW_S = 2.0
+
+
+@dataclass(frozen=True)
+class SourceStats:
+    """What a source reports about itself.
+
+    Attributes:
+        fps: frames received per second over the last 2 s.
+        frames: frames received (live) or returned (file) so far.
+        dropped: frames replaced before anyone read them (the consumer fell behind).
+        reconnects: connection attempts after the first one (they climb while a stream is down).
+        connected: the source is delivering frames now.
+        last_frame_age_s: seconds since the last frame arrived, None before the first.
+        error: the last error, one line, or None.
+    """
+
+    fps: float
+    frames: int
+    dropped: int
+    reconnects: int
+    connected: bool
+    last_frame_age_s: float | None
+    error: str | None
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """Anything that yields RGB frames."""
+
+    def read(self, timeout_s: float = 1.0) -> Frame | None:
+        """The newest frame not returned before, or None after timeout_s (or at the end of a file)."""
+        ...
+
+    def stats(self) -> SourceStats: ...
+
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+
+class _Counter:
+    """Frame counts and a sliding-window rate (thread-safe under the owner's lock)."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.dropped = 0
+        self.last_monotonic: float | None = None
+        self._times: collections.deque[float] = collections.deque()
+
+    def tick(self, now: float) -> None:
+        self.frames += 1
+        self.last_monotonic = now
+        self._times.append(now)
+        while self._times and now - self._times[0] > _FPS_WINDOW_S:
+            self._times.popleft()
+
+    def fps(self, now: float) -> float:
+        recent = [t for t in self._times if now - t <= _FPS_WINDOW_S]
+        if len(recent) < 2:
+            return 0.0
+        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-6)
+
+    def age(self, now: float) -> float | None:
+        return None if self.last_monotonic is None else now - self.last_monotonic
+
+
+class _LiveSource:
+    """A reader thread filling a one-frame slot; subclasses implement `_run()`."""
+
+    def __init__(self, name: str) -> None:
+        self._cond = threading.Condition()
+        self._slot: Frame | None = None
+        self._count = _Counter()
+        self._reconnects = 0
+        self._connected = False
+        self._error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name=name)
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def _put(self, image: np.ndarray, t: float | None) -> None:
+        now = time.monotonic()
+        with self._cond:
+            if self._slot is not None:
+                self._count.dropped += 1
+            self._slot = Frame(
+                image=image, index=self._count.frames, t=t if t is not None else now, received_monotonic=now
+            )
+            self._count.tick(now)
+            self._connected, self._error = True, None
+            self._cond.notify_all()
+
+    def _set_state(self, *, connected: bool, error: str | None = None) -> None:
+        with self._cond:
+            self._connected = connected
+            if error is not None:
+                self._error = error
+
+    def read(self, timeout_s: float = 1.0) -> Frame | None:
+        """The newest frame not returned before, or None when none arrives within timeout_s."""
+        with self._cond:
+            if self._slot is None:
+                self._cond.wait_for(lambda: self._slot is not None or self._stop.is_set(), timeout_s)
+            frame, self._slot = self._slot, None
+        return frame
+
+    def stats(self) -> SourceStats:
+        now = time.monotonic()
+        with self._cond:
+            return SourceStats(
+                fps=self._count.fps(now),
+                frames=self._count.frames,
+                dropped=self._count.dropped,
+                reconnects=self._reconnects,
+                connected=self._connected,
+                last_frame_age_s=self._count.age(now),
+                error=self._error,
+            )
+
+    def _backoff(self, delay_s: float) -> float:
+        """Wait delay_s (or until closed); the next, doubled delay."""
+        self._stop.wait(delay_s)
+        return min(delay_s * 2.0, BACKOFF_MAX_S)
+
+    def close(self, timeout_s: float = 6.0) -> None:
+        """Stop the reader thread (waits at most timeout_s for it to leave a blocking read)."""
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout_s)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+class RtspSource(_LiveSource):
+    """An RTSP stream read by PyAV on a background thread; the latest frame wins.
+
+    Args:
+        url: rtsp:// or rtsps:// URL.
+        transport: "tcp" or "udp".
+        timeout_s: socket / read timeout, s: a silent stream counts as dead after this long.
+        low_latency: fflags=nobuffer, flags=low_delay and slice threading (measured 37 ms vs 104 ms
+            glass-to-glass on loopback); False uses PyAV's defaults (for comparisons).
+    """
+
+    def __init__(self, url: str, *, transport: str = "tcp", timeout_s: float = 5.0, low_latency: bool = True):
+        if transport not in ("tcp", "udp"):
+            raise SourceError(f"RTSP transport must be 'tcp' or 'udp', not {transport!r}")
+        if not timeout_s > 0:
+            raise SourceError(f"RTSP timeout must be positive, got {timeout_s}")
+        super().__init__(name="rtsp-source")
+        self.url, self.transport, self.timeout_s, self.low_latency = url, transport, timeout_s, low_latency
+        self._thread.start()
+
+    def _options(self) -> dict[str, str]:
+        opts = {"rtsp_transport": self.transport, "timeout": str(int(self.timeout_s * 1e6))}
+        if self.low_latency:
+            opts |= {"fflags": "nobuffer", "flags": "low_delay"}
+        return opts
+
+    def _run(self) -> None:
+        delay = BACKOFF_MIN_S
+        first = True
+        while not self._stop.is_set():
+            if not first:
+                with self._cond:
+                    self._reconnects += 1
+            first = False
+            if self._session():
+                delay = BACKOFF_MIN_S
+            delay = self._backoff(delay)
+
+    def _session(self) -> bool:
+        """One connection: open, decode until the stream ends or fails; True when frames arrived."""
+        try:
+            container = av.open(self.url, options=self._options(), timeout=(self.timeout_s, self.timeout_s))
+        except (av.FFmpegError, OSError) as exc:
+            self._set_state(connected=False, error=f"cannot open {self.url}: {_one_line(exc)}")
+            return False
+        before = self._count.frames
+        try:
+            stream = container.streams.video[0]
+            if self.low_latency:
+                stream.codec_context.thread_type = "SLICE"
+            for frame in container.decode(stream):
+                self._put(frame.to_ndarray(format="rgb24"), frame.time)
+                if self._stop.is_set():
+                    break
+            error = f"stream {self.url} ended"
+        except (av.FFmpegError, OSError, IndexError) as exc:
+            error = f"stream {self.url} failed: {_one_line(exc)}"
+        finally:
+            container.close()
+        self._set_state(connected=False, error=None if self._stop.is_set() else error)
+        return self._count.frames > before
+
+
+class CameraSource(_LiveSource):
+    """A local camera through OpenCV (V4L2 on Linux); the latest frame wins.
+
+    Args:
+        index: camera index (0 = /dev/video0).
+
+    Raises:
+        SourceError: no camera answers at that index.
+    """
+
+    def __init__(self, index: int):
+        import cv2
+
+        super().__init__(name="camera-source")
+        self.index = index
+        self._cap = cv2.VideoCapture(index)
+        if not self._cap.isOpened():
+            self._cap.release()
+            raise SourceError(f"no camera at index {index} (is a camera connected, e.g. /dev/video{index}?)")
+        self._connected = True
+        self._thread.start()
+
+    def _run(self) -> None:
+        import cv2
+
+        failures = 0
+        delay = BACKOFF_MIN_S
+        while not self._stop.is_set():
+            ok, bgr = self._cap.read()
+            if ok:
+                failures, delay = 0, BACKOFF_MIN_S
+                self._put(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), None)
+                continue
+            failures += 1
+            if failures >= 10:
+                self._set_state(connected=False, error=f"camera {self.index} stopped delivering frames")
+                delay = self._backoff(delay)
+                with self._cond:
+                    self._reconnects += 1
+                self._cap.open(self.index)
+        self._cap.release()
+
+
+class FileSource:
+    """A video file, paced at its own frame rate like a live stream, or as fast as it decodes.
+
+    Args:
+        path: a video file PyAV can read.
+        paced: True: frames come at the file's rate from the first `read()`, and frames the consumer was
+            too slow for are skipped (counted as dropped). False: every frame, as fast as possible.
+
+    Raises:
+        SourceError: the file is missing, unreadable, or has no decodable video frame.
+    """
+
+    def __init__(self, path: str | Path, *, paced: bool = True):
+        self.path, self.paced = Path(path), paced
+        if not self.path.is_file():
+            raise SourceError(f"video file {self.path} does not exist")
+        try:
+            self._container = av.open(str(self.path))
+            stream = self._container.streams.video[0]
+        except (av.FFmpegError, OSError, IndexError) as exc:
+            raise SourceError(f"cannot read video file {self.path}: {_one_line(exc)}") from exc
+        rate = stream.average_rate or stream.guessed_rate
+        self.frame_rate = float(rate) if rate else 30.0
+        self._frames = self._container.decode(stream)
+        self._index = 0
+        self._pending: Any = None
+        self._start: float | None = None
+        self._count = _Counter()
+        self._error: str | None = None
+        self.eof = False
+        if self._peek() is None:
+            self._container.close()
+            raise SourceError(f"cannot read video file {self.path}: no decodable video frame")
+        self._t0 = self._frame_time(self._pending[1], 0)
+
+    def _frame_time(self, frame: Any, index: int) -> float:
+        return float(frame.time) if frame.time is not None else index / self.frame_rate
+
+    def _peek(self) -> tuple[int, Any] | None:
+        """The next decoded (index, av.VideoFrame) without consuming it; None at the end."""
+        if self._pending is None and not self.eof:
+            try:
+                self._pending = (self._index, next(self._frames))
+                self._index += 1
+            except StopIteration:
+                self.eof = True
+            except (av.FFmpegError, OSError) as exc:
+                self.eof, self._error = True, f"decoding {self.path} failed: {_one_line(exc)}"
+        return self._pending
+
+    def _due_s(self, item: tuple[int, Any]) -> float:
+        """When item is due, s after the first read."""
+        return self._frame_time(item[1], item[0]) - self._t0
+
+    def _take(self, item: tuple[int, Any] | None = None) -> Frame:
+        """Convert item (default: consume the pending frame) to a Frame."""
+        if item is None:
+            item, self._pending = self._pending, None
+        index, frame = item
+        now = time.monotonic()
+        self._count.tick(now)
+        t = self._frame_time(frame, index)
+        return Frame(image=frame.to_ndarray(format="rgb24"), index=index, t=t, received_monotonic=now)
+
+    def read(self, timeout_s: float = 1.0) -> Frame | None:
+        """The next frame (paced: the newest one that is due), or None at the end or after timeout_s."""
+        if not self.paced:
+            return self._take() if self._peek() is not None else None
+        now = time.monotonic()
+        if self._start is None:
+            self._start = now
+        elapsed = now - self._start
+        latest = None
+        while (nxt := self._peek()) is not None and self._due_s(nxt) <= elapsed:
+            if latest is not None:
+                self._count.dropped += 1
+            latest, self._pending = nxt, None
+        if latest is not None:
+            return self._take(latest)
+        if nxt is None:
+            return None
+        wait = self._due_s(nxt) - elapsed
+        time.sleep(min(wait, timeout_s))
+        return self._take() if wait <= timeout_s else None
+
+    def stats(self) -> SourceStats:
+        now = time.monotonic()
+        return SourceStats(
+            fps=self._count.fps(now),
+            frames=self._count.frames,
+            dropped=self._count.dropped,
+            reconnects=0,
+            connected=not self.eof,
+            last_frame_age_s=self._count.age(now),
+            error=self._error,
+        )
+
+    def close(self) -> None:
+        self.eof = True
+        self._container.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def open_source(spec: str, *, paced: bool = True, timeout_s: float = 5.0) -> FrameSource:
+    """A frame source for spec: rtsp:// or rtsps:// URL, a camera index ("0"), or a video file path.
+
+    Raises:
+        SourceError: the spec names nothing readable (one clear line).
+    """
+    spec = str(spec).strip()
+    if spec.lower().startswith(("rtsp://", "rtsps://")):
+        return RtspSource(spec, timeout_s=timeout_s)
+    if spec.isdigit():
+        return CameraSource(int(spec))
+    if "://" in spec:
+        raise SourceError(
+            f"unsupported source {spec!r} (expected rtsp://, rtsps://, a camera index or a file)"
+        )
+    return FileSource(spec, paced=paced)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__

@@ -1,0 +1,364 @@
+"""RTSP video out of the simulator: a GStreamer RTSP server fed with numpy frames.
+
+`RtspServer` serves `rtsp://HOST:PORT/PATH` (H.264, low latency) through one shared pipeline
+`appsrc ! videoconvert ! x264enc tune=zerolatency speed-preset=ultrafast ! rtph264pay`, so any number of
+clients read the same stream. Frames come from Python with `push(image)`; the GLib main loop runs on the
+server's own thread. Also here: a test pattern whose top strip carries a frame counter as a bar code
+(`pattern_frame`, `read_counter`), robust to H.264 artefacts, used for latency and freshness checks.
+
+Run `python -m sim.rtsp --pattern` to serve a moving test pattern for manual checks (ffplay, VLC).
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+# Element -> the Debian package that provides it.
+_ELEMENTS = {
+    "appsrc": "gstreamer1.0-plugins-base",
+    "videoconvert": "gstreamer1.0-plugins-base",
+    "x264enc": "gstreamer1.0-plugins-ugly",
+    "rtph264pay": "gstreamer1.0-plugins-good",
+}
+_GI_PACKAGES = "python3-gi (or pip pygobject==3.50.2) and gir1.2-gst-rtsp-server-1.0"
+COUNTER_BITS = 16
+COUNTER_STRIP_PX = 24
+
+
+class RtspError(RuntimeError):
+    """The RTSP server cannot start or run (missing GStreamer parts, port in use)."""
+
+
+def _gst() -> tuple[Any, Any, Any]:
+    """Import and initialise GStreamer; RtspError naming the Debian packages when a part is missing."""
+    try:
+        import gi
+
+        gi.require_version("Gst", "1.0")
+        gi.require_version("GstRtspServer", "1.0")
+        gi.require_version("GstVideo", "1.0")
+        from gi.repository import GLib, Gst, GstRtspServer
+    except (ImportError, ValueError) as exc:
+        raise RtspError(f"GStreamer RTSP server is not available ({exc}); install {_GI_PACKAGES}") from exc
+    Gst.init(None)
+    missing = sorted({pkg for name, pkg in _ELEMENTS.items() if Gst.ElementFactory.find(name) is None})
+    if missing:
+        names = [n for n in _ELEMENTS if Gst.ElementFactory.find(n) is None]
+        raise RtspError(f"GStreamer elements {names} are missing; apt-get install {' '.join(missing)}")
+    return Gst, GstRtspServer, GLib
+
+
+class RtspServer:
+    """An RTSP server streaming frames pushed from Python as low-latency H.264.
+
+    Args:
+        width: frame width, px.
+        height: frame height, px.
+        fps: nominal frame rate (caps and frame duration), frames/s.
+        host: address to listen on.
+        port: TCP port of the RTSP service; 0 picks a free one (see `.port`, `.url`).
+        path: mount path, e.g. "/live".
+        key_int: frames between key frames (a late joiner waits at most this long for a picture).
+        bitrate_kbps: x264 target bitrate, kbit/s.
+    """
+
+    def __init__(
+        self,
+        *,
+        width: int = 640,
+        height: int = 480,
+        fps: float = 30.0,
+        host: str = "127.0.0.1",
+        port: int = 8554,
+        path: str = "/live",
+        key_int: int = 30,
+        bitrate_kbps: int = 2048,
+    ) -> None:
+        if width < 16 or height < 16 or width % 2 or height % 2:
+            raise RtspError(f"frame size {width}x{height} must be even and at least 16x16")
+        if not 1.0 <= fps <= 240.0:
+            raise RtspError(f"fps {fps} is outside 1..240")
+        self.width, self.height, self.fps = width, height, fps
+        self.host, self.path = host, "/" + path.lstrip("/")
+        self._port, self._key_int, self._bitrate = port, key_int, bitrate_kbps
+        self._lock = threading.Lock()
+        self._appsrcs: list[Any] = []
+        self._encoders: list[Any] = []
+        self._thread: threading.Thread | None = None
+        self._loop: Any = None
+        self._context: Any = None
+        self.frames_pushed = 0
+        self.frames_sent = 0
+
+    @property
+    def port(self) -> int:
+        """The bound TCP port (the requested one until `start()` resolves port 0)."""
+        return self._port
+
+    @property
+    def url(self) -> str:
+        """rtsp://HOST:PORT/PATH of the stream."""
+        return f"rtsp://{self.host}:{self._port}{self.path}"
+
+    def _launch(self) -> str:
+        # threads=1: x264's zerolatency sliced threads split each frame into slices that FFmpeg's RTSP
+        # reader decodes as torn half frames ("concealing ... errors"); one thread adds no latency.
+        caps = f"video/x-raw,format=RGB,width={self.width},height={self.height},framerate={_frac(self.fps)}"
+        return (
+            f"( appsrc name=src is-live=true do-timestamp=true format=time block=false max-buffers=2 "
+            f"leaky-type=upstream caps={caps} ! videoconvert ! video/x-raw,format=I420 "
+            f"! x264enc name=enc tune=zerolatency speed-preset=ultrafast bframes=0 threads=1 "
+            f"key-int-max={self._key_int} bitrate={self._bitrate} "
+            f"! video/x-h264,profile=constrained-baseline ! rtph264pay name=pay0 pt=96 config-interval=-1 )"
+        )
+
+    def start(self, timeout_s: float = 5.0) -> RtspServer:
+        """Bind the port and start serving on a background thread.
+
+        Raises:
+            RtspError: GStreamer parts are missing or the port cannot be bound.
+        """
+        if self._thread is not None:
+            return self
+        gst = _gst()
+        ready: dict[str, Any] = {}
+        event = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(gst, ready, event), daemon=True, name="rtsp")
+        self._thread.start()
+        if not event.wait(timeout_s):
+            raise RtspError(f"RTSP server did not start within {timeout_s:g} s")
+        if "error" in ready:
+            self._thread.join(timeout_s)
+            self._thread = None
+            raise RtspError(ready["error"])
+        return self
+
+    def _run(self, gst: tuple[Any, Any, Any], ready: dict[str, Any], event: threading.Event) -> None:
+        Gst, GstRtspServer, GLib = gst
+        ctx = GLib.MainContext.new()
+        ctx.push_thread_default()
+        try:
+            server = GstRtspServer.RTSPServer.new()
+            server.set_address(self.host)
+            server.set_service(str(self._port))
+            factory = GstRtspServer.RTSPMediaFactory.new()
+            factory.set_launch(self._launch())
+            factory.set_shared(True)
+            factory.connect("media-configure", self._on_media_configure)
+            server.get_mount_points().add_factory(self.path, factory)
+            server.connect("client-connected", self._on_client_connected)
+            try:
+                source = server.create_source(None)
+            except GLib.Error as exc:
+                ready["error"] = f"cannot listen on {self.host}:{self._port} ({exc.message})"
+                return
+            source.attach(ctx)
+            self._port = server.get_bound_port()
+            self._loop, self._context = GLib.MainLoop.new(ctx, False), ctx
+            event.set()
+            self._loop.run()
+            server.client_filter(lambda _s, _c: GstRtspServer.RTSPFilterResult.REMOVE)
+            source.destroy()
+            self._teardown_media(Gst)
+        finally:
+            ctx.pop_thread_default()
+            event.set()
+
+    def _teardown_media(self, Gst: Any) -> None:
+        with self._lock:
+            appsrcs, self._appsrcs, self._encoders = self._appsrcs, [], []
+        for appsrc in appsrcs:
+            pipeline = appsrc
+            while pipeline.get_parent() is not None:
+                pipeline = pipeline.get_parent()
+            pipeline.set_state(Gst.State.NULL)
+
+    def _on_media_configure(self, _factory: Any, media: Any) -> None:
+        element = media.get_element()
+        appsrc, enc = element.get_by_name("src"), element.get_by_name("enc")
+        with self._lock:
+            self._appsrcs.append(appsrc)
+            self._encoders.append(enc)
+        media.connect("unprepared", self._on_media_unprepared, appsrc, enc)
+
+    def _on_media_unprepared(self, _media: Any, appsrc: Any, enc: Any) -> None:
+        with self._lock:
+            self._appsrcs = [a for a in self._appsrcs if a is not appsrc]
+            self._encoders = [e for e in self._encoders if e is not enc]
+
+    def _on_client_connected(self, _server: Any, client: Any) -> None:
+        client.connect("play-request", self._on_play)
+
+    def _on_play(self, _client: Any, _ctx: Any) -> None:
+        """A client joins a running stream: ask the encoder for a key frame so its picture starts now."""
+        from gi.repository import GstVideo
+
+        with self._lock:
+            encoders = list(self._encoders)
+        for enc in encoders:
+            event = GstVideo.video_event_new_upstream_force_key_unit(0xFFFFFFFFFFFFFFFF, True, 0)
+            enc.get_static_pad("src").send_event(event)
+
+    def push(self, image: np.ndarray) -> bool:
+        """Send one frame to every connected client (dropped when nobody watches).
+
+        Args:
+            image: height x width x 3 uint8 RGB, the configured size.
+
+        Returns:
+            True when the frame went into a live stream.
+        """
+        if image.shape != (self.height, self.width, 3) or image.dtype != np.uint8:
+            raise RtspError(
+                f"frame must be {self.height}x{self.width}x3 uint8 RGB, got {image.shape} {image.dtype}"
+            )
+        from gi.repository import Gst
+
+        self.frames_pushed += 1
+        with self._lock:
+            appsrcs = list(self._appsrcs)
+        if not appsrcs:
+            return False
+        data = np.ascontiguousarray(image).tobytes()
+        for appsrc in appsrcs:
+            buf = Gst.Buffer.new_wrapped(data)
+            buf.duration = int(1e9 / self.fps)
+            appsrc.emit("push-buffer", buf)
+        self.frames_sent += 1
+        return True
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Disconnect the clients, stop the pipeline and free the port."""
+        thread, loop = self._thread, self._loop
+        if thread is None:
+            return
+        if loop is not None:
+            from gi.repository import GLib
+
+            idle = GLib.idle_source_new()
+            idle.set_callback(lambda *_: loop.quit() or False)
+            idle.attach(self._context)
+        thread.join(timeout_s)
+        self._thread = self._loop = self._context = None
+
+    def __enter__(self) -> RtspServer:
+        return self.start()
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.stop()
+
+
+def _frac(fps: float) -> str:
+    """fps as a GStreamer fraction string (29.97 -> 2997/100)."""
+    return f"{round(fps)}/1" if abs(fps - round(fps)) < 1e-6 else f"{round(fps * 100)}/100"
+
+
+def draw_counter(image: np.ndarray, value: int) -> None:
+    """Write value mod 2**16 as a bar code into the top strip of image, in place.
+
+    The strip holds 32 cells across the width: the 16 bits of the value, then their complement (a check
+    that rejects frames torn by packet loss). Cells are black or white, COUNTER_STRIP_PX tall.
+
+    Args:
+        image: HxWx3 uint8 RGB, W >= 128.
+        value: the counter (taken mod 2**16).
+    """
+    value &= (1 << COUNTER_BITS) - 1
+    bits = [(value >> i) & 1 for i in range(COUNTER_BITS)]
+    bits += [1 - b for b in bits]
+    cell = image.shape[1] // len(bits)
+    for i, bit in enumerate(bits):
+        image[:COUNTER_STRIP_PX, i * cell : (i + 1) * cell] = 255 if bit else 0
+
+
+def read_counter(image: np.ndarray) -> int | None:
+    """The value `draw_counter` wrote into image, or None when the strip does not check.
+
+    Args:
+        image: HxWx3 uint8 RGB (a decoded frame, possibly with compression artefacts).
+    """
+    n = 2 * COUNTER_BITS
+    cell = image.shape[1] // n
+    strip = image[4 : COUNTER_STRIP_PX - 4, : n * cell].mean(axis=(0, 2))
+    inner = strip.reshape(n, cell)[:, cell // 4 : cell - cell // 4].mean(axis=1)
+    bits = (inner > 127).astype(int)
+    low, check = bits[:COUNTER_BITS], bits[COUNTER_BITS:]
+    if np.any(low == check):
+        return None
+    return int(sum(int(b) << i for i, b in enumerate(low)))
+
+
+def pattern_frame(index: int, width: int = 640, height: int = 480) -> np.ndarray:
+    """A moving test pattern: colour gradient, a sliding square, and the frame counter bar code on top.
+
+    Args:
+        index: frame number (drives the motion and the bar code).
+        width: image width, px.
+        height: image height, px.
+
+    Returns:
+        height x width x 3 uint8 RGB.
+    """
+    ys, xs = np.mgrid[0:height, 0:width]
+    img = np.empty((height, width, 3), np.uint8)
+    img[..., 0] = (xs * 255 // max(width - 1, 1)).astype(np.uint8)
+    img[..., 1] = (ys * 255 // max(height - 1, 1)).astype(np.uint8)
+    img[..., 2] = np.uint8((index * 4) % 256)
+    side = max(height // 6, 8)
+    x0 = (index * 6) % max(width - side, 1)
+    y0 = height // 2 - side // 2
+    img[y0 : y0 + side, x0 : x0 + side] = (255, 255, 255)
+    draw_counter(img, index)
+    return img
+
+
+def serve_pattern(server: RtspServer, *, duration_s: float | None = None) -> int:
+    """Push `pattern_frame`s into a started server at its fps; returns the number of frames pushed."""
+    period = 1.0 / server.fps
+    start = time.monotonic()
+    index = 0
+    while duration_s is None or time.monotonic() - start < duration_s:
+        server.push(pattern_frame(index, server.width, server.height))
+        index += 1
+        time.sleep(max(0.0, start + index * period - time.monotonic()))
+    return index
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m sim.rtsp --pattern [--port N] [--size WxH] [--fps F] [--duration S]`."""
+    parser = argparse.ArgumentParser(prog="python -m sim.rtsp", description=__doc__.splitlines()[0])
+    parser.add_argument("--pattern", action="store_true", help="serve a moving test pattern")
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--port", type=int, default=8554)
+    parser.add_argument("--path", default="/live")
+    parser.add_argument("--size", default="640x480", help="WxH")
+    parser.add_argument("--fps", type=float, default=30.0)
+    parser.add_argument("--duration", type=float, default=None, help="seconds (default: until Ctrl-C)")
+    args = parser.parse_args(argv)
+    if not args.pattern:
+        parser.error("nothing to serve: pass --pattern")
+    try:
+        width, height = (int(v) for v in args.size.lower().split("x"))
+        with RtspServer(
+            width=width, height=height, fps=args.fps, host=args.host, port=args.port, path=args.path
+        ) as server:
+            print(f"serving a test pattern at {server.url}", flush=True)
+            serve_pattern(server, duration_s=args.duration)
+    except (RtspError, ValueError) as exc:
+        print(f"error: {exc}")
+        return 2
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
