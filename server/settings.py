@@ -54,6 +54,29 @@ class FlightSettings(Section):
     min_alt_m: float = Field(1.0, ge=0.0, le=100.0)
     max_alt_m: float = Field(30.0, gt=0.0, le=120.0)
     takeoff_alt_m: float = Field(5.0, gt=0.5, le=120.0)
+    max_horizontal_accel_m_s2: float = Field(2.0, gt=0.0, le=10.0)
+    max_vertical_accel_m_s2: float = Field(1.0, gt=0.0, le=5.0)
+    max_yaw_accel_deg_s2: float = Field(90.0, gt=0.0, le=720.0)
+    setpoint_rate_hz: float = Field(25.0, ge=20.0, le=100.0)
+    geofence_margin_m: float = Field(1.5, ge=0.0, le=50.0)
+    link_timeout_s: float = Field(3.0, gt=0.0, le=30.0)
+    servo_mode: str = Field("P", pattern="^(P|PID)$")
+    servo_k_x: float = Field(4.0, ge=0.0, le=20.0)
+    servo_k_y: float = Field(4.0, ge=0.0, le=20.0)
+    servo_k_z: float = Field(0.5, ge=0.0, le=10.0)
+    servo_yaw_k: float = Field(0.0, ge=0.0, le=5.0)
+    servo_deadband: float = Field(0.01, ge=0.0, le=0.2)
+    servo_filter: str = Field("default", pattern="^(default|paper|none)$")
+    camera_tilt_deg: float = Field(0.0, ge=0.0, le=90.0)
+
+    def model_post_init(self, context: Any, /) -> None:
+        """Refuse an empty altitude band and a takeoff altitude outside it."""
+        if self.min_alt_m >= self.max_alt_m:
+            raise ValueError(f"min_alt_m {self.min_alt_m} must be below max_alt_m {self.max_alt_m}")
+        if not self.min_alt_m <= self.takeoff_alt_m <= self.max_alt_m:
+            raise ValueError(f"takeoff_alt_m {self.takeoff_alt_m} must lie within the geofence altitude band")
+        if self.hold_after_s <= self.stale_after_s:
+            raise ValueError(f"hold_after_s {self.hold_after_s} must exceed stale_after_s")
 
 
 class ServerSettings(Section):

@@ -64,6 +64,9 @@ class Telemetry:
         battery_pct: remaining battery 0..100, or None if unknown.
         gps_fix / gps_satellites: GPS info.
         t_monotonic: time.monotonic() of the newest update.
+        heartbeat_age_s: seconds since the last HEARTBEAT (inf before the first).
+        landed_state: MAVSDK landed state name, e.g. "ON_GROUND", "IN_AIR", "LANDING".
+        battery_voltage_v: battery voltage, V, or None if unknown.
     """
 
     connected: bool = False
@@ -83,3 +86,21 @@ class Telemetry:
     gps_fix: str = "NO_GPS"
     gps_satellites: int = 0
     t_monotonic: float = 0.0
+    heartbeat_age_s: float = math.inf
+    landed_state: str = "UNKNOWN"
+    battery_voltage_v: float | None = None
+
+
+@dataclass(frozen=True)
+class NedVelocityCommand:
+    """A local-NED velocity + absolute yaw setpoint (MAVSDK VelocityNedYaw units: m/s, degrees)."""
+
+    north_m_s: float = 0.0
+    east_m_s: float = 0.0
+    down_m_s: float = 0.0
+    yaw_deg: float = 0.0
+
+    def validate(self) -> None:
+        """Raise FlightError for NaN/inf components (never sent to a vehicle)."""
+        if not all(math.isfinite(v) for v in (self.north_m_s, self.east_m_s, self.down_m_s, self.yaw_deg)):
+            raise FlightError(f"refusing non-finite velocity command {self}")
