@@ -21,13 +21,18 @@ class Section(BaseModel):
 
 
 class ModelSettings(Section):
-    """Where the model files live. Empty paths mean the embedded defaults in the cache dir."""
+    """Where the model files live and how they run. Empty paths mean the embedded defaults in the cache dir.
+
+    cache_dir: None -> env TAR_GCS_MODELS_DIR, else the user cache dir / tar-gcs / models.
+    dino_short_side_px: DINO input short side (multiple of 14; 336 -> 448x336 for 640x480, 32x24 patches).
+    """
 
     cache_dir: Path | None = None
     dino_path: Path | None = None
     sam_encoder_path: Path | None = None
     sam_decoder_path: Path | None = None
     threads: int = Field(2, ge=1, le=64)
+    dino_short_side_px: int = Field(336, ge=112, le=1008, multiple_of=14)
 
 
 class VisionSettings(Section):

@@ -1,0 +1,92 @@
+"""`tar-gcs models install|list|verify`: the model files.
+
+install: fetch the embedded defaults into the cache dir (fast no-op when present and verified).
+list:    show each model in use: role, state, size, path, source.
+verify:  checksum (defaults) + load + interface check of each model; exit 2 if any fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from server.pipeline.errors import ModelError
+from server.pipeline.models import (
+    FILES,
+    ROLES,
+    SOURCES,
+    install_models,
+    models_dir,
+    resolve_model_paths,
+    verify_models,
+)
+from server.settings import ModelSettings, load_settings
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    for name, text in (
+        ("install", "download, verify and store the default model files"),
+        ("list", "list the model files in use"),
+        ("verify", "check each model file (checksum, loads, right inputs/outputs)"),
+    ):
+        p = sub.add_parser(name, help=text, description=text)
+        p.add_argument("--config", type=Path, default=None, help="settings YAML (default: env vars only)")
+        p.add_argument("--dir", type=Path, default=None, help="model cache dir (overrides the settings)")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        settings = _settings(args)
+        if args.action == "install":
+            install_models(models_dir(settings), progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+            return 0
+        if args.action == "list":
+            return _list(settings)
+        return _verify(settings)
+    except (ModelError, ValueError) as exc:
+        print(f"tar-gcs models {args.action}: {_one_line(exc)}", file=sys.stderr)
+        return 2
+
+
+def _settings(args: argparse.Namespace) -> ModelSettings:
+    models = load_settings(args.config).models
+    if args.dir is not None:
+        models = models.model_copy(update={"cache_dir": args.dir})
+    return models
+
+
+def _list(settings: ModelSettings) -> int:
+    paths = resolve_model_paths(settings)
+    user = {
+        "dino": settings.dino_path,
+        "sam_encoder": settings.sam_encoder_path,
+        "sam_decoder": settings.sam_decoder_path,
+    }
+    print(f"cache dir: {models_dir(settings)}")
+    print(f"{'role':<12} {'state':<10} {'MB':>7}  {'path':<60} source")
+    for role in ROLES:
+        path = getattr(paths, role)
+        state = "present" if path.is_file() else "missing"
+        size = f"{path.stat().st_size / 1e6:7.1f}" if path.is_file() else f"{'-':>7}"
+        source = "user file (models.*_path)" if user[role] else SOURCES[role].label()
+        print(f"{role:<12} {state:<10} {size}  {path!s:<60} {source}")
+    return 0
+
+
+def _verify(settings: ModelSettings) -> int:
+    failed = 0
+    for st in verify_models(settings):
+        if st.ok:
+            kind = "user file" if st.user_file else f"default {FILES[st.role]}, sha256 ok"
+            print(f"ok    {st.role:<12} {st.path} ({kind})")
+        else:
+            failed += 1
+            print(f"FAIL  {st.role:<12} {_one_line(st.message)}", file=sys.stderr)
+    return 2 if failed else 0
+
+
+def _one_line(exc: BaseException | str) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__

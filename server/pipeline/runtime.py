@@ -1,0 +1,105 @@
+"""The one module that imports onnxruntime: an ONNX model behind a tiny class.
+
+Every onnxruntime error becomes a ModelError with one line that names the file and the fixing command.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from server.pipeline.errors import ModelError
+
+FIX_HINT = "run `make setup` or `tar-gcs models install`"
+
+Dim = int | str | None
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    """Name, shape and element type of a graph input or output.
+
+    Attributes:
+        name: the tensor's name in the graph.
+        shape: one entry per axis: an int for a fixed size, a str or None for a dynamic one.
+        dtype: onnxruntime's type string, e.g. "tensor(float)".
+    """
+
+    name: str
+    shape: tuple[Dim, ...]
+    dtype: str
+
+    def fixed(self, axis: int) -> int | None:
+        """The fixed size of `axis`, None when it is dynamic."""
+        d = self.shape[axis]
+        return d if isinstance(d, int) and d > 0 else None
+
+    def describe(self) -> str:
+        """E.g. "'input' (1,3,1024,1024)" with dynamic axes shown as their names or '?'."""
+        dims = ",".join(str(d) if isinstance(d, int) else (d or "?") for d in self.shape)
+        return f"'{self.name}' ({dims})"
+
+
+class OnnxModel:
+    """An onnxruntime CPU InferenceSession with typed specs and our own errors.
+
+    Args:
+        path: the .onnx file.
+        threads: intra-op threads (CPU cores one inference may use).
+    """
+
+    def __init__(self, path: str | Path, *, threads: int = 2) -> None:
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ModelError(f"model file {self.path} is missing: {FIX_HINT}")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        try:
+            self._session = ort.InferenceSession(
+                str(self.path), sess_options=opts, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:
+            raise ModelError(
+                f"cannot load {self.path.name} ({_first_line(exc)}): corrupt or not ONNX; {FIX_HINT}"
+            ) from exc
+        self.inputs = tuple(_spec(a) for a in self._session.get_inputs())
+        self.outputs = tuple(_spec(a) for a in self._session.get_outputs())
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    def run(self, feeds: Mapping[str, np.ndarray], outputs: Sequence[str] | None = None) -> list[np.ndarray]:
+        """Run the graph once.
+
+        Args:
+            feeds: input name -> array (dtype and shape as the graph wants).
+            outputs: output names to return, in this order; None for all.
+
+        Returns:
+            The requested outputs as numpy arrays.
+
+        Raises:
+            ModelError: onnxruntime refused the inputs or failed while running.
+        """
+        try:
+            return list(self._session.run(None if outputs is None else list(outputs), dict(feeds)))
+        except Exception as exc:
+            raise ModelError(f"{self.path.name} failed to run: {_first_line(exc)}") from exc
+
+
+def _spec(arg: object) -> TensorSpec:
+    shape = tuple(getattr(arg, "shape", ()) or ())
+    return TensorSpec(str(getattr(arg, "name", "")), shape, str(getattr(arg, "type", "")))
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return (text[0] if text else type(exc).__name__)[:300]
