@@ -12,6 +12,7 @@ Run `python -m sim.rtsp --pattern` to serve a moving test pattern for manual che
 from __future__ import annotations
 
 import argparse
+import functools
 import threading
 import time
 from types import TracebackType
@@ -27,6 +28,8 @@ _ELEMENTS = {
     "rtph264pay": "gstreamer1.0-plugins-good",
 }
 _GI_PACKAGES = "python3-gi (or pip pygobject==3.50.2) and gir1.2-gst-rtsp-server-1.0"
+_KEY_FRAME_DELAYS_MS = (150, 400)
+_CLOCK_TIME_NONE = 0xFFFFFFFFFFFFFFFF
 COUNTER_BITS = 16
 COUNTER_STRIP_PX = 24
 
@@ -196,14 +199,27 @@ class RtspServer:
         client.connect("play-request", self._on_play)
 
     def _on_play(self, _client: Any, _ctx: Any) -> None:
-        """A client joins a running stream: ask the encoder for a key frame so its picture starts now."""
+        """A client joins a running stream: force key frames so its picture starts now, not at the next GOP.
+
+        The client's data starts flowing ~0.1 s after its PLAY request (measured): a key frame forced at
+        once would go out too early, so two are forced a little later.
+        """
+        from gi.repository import GLib
+
+        for delay_ms in _KEY_FRAME_DELAYS_MS:
+            source = GLib.timeout_source_new(delay_ms)
+            source.set_callback(self._force_key_frame)
+            source.attach(self._context)
+
+    def _force_key_frame(self, *_: Any) -> bool:
         from gi.repository import GstVideo
 
         with self._lock:
             encoders = list(self._encoders)
         for enc in encoders:
-            event = GstVideo.video_event_new_upstream_force_key_unit(0xFFFFFFFFFFFFFFFF, True, 0)
+            event = GstVideo.video_event_new_upstream_force_key_unit(_CLOCK_TIME_NONE, True, 0)
             enc.get_static_pad("src").send_event(event)
+        return False
 
     def push(self, image: np.ndarray) -> bool:
         """Send one frame to every connected client (dropped when nobody watches).
@@ -296,6 +312,16 @@ def read_counter(image: np.ndarray) -> int | None:
     return int(sum(int(b) << i for i, b in enumerate(low)))
 
 
+@functools.lru_cache(maxsize=4)
+def _gradient(width: int, height: int) -> np.ndarray:
+    """height x width x 3 uint8: red grows to the right, green downwards."""
+    ys, xs = np.mgrid[0:height, 0:width]
+    img = np.zeros((height, width, 3), np.uint8)
+    img[..., 0] = (xs * 255 // max(width - 1, 1)).astype(np.uint8)
+    img[..., 1] = (ys * 255 // max(height - 1, 1)).astype(np.uint8)
+    return img
+
+
 def pattern_frame(index: int, width: int = 640, height: int = 480) -> np.ndarray:
     """A moving test pattern: colour gradient, a sliding square, and the frame counter bar code on top.
 
@@ -307,10 +333,7 @@ def pattern_frame(index: int, width: int = 640, height: int = 480) -> np.ndarray
     Returns:
         height x width x 3 uint8 RGB.
     """
-    ys, xs = np.mgrid[0:height, 0:width]
-    img = np.empty((height, width, 3), np.uint8)
-    img[..., 0] = (xs * 255 // max(width - 1, 1)).astype(np.uint8)
-    img[..., 1] = (ys * 255 // max(height - 1, 1)).astype(np.uint8)
+    img = _gradient(width, height).copy()
     img[..., 2] = np.uint8((index * 4) % 256)
     side = max(height // 6, 8)
     x0 = (index * 6) % max(width - side, 1)

@@ -1,0 +1,142 @@
+"""The simulator's RTSP server: real GStreamer, checked by real clients (ffprobe, PyAV)."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import av
+import numpy as np
+import pytest
+
+import sim.rtsp
+from sim.rtsp import RtspError, RtspServer, draw_counter, pattern_frame, read_counter
+from tests.video_helpers import rtsp_server
+
+
+@pytest.mark.parametrize("value", [0, 1, 255, 1234, 40000, 65535])
+def test_counter_bar_code_round_trips(value: int) -> None:
+    image = pattern_frame(7)
+    draw_counter(image, value)
+    assert read_counter(image) == value
+
+
+def test_counter_bar_code_survives_noise_and_rejects_a_torn_strip() -> None:
+    rng = np.random.default_rng(0)
+    image = pattern_frame(321)
+    noisy = np.clip(image.astype(int) + rng.normal(0, 25, image.shape), 0, 255).astype(np.uint8)
+    assert read_counter(noisy) == 321
+    torn = image.copy()
+    torn[:, :320] = 128
+    assert read_counter(torn) is None
+
+
+def test_pattern_frame_moves() -> None:
+    a, b = pattern_frame(0, 320, 240), pattern_frame(5, 320, 240)
+    assert a.shape == (240, 320, 3)
+    assert a.dtype == np.uint8
+    assert np.abs(a[30:].astype(int) - b[30:]).mean() > 1.0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"), [({"width": 641}, "even"), ({"height": 8}, "16x16"), ({"fps": 0}, "fps")]
+)
+def test_server_rejects_bad_settings(kwargs: dict, match: str) -> None:
+    with pytest.raises(RtspError, match=match):
+        RtspServer(**kwargs)
+
+
+def test_missing_gstreamer_plugin_names_the_debian_package(monkeypatch: pytest.MonkeyPatch) -> None:
+    import gi
+
+    gi.require_version("Gst", "1.0")
+    from gi.repository import Gst
+
+    real_find = Gst.ElementFactory.find
+    monkeypatch.setattr(
+        Gst.ElementFactory, "find", lambda name: None if name == "x264enc" else real_find(name)
+    )
+    with pytest.raises(RtspError, match=r"gstreamer1\.0-plugins-ugly"):
+        RtspServer(port=0).start()
+
+
+def test_port_in_use_is_a_clear_error() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        with pytest.raises(RtspError, match=f"cannot listen on 127.0.0.1:{port}"):
+            RtspServer(port=port).start()
+
+
+def test_push_checks_the_frame_and_drops_it_without_clients() -> None:
+    with RtspServer(width=320, height=240, port=0) as server:
+        assert server.port > 0
+        assert server.url == f"rtsp://127.0.0.1:{server.port}/live"
+        assert server.push(pattern_frame(0, 320, 240)) is False
+        with pytest.raises(RtspError, match="240x320x3 uint8"):
+            server.push(np.zeros((240, 320), np.uint8))
+
+
+def test_stop_frees_the_port() -> None:
+    server = RtspServer(port=0).start()
+    port = server.port
+    server.stop()
+    with socket.socket() as again:
+        again.bind(("127.0.0.1", port))
+    with RtspServer(port=port) as second:
+        assert second.port == port
+
+
+@pytest.mark.slow
+def test_pattern_command_is_read_by_ffprobe() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cmd = [sys.executable, "-m", "sim.rtsp", "--pattern", "--port", str(port), "--duration", "6"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        url = f"rtsp://127.0.0.1:{port}/live"
+        assert url in line
+        probe = subprocess.run(
+            ["ffprobe", "-v", "error", "-rtsp_transport", "tcp", "-show_entries",
+             "stream=codec_name,width,height,avg_frame_rate", "-of", "json", url],
+            capture_output=True, text=True, timeout=10, check=True,
+        )  # fmt: skip
+        (stream,) = json.loads(probe.stdout)["streams"]
+        assert (stream["codec_name"], stream["width"], stream["height"]) == ("h264", 640, 480)
+        assert stream["avg_frame_rate"] == "30/1"
+    finally:
+        proc.terminate()
+        proc.wait(5)
+
+
+@pytest.mark.slow
+def test_pyav_reads_the_stream_at_30_fps_with_intact_frames() -> None:
+    with rtsp_server(port=0) as url:
+        opened = time.monotonic()
+        with av.open(url, options={"rtsp_transport": "tcp"}, timeout=(5, 5)) as container:
+            frames = []
+            for frame in container.decode(video=0):
+                frames.append((time.monotonic(), frame.to_ndarray(format="rgb24")))
+                if len(frames) == 46:
+                    break
+    assert frames[0][0] - opened < 3.0
+    span = frames[-1][0] - frames[15][0]
+    assert 30 / span >= 25
+    counters = [read_counter(img) for _, img in frames]
+    assert None not in counters
+    assert np.all(np.diff(counters) >= 1)
+    assert np.mean(np.diff(counters) == 1) > 0.9
+    assert frames[0][1].shape == (480, 640, 3)
+
+
+def test_main_without_pattern_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        sim.rtsp.main([])
+    assert exc.value.code == 2
+    assert "--pattern" in capsys.readouterr().err
