@@ -22,6 +22,7 @@ _DRAG_PER_S = 0.25  # linear drag of the air-relative velocity, 1/s
 _INTEGRATOR_TAU_S = 1.0  # lag of the controller's disturbance estimate, s
 _YAW_TAU_S = 0.1  # yaw-rate response time constant, s
 _YAW_P_PER_S = 2.0  # yaw-angle P gain: deg/s of rate per deg of error
+_MAX_TILT_ACCEL_M_S2 = GRAVITY_M_S2 * math.tan(math.radians(35.0))  # PX4 MPC_TILTMAX_AIR
 _LIFTOFF_ACCEL_M_S2 = 0.5  # upward thrust acceleration that leaves the ground, m/s^2
 
 
@@ -103,12 +104,20 @@ def clamp_velocity(v_ned: np.ndarray, limits: Limits) -> np.ndarray:
 
 
 def _thrust_accel(v: np.ndarray, v_target: np.ndarray, d_est: np.ndarray, limits: Limits) -> np.ndarray:
-    """Acceleration the controller commands (3, NED m/s^2): first-order tracking minus the estimate."""
-    a = (v_target - v) / limits.tau_s - d_est
+    """Acceleration the thrust produces (3, NED m/s^2): limited first-order tracking minus the estimate.
+
+    The limits apply to the tracking part, like PX4's acceleration-limited setpoints; disturbance
+    rejection comes on top of it (bounded by the tilt limit).
+    """
+    a = (v_target - v) / limits.tau_s
     horizontal = math.hypot(a[0], a[1])
     if horizontal > limits.acc_hor_m_s2:
         a[:2] *= limits.acc_hor_m_s2 / horizontal
     a[2] = min(max(a[2], -limits.acc_up_m_s2), limits.acc_down_m_s2)
+    a = a - d_est
+    horizontal = math.hypot(a[0], a[1])
+    if horizontal > _MAX_TILT_ACCEL_M_S2:
+        a[:2] *= _MAX_TILT_ACCEL_M_S2 / horizontal
     return a
 
 

@@ -89,8 +89,9 @@ class SimVehicle:
         home: (lat_deg, lon_deg, alt_amsl_m) of home, the origin of the local NED frame.
         params: PX4 parameter overrides by name (see ``sim.params.SPECS``).
         physics_hz: physics rate, Hz (>= 50).
-        wind: a ``dynamics.WindGusts`` (None: still air).
-        seed: seed of the wind when ``wind`` is None but gusts are enabled later (kept for determinism).
+        wind: a ``dynamics.WindGusts``, or a mean wind (north, east, down m/s) that gets gusts of
+            1 m/s seeded with ``seed``; None: still air.
+        seed: seed of the gusts when ``wind`` is a mean wind.
 
     Raises:
         SimVehicleError: physics_hz below 50 or a bad parameter override.
@@ -103,7 +104,7 @@ class SimVehicle:
         home: tuple[float, float, float] = DEFAULT_HOME,
         params: Mapping[str, float] | None = None,
         physics_hz: float = 100.0,
-        wind: dynamics.WindGusts | None = None,
+        wind: dynamics.WindGusts | tuple[float, float, float] | None = None,
         seed: int = 0,
     ) -> None:
         if physics_hz < 50.0:
@@ -113,6 +114,8 @@ class SimVehicle:
         except ParamError as exc:
             raise SimVehicleError(f"bad parameter override: {exc}") from None
         self.mavlink_url, self.home, self.physics_hz, self.seed = mavlink_url, home, physics_hz, seed
+        if wind is not None and not isinstance(wind, dynamics.WindGusts):
+            wind = dynamics.WindGusts(tuple(wind), seed=seed)
         self._wind_model = wind
         self._lock = threading.RLock()
         self._events: list[tuple[float, str]] = []
