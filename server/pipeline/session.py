@@ -450,16 +450,15 @@ class TrackSession:
         """
         tracker = BoxTracker(self.tracker_kind, max_side_px=self.max_side_px)
         tracker.init(frame.image, box)
-        done = frame.index
-        for _ in range(3):  # more frames arrive while catching up: a few rounds at most
+        done, budget = frame.index, 2 * self.catchup_steps
+        while budget > 0:  # frames keep arriving while catching up; the fast path makes the last step
             with self._recent_lock:
                 newer = [f for f in self._recent if f.index > done]
-            if not newer:
+            if len(newer) <= 2:
                 break
             stride = max(1, -(-len(newer) // self.catchup_steps))
-            steps = newer[stride - 1 :: stride]
-            if steps[-1] is not newer[-1]:
-                steps.append(newer[-1])
+            steps = newer[stride - 1 :: stride][:budget]
+            budget -= len(steps)
             for f in steps:
                 ok, _ = tracker.update(f.image)
                 if not ok:
