@@ -39,12 +39,15 @@ class VisionSettings(Section):
     """Detection, tracking and re-detection."""
 
     redetect: RedetectLevel = RedetectLevel.AUTO
-    tracker: str = "csrt"
+    tracker: str = Field("csrt", pattern=r"^(csrt|kcf|medianflow|mosse)$")
     proposals: str = "guided"
     tau_frames: int = Field(10, ge=1, le=10_000)
     memory_size: int = Field(32, ge=1, le=1024)
     similarity_threshold: float = Field(0.6, ge=-1.0, le=1.0)
     margin: float = Field(0.02, ge=0.0, le=1.0)
+    tracker_max_side_px: int = Field(96, ge=16, le=4096)
+    loss_threshold: float = Field(0.55, ge=-1.0, le=1.0)
+    loss_checks: int = Field(2, ge=1, le=100)
 
 
 class FlightSettings(Section):
