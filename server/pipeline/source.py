@@ -173,6 +173,10 @@ class _LiveSource:
 class RtspSource(_LiveSource):
     """An RTSP stream read by PyAV on a background thread; the latest frame wins.
 
+    `Frame.index` counts frames received since construction (across reconnects); `Frame.t` is the stream's
+    PTS in s (it restarts when the stream does). Construction never blocks: an unreachable URL shows in
+    `stats()` (connected False, error, reconnects climbing) while the reader keeps retrying.
+
     Args:
         url: rtsp:// or rtsps:// URL.
         transport: "tcp" or "udp".
