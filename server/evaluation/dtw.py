@@ -1,0 +1,291 @@
+"""Exact dynamic time warping (DTW) between two trajectories, in pure numpy.
+
+The paper (TAR, after FAn) scores following by DTW between the drone's and the target's trajectories:
+`distance` is the cumulative Euclidean cost along the optimal warping path and `mean_distance` is that cost
+divided by the path length (metres when the inputs are metres).
+
+Algorithm: the textbook recurrence ``D[i, j] = c[i, j] + min(D[i-1, j-1], D[i-1, j], D[i, j-1])``,
+evaluated one row at a time. A row's diagonal and vertical terms are one vectorised ``minimum``; its
+horizontal chain ``D[i, j] = min(t[j], D[i, j-1] + c[i, j])`` is solved in closed form with the prefix sums
+``S`` of the row's costs, ``D[i, j] = S[j] + min_{k <= j}(t[k] - S[k])`` (a ``minimum.accumulate``).
+Rows are pruned without losing exactness (as in PrunedDTW): an upper bound U is the cost of one valid
+path (a coarse DTW's path, refined), a lower bound R[i] of the cost still to come after row i is the sum of
+each later row's nearest-neighbour distance; a cell with ``D[i, j] + R[i] > U`` cannot be on an optimal path,
+so each row is computed only over the columns still alive. For trajectories that follow each other this is
+close to linear time; for unrelated ones it degrades to the full O(n*m). The result is the exact DTW, not
+an approximation like fastdtw's; it differs from a cell-by-cell evaluation only by floating point rounding
+(relative 1e-12 or better on metre-scale trajectories).
+
+Sakoe-Chiba band: ``window=w`` allows cell (i, j) iff ``-w - max(0, n - m) <= j - i <= w + max(0, m - n)``.
+For n == m this is the classic ``|i - j| <= w`` (w = 0 is the diagonal alone). For n != m the band is
+widened on the longer sequence's side by ``|n - m|``, so that (n-1, m-1) is always reachable. This is
+dtaidistance's band with its ``window = w + 1``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+_PRUNE_MIN_CELLS = 40_000  # below this, bounds cost more than they save
+_COARSE_LEN = 400  # the upper bound's coarse DTW has at most this many samples per sequence
+_TOL = 1e-9  # relative slack on the bounds: rounding must never prune an optimal cell
+
+
+class DTWInputError(ValueError):
+    """A DTW input is malformed: wrong shape, empty, non-finite, or a bad window."""
+
+
+@dataclass(frozen=True)
+class DTWResult:
+    """The optimal warping between two sequences.
+
+    Attributes:
+        distance: cumulative Euclidean cost along the optimal path, in the inputs' units (metres).
+        path: the optimal warping path, (i, j) index pairs from (0, 0) to (n-1, m-1), each step one of
+            (0, 1), (1, 0), (1, 1).
+        mean_distance: ``distance / len(path)``, the paper's mean DTW (metres).
+    """
+
+    distance: float
+    path: list[tuple[int, int]]
+    mean_distance: float
+
+
+def dtw(a: np.ndarray, b: np.ndarray, window: int | None = None) -> DTWResult:
+    """Exact DTW with the optimal warping path.
+
+    Args:
+        a: (n, d) float array (or (n,) for d = 1), e.g. positions in metres.
+        b: (m, d) float array (or (m,)), same d as ``a``.
+        window: Sakoe-Chiba band half-width in samples (>= 0), widened by ``|n - m|`` on the longer
+            side (see the module docstring); None for no band.
+
+    Returns:
+        The distance, the path and the mean distance.
+
+    Raises:
+        DTWInputError: on wrong shapes, empty or non-finite inputs, or a negative window.
+    """
+    pa, pb = _check_pair(a, b)
+    w = _check_window(window)
+    rows, distance = _solve(pa, pb, w, keep_rows=True)
+    path = _backtrack(rows, len(pa), len(pb))
+    return DTWResult(distance=distance, path=path, mean_distance=distance / len(path))
+
+
+def dtw_distance(a: np.ndarray, b: np.ndarray, window: int | None = None) -> float:
+    """Exact DTW distance without the path (same value as ``dtw(...).distance``; no path kept).
+
+    Args:
+        a: (n, d) float array (or (n,)).
+        b: (m, d) float array (or (m,)), same d.
+        window: Sakoe-Chiba band half-width in samples, as in ``dtw``.
+
+    Returns:
+        The cumulative Euclidean cost along the optimal warping path.
+
+    Raises:
+        DTWInputError: on wrong shapes, empty or non-finite inputs, or a negative window.
+    """
+    pa, pb = _check_pair(a, b)
+    return _solve(pa, pb, _check_window(window), keep_rows=False)[1]
+
+
+def _check_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Validate both inputs; return them as points (complex for d <= 2: |p - q| is then one call)."""
+    a2, b2 = _check_sequence(a, "a"), _check_sequence(b, "b")
+    if a2.shape[1] != b2.shape[1]:
+        raise DTWInputError(f"a has d={a2.shape[1]} but b has d={b2.shape[1]}; both must be (n, d)")
+    if a2.shape[1] == 1:
+        return a2[:, 0], b2[:, 0]
+    if a2.shape[1] == 2:
+        return a2[:, 0] + 1j * a2[:, 1], b2[:, 0] + 1j * b2[:, 1]
+    return a2, b2
+
+
+def _check_sequence(x: np.ndarray, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise DTWInputError(f"{name} is not a numeric array: {exc}") from None
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise DTWInputError(f"{name} must be (n, d) or (n,), got shape {arr.shape}")
+    if arr.shape[0] == 0 or arr.shape[1] == 0:
+        raise DTWInputError(f"{name} is empty (shape {arr.shape}); DTW needs at least one sample")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise DTWInputError(f"{name}[{i}, {j}] is {arr[i, j]}; DTW inputs must be finite")
+    return arr
+
+
+def _check_window(window: int | None) -> int | None:
+    if window is None:
+        return None
+    if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 0:
+        raise DTWInputError(f"window must be None or an int >= 0 (samples), got {window!r}")
+    return int(window)
+
+
+def _dist(p: np.ndarray, q: np.ndarray, flat: bool) -> np.ndarray:
+    """Euclidean distances between points p and q (broadcast).
+
+    ``flat``: points are complex or real scalars (d <= 2, see _check_pair); else the last axis holds d reals.
+    """
+    if flat:
+        return np.abs(p - q)
+    return np.sqrt(np.square(p - q).sum(axis=-1))
+
+
+def _band_offsets(n: int, m: int, w: int | None) -> tuple[int, int]:
+    """Allowed range [lo, hi] of j - i: the widened Sakoe-Chiba band (everything when w is None)."""
+    if w is None:
+        return -n, m
+    return -w - max(0, n - m), w + max(0, m - n)
+
+
+def _solve(a: np.ndarray, b: np.ndarray, w: int | None, keep_rows: bool):
+    """Run the pruned DP; return (rows or None, distance). rows[i] = (first column, D values)."""
+    n, m = len(a), len(b)
+    if n * m < _PRUNE_MIN_CELLS:
+        limits = np.full(n, np.inf)
+    else:
+        upper = _upper_bound(a, b, w)
+        limits = upper * (1 + _TOL) + _TOL - _rest_lower_bound(a, b) * (1 - _TOL)
+    rows, distance = _dp(a, b, w, limits, keep_rows)
+    if not math.isfinite(distance) and np.isfinite(limits).any():  # never with valid bounds: stay exact
+        rows, distance = _dp(a, b, w, np.full(n, np.inf), keep_rows)
+    if not math.isfinite(distance):
+        raise DTWInputError(f"DTW cost overflowed to {distance}; inputs are too large (rescale them)")
+    return rows, distance
+
+
+def _dp(a, b, w: int | None, limits: np.ndarray, keep_rows: bool, cols: tuple | None = None):
+    """Row-by-row DP over live columns; cells with D > limits[i] are dropped. Returns (rows, D[n-1, m-1]).
+
+    ``cols``: optional (lo, hi) arrays restricting row i to columns [lo[i], hi[i]] (the result is then
+    the best path inside them). ``prev`` and ``cur`` are padded rows: ``prev[j + 1] = D[i-1, j]``, inf
+    outside the live columns.
+    """
+    n, m, flat = len(a), len(b), b.ndim == 1
+    off_lo, off_hi = _band_offsets(n, m, w)
+    col_lo, col_hi = cols if cols is not None else (np.zeros(n, dtype=int), np.full(n, m - 1))
+    rows: list[tuple[int, np.ndarray]] = []
+    prev, cur = np.full(m + 1, math.inf), np.full(m + 1, math.inf)
+    prev[0] = 0.0  # D[-1, -1] = 0, so that D[0, 0] = c[0, 0]
+    (plo, phi), (clo, chi) = (-1, -1), (-1, -1)  # live columns of prev, and what cur holds from row i-2
+    for i in range(n):
+        lim, bhi = limits[i], min(m - 1, i + off_hi, int(col_hi[i]))
+        lo = max(plo, i + off_lo, 0, int(col_lo[i]))
+        hi = min(phi + 1, bhi)  # columns with a diagonal or vertical move
+        if lo > hi:  # only with broken bounds; the caller recomputes unpruned
+            return None, math.inf
+        row = _row(np.minimum(prev[lo : hi + 1], prev[lo + 1 : hi + 2]), _dist(b[lo : hi + 1], a[i], flat))
+        while row[-1] <= lim and hi < bhi:  # further columns are reached by horizontal moves only
+            end = min(bhi, hi + len(row) + 8)
+            more = np.add.accumulate(_dist(b[hi + 1 : end + 1], a[i], flat))
+            more += row[-1]
+            row, hi = np.concatenate([row, more]), end
+        live = row <= lim
+        first = int(live.argmax())
+        if not live[first]:
+            return None, math.inf
+        last = len(row) - 1 - int(live[::-1].argmax())
+        row = row[first : last + 1]
+        cur[clo + 1 : chi + 2] = math.inf
+        clo, chi = lo + first, lo + last
+        cur[clo + 1 : chi + 2] = row
+        if keep_rows:
+            rows.append((clo, row))
+        prev, cur, (plo, phi), (clo, chi) = cur, prev, (clo, chi), (plo, phi)
+    return (rows if keep_rows else None), (float(prev[m]) if phi == m - 1 else math.inf)
+
+
+def _row(pred: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """One row of D from ``pred[k] = min(D[i-1, k-1], D[i-1, k])`` and the row's costs, over the same columns.
+
+    With ``t = pred + cost`` and S the prefix sums of cost, the horizontal chain is
+    ``D[j] = min_{k <= j}(t[k] + S[j] - S[k]) = S[j] + min_{k <= j}(t[k] - S[k])``.
+    """
+    s = np.add.accumulate(cost)
+    pred += cost
+    pred -= s
+    np.minimum.accumulate(pred, out=pred)
+    pred += s
+    return pred
+
+
+def _upper_bound(a: np.ndarray, b: np.ndarray, w: int | None) -> float:
+    """Cost of one valid warping path inside the band, close to the optimal one (as fastdtw finds).
+
+    A coarse DTW (block means of f samples) gives a path; the DP restricted to its cells (widened by one
+    block) at full resolution gives the best path there.
+    """
+    n, m = len(a), len(b)
+    f = max(1, math.ceil(max(n, m) / _COARSE_LEN))
+    ca, cb = _coarsen(a, f), _coarsen(b, f)
+    coarse_rows, _ = _dp(ca, cb, None, np.full(len(ca), np.inf), keep_rows=True)
+    ci, cj = np.array(_backtrack(coarse_rows, len(ca), len(cb))).T
+    qlo, qhi = np.full(len(ca), len(cb)), np.zeros(len(ca), dtype=int)
+    np.minimum.at(qlo, ci, cj)
+    np.maximum.at(qhi, ci, cj)
+    coarse_row = np.arange(n) // f
+    col_lo = np.maximum((qlo[coarse_row] - 1) * f, 0)
+    col_hi = np.minimum((qhi[coarse_row] + 2) * f - 1, m - 1)
+    _, upper = _dp(a, b, w, np.full(n, np.inf), keep_rows=False, cols=(col_lo, col_hi))
+    return upper  # inf when the band misses the window: then no pruning, still exact
+
+
+def _coarsen(x: np.ndarray, f: int) -> np.ndarray:
+    """Means of consecutive blocks of f samples along axis 0 (the last block may be shorter)."""
+    if f == 1:
+        return x
+    starts = np.arange(0, len(x), f)
+    counts = np.diff(np.append(starts, len(x)))
+    sums = np.add.reduceat(x, starts, axis=0)
+    return sums / (counts if x.ndim == 1 else counts[:, None])
+
+
+def _rest_lower_bound(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """R[i] = sum over rows i' > i of min_j |a[i'] - b[j]|: every later row is visited at least once."""
+    pa = np.column_stack([a.real, a.imag]) if np.iscomplexobj(a) else a.reshape(len(a), -1)
+    pb = np.column_stack([b.real, b.imag]) if np.iscomplexobj(b) else b.reshape(len(b), -1)
+    try:
+        from scipy.spatial import cKDTree  # scipy comes with scikit-image
+    except ImportError:
+        return np.zeros(len(a))  # no bound: pruning by the upper bound alone, still exact
+    nearest, _ = cKDTree(pb).query(pa)
+    rest = np.cumsum(nearest[::-1])[::-1]
+    return np.append(rest[1:], 0.0)
+
+
+def _backtrack(rows: list[tuple[int, np.ndarray]], n: int, m: int) -> list[tuple[int, int]]:
+    """Walk back from (n-1, m-1) to (0, 0) along the cheapest stored predecessor (diagonal wins ties)."""
+
+    def value(i: int, j: int) -> float:
+        lo, vals = rows[i]
+        return vals[j - lo] if lo <= j < lo + len(vals) else math.inf
+
+    i, j = n - 1, m - 1
+    path = [(i, j)]
+    while i > 0 or j > 0:
+        if i == 0:
+            j -= 1
+        elif j == 0:
+            i -= 1
+        else:
+            diag, up, left = value(i - 1, j - 1), value(i - 1, j), value(i, j - 1)
+            if diag <= up and diag <= left:
+                i, j = i - 1, j - 1
+            elif up <= left:
+                i -= 1
+            else:
+                j -= 1
+        path.append((i, j))
+    path.reverse()
+    return path
