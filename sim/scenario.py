@@ -102,6 +102,12 @@ class CameraSpec(_Spec):
     visible_min_fraction: float = Field(0.5, gt=0.0, le=1.0)
     sky_rgb: tuple[int, int, int] = (186, 204, 222)
 
+    @model_validator(mode="after")
+    def _even_size(self) -> CameraSpec:
+        if self.width % 2 or self.height % 2:
+            raise ValueError(f"image size {self.width}x{self.height} must be even (H.264 needs it)")
+        return self
+
 
 class VehicleStartSpec(_Spec):
     """The vehicle: it starts landed at local NED (0, 0, 0) facing north, which is the world's origin.

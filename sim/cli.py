@@ -1,0 +1,176 @@
+"""`tar-sim`: the simulated drone: a PX4-like MAVLink vehicle, its rendered camera as RTSP, ground truth.
+
+    tar-sim --scenario NAME_OR_PATH [--mavlink URL] [--rtsp-port N] [--truth PATH]
+            [--truth-udp HOST:PORT|off] [--duration S] [--no-video] [--fps N]
+
+The renderer loop runs at --fps on the wall clock: each tick it reads the vehicle's current state, renders
+the camera (unless --no-video), pushes the frame to rtsp://127.0.0.1:PORT/live and publishes one truth
+record (sim/truth.py). Scenario time t is seconds since start. Exit codes: 0 after --duration or on
+SIGINT/SIGTERM, 1 a part failed while starting or running, 2 bad input (one clear line on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from typing import Any, Protocol
+
+import cv2
+
+from sim.camera import DronePose, PinholeCamera, Renderer
+from sim.scenario import Scenario, ScenarioError, load_scenario
+from sim.truth import DEFAULT_TRUTH_UDP, TruthError, TruthPublisher, parse_hostport, truth_record
+from sim.world import World
+
+
+class VehicleLike(Protocol):
+    """What the loop needs of a vehicle: sim.vehicle.SimVehicle fits."""
+
+    def start(self) -> Any: ...
+    def stop(self) -> None: ...
+    def state(self) -> Any: ...
+
+
+class FrameSink(Protocol):
+    """What the loop needs of a video output: sim.rtsp.RtspServer fits."""
+
+    def push(self, image: Any) -> bool: ...
+
+
+class BadInputError(Exception):
+    """A command-line value is invalid (exit 2)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tar-sim", description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", required=True, help="name in configs/scenarios/ or a YAML path")
+    parser.add_argument("--mavlink", default="udpout:127.0.0.1:14540", help="vehicle's MAVLink URL")
+    parser.add_argument("--rtsp-port", type=int, default=8554, help="RTSP port (0: a free one)")
+    parser.add_argument("--truth", default=None, help="write truth records to this JSONL file")
+    parser.add_argument(
+        "--truth-udp", default="{}:{}".format(*DEFAULT_TRUTH_UDP), help="HOST:PORT for live truth, or off"
+    )
+    parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    parser.add_argument("--no-video", action="store_true", help="no rendering to RTSP (truth still runs)")
+    parser.add_argument("--fps", type=float, default=30.0, help="frame and truth rate, 1..120")
+    return parser
+
+
+def pose_from_state(state: Any) -> DronePose:
+    """A DronePose from a sim.vehicle.VehicleState (position_ned_m, yaw/roll/pitch_deg)."""
+    n, e, d = state.position_ned_m
+    return DronePose(float(n), float(e), float(d), float(state.yaw_deg), float(state.roll_deg),
+                     float(state.pitch_deg))  # fmt: skip
+
+
+def run_loop(
+    scenario: Scenario,
+    vehicle: VehicleLike,
+    truth: TruthPublisher,
+    stop: threading.Event,
+    *,
+    fps: float = 30.0,
+    video: FrameSink | None = None,
+    duration_s: float | None = None,
+) -> int:
+    """Render and publish at `fps` until `stop` is set or `duration_s` passes; returns frames done.
+
+    Late ticks are dropped, not bunched: the loop never runs faster than `fps`.
+    """
+    world = World(scenario, grayscale=scenario.camera.grayscale)
+    renderer = Renderer(world, PinholeCamera(scenario.camera))
+    period = 1.0 / fps
+    t0 = time.monotonic()
+    frame, deadline = 0, t0
+    while not stop.is_set():
+        t = time.monotonic() - t0
+        if duration_s is not None and t >= duration_s:
+            break
+        pose = pose_from_state(vehicle.state())
+        if video is not None:
+            image, view = renderer.render(pose, t)
+            video.push(image)
+        else:
+            view = renderer.observe(pose, t)
+        truth.publish(truth_record(t, time.time(), frame, pose, view))
+        frame += 1
+        deadline = max(deadline + period, time.monotonic())
+        stop.wait(max(0.0, deadline - time.monotonic()))
+    return frame
+
+
+@contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _check(args: argparse.Namespace) -> tuple[Scenario, tuple[str, int] | None]:
+    if not 1.0 <= args.fps <= 120.0:
+        raise BadInputError(f"--fps {args.fps} is outside 1..120")
+    if args.duration is not None and args.duration <= 0:
+        raise BadInputError(f"--duration {args.duration} must be positive")
+    if not 0 <= args.rtsp_port <= 65535:
+        raise BadInputError(f"--rtsp-port {args.rtsp_port} is outside 0..65535")
+    try:
+        return load_scenario(args.scenario), parse_hostport(args.truth_udp)
+    except (ScenarioError, TruthError) as exc:
+        raise BadInputError(str(exc)) from None
+
+
+def _start_parts(stack: ExitStack, args: argparse.Namespace, scenario: Scenario) -> tuple[Any, Any]:
+    from sim.vehicle import SimVehicle
+
+    v = scenario.vehicle
+    home = (v.home_lat_deg, v.home_lon_deg, v.home_alt_m)
+    vehicle = SimVehicle(args.mavlink, home=home, params=v.params)
+    vehicle.start()
+    stack.callback(vehicle.stop)
+    if args.no_video:
+        return vehicle, None
+    from sim.rtsp import RtspServer
+
+    cam = scenario.camera
+    rtsp = RtspServer(width=cam.width, height=cam.height, fps=args.fps, port=args.rtsp_port, path="/live")
+    rtsp.start()
+    stack.callback(rtsp.stop)
+    return vehicle, rtsp
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scenario, truth_udp = _check(args)
+    except BadInputError as exc:
+        print(f"tar-sim: error: {exc}", file=sys.stderr)
+        return 2
+    cv2.setNumThreads(1)  # the renderer runs on one core, leaving the rest to the GCS
+    with ExitStack() as stack, _stop_on_signals() as stop:
+        try:
+            truth = stack.enter_context(TruthPublisher(args.truth, truth_udp))
+            vehicle, rtsp = _start_parts(stack, args, scenario)
+        except Exception as exc:  # our parts' errors carry one clear line
+            print(f"tar-sim: error: {exc}", file=sys.stderr)
+            return 1
+        print(f"tar-sim: scenario {scenario.name}: {scenario.description}", flush=True)
+        print(f"mavlink: {args.mavlink}", flush=True)
+        print(f"video: {rtsp.url if rtsp is not None else 'off (--no-video)'}", flush=True)
+        where = "off" if truth_udp is None else f"udp://{truth_udp[0]}:{truth_udp[1]}"
+        print(f"truth: {where}" + (f", file {args.truth}" if args.truth else ""), flush=True)
+        frames = run_loop(scenario, vehicle, truth, stop, fps=args.fps, video=rtsp, duration_s=args.duration)
+        print(f"tar-sim: stopped after {frames} frames", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
