@@ -91,7 +91,17 @@ class _Worker:
             self._slot = job
             self._cond.notify()
 
-    def stop(self, timeout_s: float = 5.0) -> None:
+    def wait_idle(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._slot is not None or self._busy:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(min(left, 0.05))
+        return True
+
+    def stop(self, timeout_s: float = 30.0) -> None:
         with self._cond:
             self._stop = True
             self._slot = None
@@ -116,6 +126,7 @@ class _Worker:
             self.results.append(result)
             with self._cond:
                 self._busy = False
+                self._cond.notify_all()
 
 
 def _one_line(exc: BaseException) -> str:
@@ -220,8 +231,16 @@ class TrackSession:
             self._clear_pending = True
 
     def close(self) -> None:
-        """Stop the worker thread (waits up to 5 s for a running job)."""
+        """Stop the worker thread (waits up to 30 s for a running model call to end)."""
         self._worker.stop()
+
+    def wait_worker(self, timeout_s: float = 60.0) -> bool:
+        """Block until the worker has no job (offline use and tests only; never the live fast path).
+
+        Returns:
+            True when idle, False on timeout. Finished results are applied by the next `update`.
+        """
+        return self._worker.wait_idle(timeout_s)
 
     def __enter__(self) -> TrackSession:
         return self
