@@ -251,34 +251,34 @@ class MavsdkVehicle:
             raise FlightError(f"{what} refused: {_describe(exc)}") from exc
 
     async def arm(self) -> None:
-        await self._call("arm", self._action.arm)
+        await self._call("arm", lambda: self._action.arm())
 
     async def disarm(self) -> None:
-        await self._call("disarm", self._action.disarm)
+        await self._call("disarm", lambda: self._action.disarm())
 
     async def takeoff(self, alt_m: float) -> None:
         """Climb to alt_m above home (sets PX4's MIS_TAKEOFF_ALT first), then hover."""
         if not (math.isfinite(alt_m) and alt_m > 0.0):
             raise FlightError(f"refusing takeoff altitude {alt_m!r} m")
         await self._call("set takeoff altitude", lambda: self._action.set_takeoff_altitude(float(alt_m)))
-        await self._call("takeoff", self._action.takeoff)
+        await self._call("takeoff", lambda: self._action.takeoff())
 
     async def land(self) -> None:
-        await self._call("land", self._action.land)
+        await self._call("land", lambda: self._action.land())
 
     async def return_to_launch(self) -> None:
-        await self._call("return to launch", self._action.return_to_launch)
+        await self._call("return to launch", lambda: self._action.return_to_launch())
 
     async def hold(self) -> None:
-        await self._call("hold", self._action.hold)
+        await self._call("hold", lambda: self._action.hold())
 
     async def start_offboard(self) -> None:
         """Switch to OFFBOARD (a setpoint must have been sent first, as PX4 requires)."""
-        await self._call("offboard start", self._offboard.start)
+        await self._call("offboard start", lambda: self._offboard.start())
 
     async def stop_offboard(self) -> None:
         """Leave OFFBOARD: MAVSDK stops resending setpoints and puts the vehicle in Hold."""
-        await self._call("offboard stop", self._offboard.stop)
+        await self._call("offboard stop", lambda: self._offboard.stop())
 
     async def set_velocity_body(self, command: VelocityCommand) -> None:
         """Send a body-FRD velocity + yaw-rate setpoint (MAVSDK then resends it at 20 Hz)."""

@@ -226,3 +226,18 @@ def test_fence_limit_respects_the_braking_curve(
         assert outward <= math.sqrt(2.0 * max(0.0, 20.0 - 1.5 - r)) + 1e-9
     assert -cd <= math.sqrt(2.0 * max(0.0, 30.0 - 0.5 - alt)) + 1e-9
     assert cd <= math.sqrt(2.0 * max(0.0, alt - 1.0 - 0.5)) + 1e-9
+
+
+def test_link_loss_while_engaged_stops_the_session() -> None:
+    async def scenario() -> None:
+        v = FakeVehicle(position_ned=AIRBORNE)
+        s = session(v)
+        await s.engage()
+        s.submit(VelocityCommand(forward_m_s=1.0))
+        await asyncio.sleep(0.1)
+        v.set(connected=False)
+        await asyncio.sleep(0.1)
+        assert s.state is SessionState.STOPPED
+        assert "link" in s.reason
+
+    run(scenario())
