@@ -25,6 +25,7 @@ _SENSORS = (
     | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
     | mavlink2.MAV_SYS_STATUS_PREARM_CHECK
 )
+_PRESENT_HEALTHY = _SENSORS | mavlink2.MAV_SYS_STATUS_GEOFENCE  # a fence exists and is not breached
 _CAPABILITIES = (
     mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
@@ -96,7 +97,7 @@ class Encoder:
         volts = battery_voltage_v(s.battery_remaining)
         current = HOVER_CURRENT_A if s.armed else 0.5
         return self.mav.sys_status_encode(
-            _SENSORS, _SENSORS, _SENSORS, 200, int(volts * 1000), int(current * 100),
+            _PRESENT_HEALTHY, _SENSORS, _PRESENT_HEALTHY, 200, int(volts * 1000), int(current * 100),
             round(s.battery_remaining * 100), 0, 0, 0, 0, 0, 0,
         )  # fmt: skip
 

@@ -177,3 +177,11 @@ def test_physics_runs_in_real_time(sim_vehicle: SimLink) -> None:
     lag = vehicle.now() - vehicle.state().t_s
     assert -0.05 < lag < 0.3, lag
     assert math.isinf(vehicle.state().last_setpoint_age_s)
+
+
+def test_return_to_launch_climbs_and_comes_home(gcs: Client, sim_vehicle: SimLink) -> None:
+    take_off(gcs, sim_vehicle)
+    assert gcs.command(MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH) == MAV.MAV_RESULT_ACCEPTED
+    gcs.wait("HEARTBEAT", 2.0, lambda m: m.custom_mode == 4 << 16 | 5 << 24)
+    gcs.wait("LOCAL_POSITION_NED", 4.0, lambda m: m.z < -3.8)  # RTL_RETURN_ALT = 4 m in FAST_PARAMS
+    gcs.wait("EXTENDED_SYS_STATE", 4.0, lambda m: m.landed_state == MAV.MAV_LANDED_STATE_LANDING)
