@@ -199,6 +199,8 @@ class Renderer:
         self._rng = np.random.default_rng(seed)
         self._noise = self._noise_bank(camera.spec.noise_std, 8)
         self._prev: tuple[float, CameraPose] | None = None
+        reps = (2, 2) if self._channels == 1 else (2, 2, 1)
+        self._ground_2x2 = [np.tile(level, reps) for level in world.ground.levels]
 
     def reset(self) -> None:
         """Forget the previous pose (motion blur restarts)."""
@@ -240,37 +242,41 @@ class Renderer:
     def _draw_ground(self, pose: CameraPose) -> np.ndarray:
         cam, world = self.camera, self.world
         w, h = cam.width, cam.height
-        shape = (h, w) if self._channels == 1 else (h, w, 3)
-        img = np.empty(shape, np.uint8)
-        img[...] = world.outside_value if self._channels == 3 else world.outside_value[0]
+        img = np.empty((h, w) if self._channels == 1 else (h, w, 3), np.uint8)
         rect = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float64)
         cam_h = -pose.C[2]
         far_m = 2.0 * world.extent_m + 4.0 * cam_h
         ray_max = float(np.linalg.norm(cam.K_inv @ np.array([w, h, 1.0])))
         poly = clip_polygon(rect, cam.horizon_line(pose), cam_h * ray_max / far_m)
-        if len(poly) < 3:
-            return img
-        pts, _ = cam.back_project(pose, poly)
+        pts = cam.back_project(pose, poly)[0] if len(poly) >= 3 else np.zeros((1, 3))
         half = world.extent_m / 2.0
         n0, e0 = np.maximum(pts[:, :2].min(axis=0), -half)
         n1, e1 = np.minimum(pts[:, :2].max(axis=0), half)
-        if n1 <= n0 or e1 <= e0:
+        if len(poly) < 3 or n1 <= n0 or e1 <= e0:
+            img[...] = world.outside_value if self._channels == 3 else world.outside_value[0]
             return img
         H = cam.plane_homography(pose)
         level = self._ground_level(pose, H, poly, (n1 - n0, e1 - e0))
-        tex = world.ground.levels[level]
         p = world.ground_px_per_m / 2**level
         r0, r1 = math.floor(-n1 * p), math.ceil(-n0 * p)
         c0, c1 = math.floor(e0 * p), math.ceil(e1 * p)
-        rows = np.arange(r0, r1) % tex.shape[0]
-        cols = np.arange(c0, c1) % tex.shape[1]
-        crop = np.take(np.take(tex, rows, axis=0), cols, axis=1)
+        crop = self._ground_crop(level, r0, r1, c0, c1)
         # crop pixel (x, y) -> ground (n, e): texel centres, rows growing southwards.
         A = np.array([[0.0, -1.0 / p, -(r0 + 0.5) / p], [1.0 / p, 0.0, (c0 + 0.5) / p], [0.0, 0.0, 1.0]])
         cv2.warpPerspective(
             crop, H @ A, (w, h), img, cv2.INTER_LINEAR, cv2.BORDER_CONSTANT, world.outside_value
         )
         return img
+
+    def _ground_crop(self, level: int, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """Texels [r0, r1) x [c0, c1) of the periodic ground: a view when it spans at most one period."""
+        period = self.world.ground.levels[level]
+        ph, pw = period.shape[:2]
+        if r1 - r0 <= ph and c1 - c0 <= pw:
+            twice = self._ground_2x2[level]  # the period repeated 2x2: any window of one period is a slice
+            return twice[r0 % ph : r0 % ph + r1 - r0, c0 % pw : c0 % pw + c1 - c0]
+        rows, cols = np.arange(r0, r1) % ph, np.arange(c0, c1) % pw
+        return np.take(np.take(period, rows, axis=0), cols, axis=1)
 
     def _ground_level(
         self, pose: CameraPose, H: np.ndarray, poly: np.ndarray, span_m: tuple[float, float]
@@ -287,7 +293,7 @@ class Renderer:
         q = pts @ H.T
         uv = q[:, :2] / q[:, 2:3]
         px_per_m = 0.5 * (np.linalg.norm(uv[1] - uv[0]) + np.linalg.norm(uv[2] - uv[0]))
-        level = ground.level_for(px_per_m / self.world.ground_px_per_m)
+        level = ground.level_for(px_per_m / self.world.ground_px_per_m, nearest=True)
         while level < len(ground.levels) - 1 and max(span_m) * self.world.ground_px_per_m / 2**level > (
             self._MAX_CROP_PX
         ):

@@ -51,11 +51,16 @@ class Texture:
         """(width, height) of level 0 in pixels."""
         return int(self.levels[0].shape[1]), int(self.levels[0].shape[0])
 
-    def level_for(self, scale: float) -> int:
-        """Coarsest level that still has at least one texel per output pixel at `scale` (output/texture)."""
+    def level_for(self, scale: float, nearest: bool = False) -> int:
+        """Mipmap level for drawing at `scale` (output px per level-0 texel).
+
+        The coarsest level with at least one texel per output pixel, or with `nearest` the level whose
+        texel size is nearest the pixel's (0.7 to 1.4 texels per pixel: cheaper, slightly softer).
+        """
         if scale <= 0.0 or not math.isfinite(scale):
             return len(self.levels) - 1
-        return int(np.clip(math.floor(-math.log2(scale)), 0, len(self.levels) - 1))
+        exact = -math.log2(scale)
+        return int(np.clip(round(exact) if nearest else math.floor(exact), 0, len(self.levels) - 1))
 
 
 def make_texture(image: np.ndarray, alpha: np.ndarray | None = None, min_side: int = 4) -> Texture:
