@@ -17,7 +17,7 @@ from types import TracebackType
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim import dynamics
-from sim.link import UdpLink
+from sim.link import LinkError, UdpLink
 from sim.messages import Encoder, battery_voltage_v
 from sim.modes import Commander, CommandResult, FlightMode, Setpoint
 from sim.params import ParamError, ParamStore
@@ -37,8 +37,7 @@ _STREAM_HZ = {  # default rates, Hz, like PX4's onboard/GCS link profile
     mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
 }
-_IGNORE_POS, _IGNORE_VEL, _IGNORE_ACC = 0b111, 0b111000, 0b111000000
-_IGNORE_YAW, _IGNORE_YAW_RATE = 1024, 2048
+_IGNORE_ACC, _IGNORE_YAW, _IGNORE_YAW_RATE = 0b111000000, 1024, 2048  # SET_POSITION_TARGET type_mask
 _BODY_FRAMES = (mavlink2.MAV_FRAME_BODY_NED, mavlink2.MAV_FRAME_BODY_OFFSET_NED, mavlink2.MAV_FRAME_BODY_FRD)
 
 
@@ -131,10 +130,17 @@ class SimVehicle:
 
     # ----- lifecycle ------------------------------------------------------------------------------
     def start(self) -> SimVehicle:
-        """Open the socket and start the threads; returns self."""
+        """Open the socket and start the threads; returns self.
+
+        Raises:
+            SimVehicleError: already started, or a bad URL / a socket that cannot be bound.
+        """
         if self._threads:
             raise SimVehicleError("SimVehicle already started")
-        self._link = UdpLink(self.mavlink_url, sysid=1, compid=1)
+        try:
+            self._link = UdpLink(self.mavlink_url, sysid=1, compid=1)
+        except LinkError as exc:
+            raise SimVehicleError(str(exc)) from None
         self._encoder = Encoder(self._link.mav, self.home)
         self._t0 = time.monotonic()
         self._stop.clear()

@@ -9,6 +9,8 @@ from collections.abc import Iterator
 import pytest
 from pymavlink import mavutil
 
+from sim.link import free_udp_port
+from sim.vehicle import SimVehicle, SimVehicleError
 from tests.sim.conftest import SimLink
 
 pytestmark = pytest.mark.slow
@@ -185,3 +187,16 @@ def test_return_to_launch_climbs_and_comes_home(gcs: Client, sim_vehicle: SimLin
     gcs.wait("HEARTBEAT", 2.0, lambda m: m.custom_mode == 4 << 16 | 5 << 24)
     gcs.wait("LOCAL_POSITION_NED", 4.0, lambda m: m.z < -3.8)  # RTL_RETURN_ALT = 4 m in FAST_PARAMS
     gcs.wait("EXTENDED_SYS_STATE", 4.0, lambda m: m.landed_state == MAV.MAV_LANDED_STATE_LANDING)
+
+
+def test_bad_url_and_busy_port_are_clear_errors() -> None:
+    with pytest.raises(SimVehicleError, match="unsupported MAVLink URL"):
+        SimVehicle("tcp:127.0.0.1:5760").start()
+    busy = SimVehicle(f"udpin:127.0.0.1:{free_udp_port()}").start()
+    try:
+        with pytest.raises(SimVehicleError, match="cannot open MAVLink socket"):
+            SimVehicle(f"udpin:127.0.0.1:{busy.local_port}").start()
+    finally:
+        busy.stop()
+    with pytest.raises(SimVehicleError, match="bad parameter override"):
+        SimVehicle(params={"MPC_XY_VEL_MAX": 1e6})
