@@ -32,6 +32,7 @@ import numpy as np
 _PRUNE_MIN_CELLS = 40_000  # below this, bounds cost more than they save
 _COARSE_LEN = 400  # the upper bound's coarse DTW has at most this many samples per sequence
 _TOL = 1e-9  # relative slack on the bounds: rounding must never prune an optimal cell
+_MAX_KEPT_CELLS = 50_000_000  # 400 MB of float64 kept for the path; beyond, dtw() refuses
 
 
 class DTWInputError(ValueError):
@@ -67,7 +68,8 @@ def dtw(a: np.ndarray, b: np.ndarray, window: int | None = None) -> DTWResult:
         The distance, the path and the mean distance.
 
     Raises:
-        DTWInputError: on wrong shapes, empty or non-finite inputs, or a negative window.
+        DTWInputError: on wrong shapes, empty or non-finite inputs, a negative window, or when the path
+            would need more than 400 MB (5e7 live cells; only for long, unrelated sequences).
     """
     pa, pb = _check_pair(a, b)
     w = _check_window(window)
@@ -179,6 +181,7 @@ def _dp(a, b, w: int | None, limits: np.ndarray, keep_rows: bool, cols: tuple | 
     prev, cur = np.full(m + 1, math.inf), np.full(m + 1, math.inf)
     prev[0] = 0.0  # D[-1, -1] = 0, so that D[0, 0] = c[0, 0]
     (plo, phi), (clo, chi) = (-1, -1), (-1, -1)  # live columns of prev, and what cur holds from row i-2
+    kept = 0
     for i in range(n):
         lim, bhi = limits[i], min(m - 1, i + off_hi, int(col_hi[i]))
         lo = max(plo, i + off_lo, 0, int(col_lo[i]))
@@ -186,11 +189,8 @@ def _dp(a, b, w: int | None, limits: np.ndarray, keep_rows: bool, cols: tuple | 
         if lo > hi:  # only with broken bounds; the caller recomputes unpruned
             return None, math.inf
         row = _row(np.minimum(prev[lo : hi + 1], prev[lo + 1 : hi + 2]), _dist(b[lo : hi + 1], a[i], flat))
-        while row[-1] <= lim and hi < bhi:  # further columns are reached by horizontal moves only
-            end = min(bhi, hi + len(row) + 8)
-            more = np.add.accumulate(_dist(b[hi + 1 : end + 1], a[i], flat))
-            more += row[-1]
-            row, hi = np.concatenate([row, more]), end
+        if row[-1] <= lim and hi < bhi:
+            row = _extend(row, b[hi + 1 : bhi + 1], a[i], lim, flat)
         live = row <= lim
         first = int(live.argmax())
         if not live[first]:
@@ -202,8 +202,25 @@ def _dp(a, b, w: int | None, limits: np.ndarray, keep_rows: bool, cols: tuple | 
         cur[clo + 1 : chi + 2] = row
         if keep_rows:
             rows.append((clo, row))
+            kept += len(row)
+            if kept > _MAX_KEPT_CELLS:
+                raise DTWInputError(
+                    f"dtw path for {n}x{m} samples needs over {_MAX_KEPT_CELLS * 8 // 10**6} MB (little "
+                    "pruning: unrelated trajectories?); use dtw_distance, a window, or a lower rate"
+                )
         prev, cur, (plo, phi), (clo, chi) = cur, prev, (clo, chi), (plo, phi)
     return (rows if keep_rows else None), (float(prev[m]) if phi == m - 1 else math.inf)
+
+
+def _extend(row: np.ndarray, b_rest: np.ndarray, point, lim: float, flat: bool) -> np.ndarray:
+    """Append the cells right of ``row`` that horizontal moves reach within ``lim`` (a few at a time)."""
+    done = 0
+    while row[-1] <= lim and done < len(b_rest):
+        end = min(len(b_rest), done + len(row) + 8)
+        more = np.add.accumulate(_dist(b_rest[done:end], point, flat))
+        more += row[-1]
+        row, done = np.concatenate([row, more]), end
+    return row
 
 
 def _row(pred: np.ndarray, cost: np.ndarray) -> np.ndarray:
@@ -237,8 +254,40 @@ def _upper_bound(a: np.ndarray, b: np.ndarray, w: int | None) -> float:
     coarse_row = np.arange(n) // f
     col_lo = np.maximum((qlo[coarse_row] - 1) * f, 0)
     col_hi = np.minimum((qhi[coarse_row] + 2) * f - 1, m - 1)
+    if w is None:
+        return _skewed_band_dp(a, b, col_lo, col_hi)
     _, upper = _dp(a, b, w, np.full(n, np.inf), keep_rows=False, cols=(col_lo, col_hi))
     return upper  # inf when the band misses the window: then no pruning, still exact
+
+
+def _skewed_band_dp(a: np.ndarray, b: np.ndarray, col_lo: np.ndarray, col_hi: np.ndarray) -> float:
+    """D[n-1, m-1] over the cells col_lo[i] <= j <= col_hi[i] only (a connected, monotone band).
+
+    Costs and prefix sums of the whole band are computed at once, in skewed coordinates k = j - col_lo[i],
+    so each row is five vector operations.
+    """
+    n, m, flat = len(a), len(b), b.ndim == 1
+    width = int(np.max(col_hi - col_lo)) + 1
+    cols = col_lo[:, None] + np.arange(width)
+    outside = cols > col_hi[:, None]
+    cost = _dist(b[np.minimum(cols, m - 1)], a[:, None] if flat else a[:, None, :], flat)
+    cost[outside] = 0.0  # never on a path: those cells are set to inf below, after the chain
+    incl = np.cumsum(cost, axis=1)
+    excl = incl - cost
+    lengths = (col_hi - col_lo + 1).tolist()
+    shifts = np.diff(col_lo, prepend=0).tolist()
+    prev = np.full(2 * width + 2, np.inf)  # prev[1 + k] = D[i-1, col_lo[i-1] + k], prev[0] = D[i-1, lo - 1]
+    prev[0] = 0.0  # row -1: D[-1, -1] = 0
+    for i in range(n):
+        s = shifts[i]
+        t = np.minimum(prev[s : s + width], prev[s + 1 : s + width + 1])
+        t -= excl[i]
+        np.minimum.accumulate(t, out=t)
+        t += incl[i]
+        t[lengths[i] :] = np.inf
+        prev[0] = np.inf
+        prev[1 : width + 1] = t
+    return float(prev[m - int(col_lo[-1])])
 
 
 def _coarsen(x: np.ndarray, f: int) -> np.ndarray:
