@@ -25,6 +25,7 @@ def test_link_loss_is_detected_and_recovery_noticed() -> None:
         time.sleep(0.3)  # the link watcher polls at 10 Hz
         flight.sim = RecordingSimVehicle(url, params=FAST_PARAMS).start()
         flight.wait_for(lambda t: t.connected, 10.0, "link back")
+        time.sleep(0.3)
         assert [alive for _, alive in flight.vehicle.link_transitions] == [True, False, True]
         flight.wait_for(lambda t: t.health_ok and t.battery_pct is not None, 10.0, "telemetry flowing again")
     finally:
