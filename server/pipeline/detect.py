@@ -30,6 +30,12 @@ if TYPE_CHECKING:
 
 PROPOSAL_MODES = ("guided", "everything")
 DESCRIPTOR_DIM = 384
+# Long sides (px) at which a template is described. In a 640x480 frame at the describer's default input
+# (448x336) a 100-250 px object spans 5-12 patches; a template upscaled to 448 px would span 32, and DINO
+# patch features are not scale-free (a cat template: cosine 0.80 to the cat in a frame when described at
+# 448 px, 0.90 at 140-182 px, while distractors stayed <= 0.6). Two sizes average out the unknown scale.
+TEMPLATE_SIDES_PX = (140, 182)
+PATCH_PX = 14
 TEXT_UNSUPPORTED = (
     "no text backend installed: text queries need a CLIP-like model, none ships on this machine"
 )
@@ -95,11 +101,13 @@ class Detector:
         threshold: float = 0.6,
         margin: float = 0.02,
         max_prompts: int = 8,
-        peak_floor: float = 0.3,
+        peak_floor: float = 0.45,
         min_mask_score: float = 0.5,
         dedupe_iou: float = 0.7,
         same_object: float = 0.5,
         cache_frames: int = 2,
+        template_sides_px: tuple[int, ...] = TEMPLATE_SIDES_PX,
+        blob_rel: float = 0.7,
     ) -> None:
         """Args:
         segmenter: a Segmenter (embed, predict, point, box, everything).
@@ -108,11 +116,16 @@ class Detector:
         threshold: least cosine similarity of a detection.
         margin: least lead of a detection's similarity over its runner-up.
         max_prompts: guided mode: at most this many SAM prompts per frame.
-        peak_floor: guided mode: similarity-map peaks below this are not prompted.
+        peak_floor: guided mode: similarity-map peaks below this are not prompted. Peaks run about as high
+            as the pooled score of the region under them, so this sits below the threshold (measured: a
+            clicked cat's peak 0.97 with its region 0.99; with the cat hidden the highest patch was 0.38).
         min_mask_score: SAM masks with a lower predicted IoU are not proposals.
         dedupe_iou: proposals overlapping a better one by more IoU are dropped.
         same_object: containment (intersection / smaller area) above which two regions count as one object.
         cache_frames: how many frames' encoder outputs to keep.
+        template_sides_px: long sides (px) at which templates are described (descriptors averaged).
+        blob_rel: guided mode: the similarity blob around a peak (its box is the prompt) spans the cells
+            >= blob_rel * peak.
         """
         if proposals not in PROPOSAL_MODES:
             raise ValueError(f"proposals must be one of {PROPOSAL_MODES}, got {proposals!r}")
@@ -127,6 +140,8 @@ class Detector:
         self.dedupe_iou = float(dedupe_iou)
         self.same_object = float(same_object)
         self.cache_frames = max(1, int(cache_frames))
+        self.template_sides_px = tuple(int(v) for v in template_sides_px) or TEMPLATE_SIDES_PX
+        self.blob_rel = float(blob_rel)
         self._cache: OrderedDict[tuple, _FrameCache] = OrderedDict()
         self.last_timings_ms: dict[str, float] = {}
 
@@ -189,7 +204,8 @@ class Detector:
 
         Candidates: a point prompt at the picture's centre and a box prompt over the picture inset by 5 %;
         the one with the best predicted IoU wins among masks with score >= min_mask_score that cover
-        2-98 % of the picture. Without such a mask the whole picture is pooled.
+        2-98 % of the picture. Without such a mask the whole picture is pooled. The picture is described at
+        the `template_sides_px` long sides and the descriptors averaged (see TEMPLATE_SIDES_PX).
 
         Raises:
             QueryError: the template is not an HxWx3 uint8 image of at least 8x8.
@@ -204,9 +220,13 @@ class Detector:
             frac = cand.area / float(h * w)
             if cand.score >= self.min_mask_score and 0.02 <= frac <= 0.98:
                 best = cand if best is None or cand.score > best.score else best
-        feats = self.describer.features(img)
         chosen = best.mask if best is not None else np.ones((h, w), bool)
-        return QueryEncoding(_unit(feats.pool(chosen)), None, None, 1.0)
+        descs = []
+        for side in self.template_sides_px:
+            s = side / float(max(h, w))
+            feats = self.describer.features(img, input_hw=(_round14(h * s), _round14(w * s)))
+            descs.append(_unit(feats.pool(chosen)))
+        return QueryEncoding(_unit(np.mean(descs, axis=0)), None, None, 1.0)
 
     # ---- detection ----------------------------------------------------------------------------------
 
@@ -257,7 +277,12 @@ class Detector:
         ]
 
     def _guided(self, frame: Frame, queries: np.ndarray) -> list[Mask]:
-        """Masks from SAM point prompts at the strongest peaks of the similarity map to any query."""
+        """Masks from SAM prompts at the strongest peaks of the similarity map to any query.
+
+        Each prompt is the peak as a foreground point plus the box of the similarity blob around it (cells
+        >= blob_rel * peak): a lone point often gets a part (a face) whose few pooled patches score high
+        against anything, while the blob's box makes SAM return the whole object, as grid prompts do.
+        """
         feats = self._features(frame)
         sim = np.max(np.stack([feats.similarity(q) for q in queries]), axis=0)
         peaks = prop.find_peaks(sim, self.max_prompts, self.peak_floor)
@@ -267,12 +292,14 @@ class Detector:
         xy = prop.grid_to_pixels(peaks, sim.shape, (frame.width, frame.height))
         emb = self._embedding(frame)
         masks: list[Mask] = []
-        for x, y in xy:
+        for peak, (x, y) in zip(peaks, xy, strict=True):
             xi, yi = min(int(x), frame.width - 1), min(int(y), frame.height - 1)
             # A peak inside an object already segmented would only segment it again.
             if any(m.mask[yi, xi] for m in masks):
                 continue
-            masks.append(self.segmenter.point(emb, float(x), float(y)))
+            box = Box(*prop.blob_box(sim, peak, self.blob_rel, (frame.width, frame.height)))
+            point = np.array([[x, y]], np.float32)
+            masks.append(self.segmenter.predict(emb, point, np.array([1]), box=box))
         self.last_timings_ms["prompts"] = float(len(masks))
         return masks
 
@@ -336,6 +363,10 @@ def _unit(v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, np.float32).ravel()
     n = float(np.linalg.norm(v))
     return v / n if n > 0 else v
+
+
+def _round14(v: float) -> int:
+    return max(PATCH_PX, round(v / PATCH_PX) * PATCH_PX)
 
 
 def _grow(box: Box, frac: float) -> Box:

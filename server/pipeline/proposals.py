@@ -73,6 +73,27 @@ def grid_to_pixels(peaks: list[Peak], grid_hw: tuple[int, int], image_wh: tuple[
     return np.asarray(xy, np.float32).reshape(-1, 2)
 
 
+def blob_box(sim: np.ndarray, peak: Peak, rel: float, image_wh: tuple[int, int]) -> tuple[float, ...]:
+    """Extent of the similarity blob around a peak: the cells >= rel * peak.value connected to the peak.
+
+    Args:
+        sim: (h, w) similarity map on a patch grid covering the whole image.
+        peak: a cell of `sim`.
+        rel: fraction of the peak's value that bounds the blob (0..1).
+        image_wh: (width, height) of the image, px.
+
+    Returns:
+        (x0, y0, x1, y1) image pixels of the blob's cells.
+    """
+    h, w = sim.shape
+    blob = (sim >= rel * peak.value).astype(np.uint8)
+    blob[peak.row, peak.col] = 1
+    _, labels = cv2.connectedComponents(blob, connectivity=4)
+    ys, xs = np.nonzero(labels == labels[peak.row, peak.col])
+    sx, sy = image_wh[0] / w, image_wh[1] / h
+    return float(xs.min() * sx), float(ys.min() * sy), float((xs.max() + 1) * sx), float((ys.max() + 1) * sy)
+
+
 def overlap_matrices(masks: list[np.ndarray], step: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Pairwise IoU and containment of masks, on a subsampled pixel grid (cheap for tens of masks).
 

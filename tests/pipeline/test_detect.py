@@ -45,6 +45,15 @@ def test_grid_to_pixels_maps_cell_centres() -> None:
     np.testing.assert_allclose(xy, [[10.0, 10.0], [630.0, 470.0]])
 
 
+def test_blob_box_spans_the_connected_cells_above_the_relative_level() -> None:
+    sim = np.zeros((24, 32), np.float32)
+    sim[4:8, 2:6] = 0.9  # the object, 4x4 cells
+    sim[4:8, 6] = 0.5  # a weaker fringe: below 0.7 * 0.9
+    sim[20, 30] = 0.95  # another blob, not connected
+    box = prop.blob_box(sim, prop.Peak(5, 3, 0.9), 0.7, (640, 480))
+    assert box == pytest.approx((40.0, 80.0, 120.0, 160.0))
+
+
 def _rect(x0: int, y0: int, x1: int, y1: int, shape: tuple[int, int] = (40, 40)) -> np.ndarray:
     m = np.zeros(shape, bool)
     m[y0:y1, x0:x1] = True
@@ -126,7 +135,7 @@ class FakeDescriber:
     def __init__(self) -> None:
         self.calls = 0
 
-    def features(self, image: np.ndarray) -> FakeFeatures:
+    def features(self, image: np.ndarray, input_hw: tuple[int, int] | None = None) -> FakeFeatures:
         self.calls += 1
         return FakeFeatures(image)
 
@@ -149,6 +158,9 @@ class FakeSegmenter:
     def box(self, emb: np.ndarray, box: Box) -> Mask:
         x, y = box.center
         return self.point(emb, x, y)
+
+    def predict(self, emb: np.ndarray, points=None, labels=None, box: Box | None = None) -> Mask:
+        return self.point(emb, *points[0]) if points is not None else self.box(emb, box)
 
     def everything(self, emb: np.ndarray) -> list[Mask]:
         fg = np.any(emb != BG, axis=-1).astype(np.uint8)
@@ -239,3 +251,105 @@ def test_template_and_bad_queries(fake: Detector) -> None:
         fake.encode(f, Template(np.zeros((4, 4, 3), np.uint8)))
     with pytest.raises(ValueError, match="proposals"):
         Detector(FakeSegmenter(), FakeDescriber(), proposals="grid")
+
+
+# ---- the real models on real photos -----------------------------------------------------------------
+
+from tests.pipeline import scenes  # noqa: E402
+
+
+def _iou(a: Box, b: Box) -> float:
+    ix = max(0.0, min(a.x1, b.x1) - max(a.x0, b.x0))
+    iy = max(0.0, min(a.y1, b.y1) - max(a.y0, b.y0))
+    return ix * iy / (a.area + b.area - ix * iy)
+
+
+def _frame(index: int, layout: dict[str, tuple[int, float, float]], texture: str) -> tuple[Frame, dict]:
+    """A 640x480 frame of real-photo objects: name -> (height px, left x, top y). Returns (frame, boxes)."""
+    names = list(layout)
+    placements = [scenes.Placement(scenes.patch(n, layout[n][0]), layout[n][1], layout[n][2]) for n in names]
+    image, boxes = scenes.compose(scenes.background(texture), placements)
+    return Frame(image, index, index / 30.0), dict(zip(names, boxes, strict=True))
+
+
+@pytest.fixture(scope="module")
+def detector(segmenter, describer) -> Detector:
+    # Threshold 0.8, not the settings' 0.6: with these features a hidden cat's query still scores 0.78 on
+    # the astronaut (the most salient object left), while the true objects score 0.88-0.99.
+    return Detector(segmenter, describer, threshold=0.8)
+
+
+@pytest.fixture(scope="module")
+def frames() -> dict[str, tuple[Frame, dict]]:
+    """A: the first view; B: everything moved and rescaled on another ground; C: B without the cat."""
+    a = {"cat": (150, 380, 170), "cup": (110, 60, 40), "astronaut": (140, 60, 300), "rocket": (110, 520, 20)}
+    b = {"cat": (170, 60, 250), "cup": (130, 420, 40), "astronaut": (150, 440, 280), "rocket": (120, 150, 30)}
+    c = {k: v for k, v in b.items() if k != "cat"}
+    return {"A": _frame(0, a, "gravel"), "B": _frame(1, b, "gravel"), "C": _frame(2, c, "gravel")}
+
+
+def _cat_template(chelsea: np.ndarray) -> np.ndarray:
+    """Not a crop of any frame: another crop of the photo, mirrored, at 0.6x, warmer colours."""
+    t = cv2.resize(chelsea[20:290, 60:400][:, ::-1], None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA)
+    return np.clip(t.astype(np.float32) * [1.08, 0.95, 0.9] + 8.0, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_click_and_box_segment_the_object(detector: Detector, frames: dict) -> None:
+    frame, boxes = frames["A"]
+    cat = boxes["cat"]
+    by_click = detector.encode(frame, Click(*cat.center))
+    grown = Box(cat.x0 - 8, cat.y0 - 8, cat.x1 + 8, cat.y1 + 8)
+    by_box = detector.encode(frame, grown)
+    for enc in (by_click, by_box):
+        assert _iou(enc.box, cat) >= 0.8
+        assert enc.score > 0.8
+        assert enc.mask.area > 0.6 * cat.area
+        assert np.linalg.norm(enc.descriptor) == pytest.approx(1.0, abs=1e-4)
+    assert float(by_click.descriptor @ by_box.descriptor) > 0.9
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_template_finds_the_object_among_distractors(detector: Detector, frames: dict, chelsea) -> None:
+    frame, boxes = frames["B"]
+    q = detector.encode(frame, Template(_cat_template(chelsea)))
+    found = detector.detect(frame, q.descriptor)
+    assert found, "the cat was not found"
+    assert _iou(found[0].box, boxes["cat"]) >= 0.5
+    assert found[0].score >= detector.threshold
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_several_queries_label_regions_and_modes_agree(detector: Detector, frames: dict) -> None:
+    (fa, ba), (fb, bb) = frames["A"], frames["B"]
+    queries = np.stack([detector.encode(fa, Click(*ba[n].center)).descriptor for n in ("cup", "cat")])
+    results = {}
+    for mode in ("guided", "everything"):
+        detector.proposals = mode
+        try:
+            results[mode] = detector.detect(fb, queries)
+        finally:
+            detector.proposals = "guided"
+        best = {}
+        for d in results[mode]:
+            best.setdefault(d.query_index, d)
+        assert set(best) == {0, 1}, mode
+        assert _iou(best[0].box, bb["cup"]) >= 0.5, mode
+        assert _iou(best[1].box, bb["cat"]) >= 0.5, mode
+    cat_g = next(d for d in results["guided"] if d.query_index == 1)
+    cat_e = next(d for d in results["everything"] if d.query_index == 1)
+    assert _iou(cat_g.box, cat_e.box) >= 0.8
+    assert cat_g.score == pytest.approx(cat_e.score, abs=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_absent_object_gives_nothing(detector: Detector, frames: dict) -> None:
+    fa, ba = frames["A"]
+    q = detector.encode(fa, Click(*ba["cat"].center)).descriptor
+    assert detector.detect(frames["C"][0], q) == []
+    with pytest.raises(UnsupportedQueryError, match="no text backend installed"):
+        detector.encode(fa, Text("the cat"))
