@@ -46,7 +46,8 @@ class VisionSettings(Section):
     similarity_threshold: float = Field(0.6, ge=-1.0, le=1.0)
     margin: float = Field(0.02, ge=0.0, le=1.0)
     tracker_max_side_px: int = Field(96, ge=16, le=4096)
-    loss_threshold: float = Field(0.55, ge=-1.0, le=1.0)
+    loss_threshold: float = Field(0.75, ge=-1.0, le=1.0)
+    redetect_threshold: float = Field(0.8, ge=-1.0, le=1.0)
     loss_checks: int = Field(2, ge=1, le=100)
 
 
@@ -92,6 +93,7 @@ class ServerSettings(Section):
     port: int = Field(8000, ge=1, le=65535)
     viser_port: int = Field(8081, ge=1, le=65535)
     token: str | None = None
+    runs_dir: Path = Path("runs")
 
 
 class ConnectionSettings(Section):

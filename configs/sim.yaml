@@ -1,0 +1,9 @@
+# The GCS against `tar-sim` on this machine: its RTSP camera, its MAVLink vehicle and its truth stream.
+server:
+  host: 127.0.0.1
+  port: 8000
+  viser_port: 8081
+connection:
+  video_url: rtsp://127.0.0.1:8554/live
+  mavlink_url: udpin://0.0.0.0:14540
+  truth_url: udp://127.0.0.1:14600

@@ -1,0 +1,81 @@
+"""Build the long-lived parts from settings (one place, used by the mission, the CLI and the server)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from server.flight.geofence import Geofence
+from server.flight.offboard import FlightEvent, Limits, OffboardSession
+from server.flight.servo import Servo
+from server.flight.vehicle import Vehicle
+from server.pipeline.session import TrackSession
+from server.pipeline.source import FrameSource, open_source
+from server.settings import Settings
+
+
+def build_track_session(settings: Settings, detector: object | None = None) -> TrackSession:
+    """A TrackSession on the real models (loaded here unless a detector is given). Raises ModelError."""
+    if detector is None:
+        from server.pipeline.detect import build_detector
+
+        detector = build_detector(settings)
+    v = settings.vision
+    return TrackSession(
+        detector,
+        redetect=v.redetect,
+        tracker=v.tracker,
+        tau_frames=v.tau_frames,
+        loss_threshold=v.loss_threshold,
+        loss_checks=v.loss_checks,
+        memory_size=v.memory_size,
+        max_side_px=v.tracker_max_side_px,
+    )
+
+
+def build_source(settings: Settings) -> FrameSource:
+    """The live video source named by settings.connection.video_url (RTSP, camera index or file)."""
+    return open_source(settings.connection.video_url, paced=True)
+
+
+def build_servo(settings: Settings, fs_hz: float = 30.0) -> Servo:
+    f = settings.flight
+    return Servo(
+        mode=f.servo_mode,  # type: ignore[arg-type]
+        k_x=f.servo_k_x,
+        k_y=f.servo_k_y,
+        k_z=f.servo_k_z,
+        yaw_k=f.servo_yaw_k,
+        deadband=f.servo_deadband,
+        filter_preset=f.servo_filter,
+        fs_hz=fs_hz,
+        camera_tilt_deg=f.camera_tilt_deg,
+        max_horizontal_m_s=f.max_horizontal_m_s,
+        max_vertical_m_s=f.max_vertical_m_s,
+        max_yawspeed_deg_s=f.max_yawspeed_deg_s,
+    )
+
+
+def build_geofence(settings: Settings) -> Geofence:
+    """A cylinder around the local NED origin (PX4 sets it at home)."""
+    f = settings.flight
+    return Geofence(
+        radius_m=f.geofence_radius_m,
+        min_alt_m=f.min_alt_m,
+        max_alt_m=f.max_alt_m,
+        margin_m=f.geofence_margin_m,
+    )
+
+
+def build_offboard(
+    vehicle: Vehicle, settings: Settings, *, on_event: Callable[[FlightEvent], None] | None = None
+) -> OffboardSession:
+    f = settings.flight
+    return OffboardSession(
+        vehicle,
+        Limits.from_settings(f),
+        geofence=build_geofence(settings),
+        rate_hz=f.setpoint_rate_hz,
+        stale_after_s=f.stale_after_s,
+        hold_after_s=f.hold_after_s,
+        on_event=on_event,
+    )

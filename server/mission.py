@@ -1,0 +1,372 @@
+"""The mission engine: frame source -> TrackSession -> Servo -> OffboardSession -> Vehicle.
+
+Owns the parts' lifetimes, publishes one state snapshot at `publish_hz` (>= 10 Hz), streams video frames to
+subscribers, records runs (engage -> disengage) and keeps running when the stream or the vehicle link drops.
+Threads: the vision loop (server.vision_loop) runs on its own thread; everything else on the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import cv2
+
+from server.evaluation.records import RunRecorder, list_runs, load_run, new_run_id
+from server.evaluation.score import follow_dtw
+from server.factory import build_geofence, build_offboard, build_servo, build_source, build_track_session
+from server.flight.offboard import FlightEvent, SessionState
+from server.flight.types import FlightError, VelocityCommand
+from server.flight.vehicle import MavsdkVehicle, Vehicle
+from server.hub import LatestHub
+from server.mission_state import RunTracker, snapshot
+from server.pipeline.errors import PipelineError
+from server.pipeline.types import Box, Click, Query, Template, Text, TrackStatus
+from server.settings import Settings
+from server.truth import TruthReceiver
+from server.vision_loop import VisionLoop, VisionOutput
+
+log = logging.getLogger(__name__)
+
+TRUTH_COLUMNS = ("t", "drone_n", "drone_e", "target_n", "target_e")
+ACTIONS = ("arm", "disarm", "takeoff", "land", "rtl", "hold", "engage", "disengage")
+
+
+class Mission:
+    """The GCS's engine (implements server.api.deps.MissionControl).
+
+    Args:
+        settings: validated settings.
+        vehicle: a Vehicle (default: MavsdkVehicle on settings.connection.mavlink_url).
+        perception: "pipeline" (track with the models) or "oracle" (servo on the truth stream's target box).
+        viz: start the viser 3D view.
+        runs_dir: where run folders go (default settings.server.runs_dir).
+    """
+
+    def __init__(
+        self,
+        settings: Settings,
+        *,
+        vehicle: Vehicle | None = None,
+        perception: str = "pipeline",
+        viz: bool = True,
+        runs_dir: Path | None = None,
+        publish_hz: float = 15.0,
+    ) -> None:
+        if perception not in ("pipeline", "oracle"):
+            raise ValueError(f"perception must be pipeline or oracle, not {perception!r}")
+        self.settings = settings
+        self.perception = perception
+        self.publish_hz = publish_hz
+        self.runs_dir = Path(runs_dir or settings.server.runs_dir)
+        c = settings.connection
+        self.vehicle: Vehicle = vehicle or MavsdkVehicle(
+            c.mavlink_url, c.connect_timeout_s, link_timeout_s=settings.flight.link_timeout_s
+        )
+        self.offboard = build_offboard(self.vehicle, settings, on_event=self._on_flight_event)
+        self.servo = build_servo(settings)
+        self.truth = TruthReceiver(on_record=self._on_truth)
+        self.vision = VisionLoop(
+            lambda: build_source(settings), lambda: build_track_session(settings), self._on_vision
+        )
+        self.state_hub: LatestHub[dict[str, Any]] = LatestHub()
+        self.video_hub: LatestHub[tuple[dict[str, Any], bytes]] = LatestHub()
+        self.events: deque[dict[str, Any]] = deque(maxlen=30)
+        self.run = RunTracker()
+        self.latest: VisionOutput | None = None
+        self.command = VelocityCommand()
+        self.vehicle_error: str | None = None
+        self.truth_error: str | None = None
+        self._want_viz = viz
+        self.viz: Any = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._last_state: TrackStatus | None = None
+        self._latency_ms = 0.0
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> None:
+        """Start every part; none of them blocks start-up (connections retry in the background)."""
+        self._loop = asyncio.get_running_loop()
+        self.state_hub.bind(self._loop)
+        self.video_hub.bind(self._loop)
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        if self._want_viz:
+            self._start_viz()
+        if self.settings.connection.truth_url:
+            try:
+                await self.truth.start(self.settings.connection.truth_url)
+            except (OSError, ValueError) as exc:
+                self.truth_error = f"truth stream: {exc}"
+                log.error("%s", self.truth_error)
+        self.vision.start()
+        self._tasks = [
+            asyncio.create_task(self._connect_vehicle(), name="vehicle-connect"),
+            asyncio.create_task(self._publish_loop(), name="publish"),
+        ]
+
+    def _start_viz(self) -> None:
+        try:
+            from server.viz import Scene3D
+
+            s = self.settings.server
+            self.viz = Scene3D(host=s.host, port=s.viser_port)
+        except Exception as exc:  # the 3D view is optional: a busy port must not stop the GCS
+            self._event("error", f"3D view unavailable: {exc}")
+
+    async def stop(self) -> None:
+        """Stop everything; an engaged follow is stopped into Hold first; the run record is closed."""
+        if self.offboard.state is SessionState.ENGAGED:
+            with contextlib.suppress(FlightError):
+                await asyncio.wait_for(self.offboard.stop("GCS shutting down"), 5.0)
+        self._close_run("GCS shut down")
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        await self.offboard.close()
+        await asyncio.to_thread(self.vision.stop)
+        self.truth.close()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self.vehicle.close(), 5.0)
+        if self.viz is not None:
+            self.viz.stop()
+
+    async def _connect_vehicle(self) -> None:
+        while True:
+            try:
+                await self.vehicle.connect()
+                self.vehicle_error = None
+                self._event("link", f"vehicle connected on {self.settings.connection.mavlink_url}")
+                return
+            except FlightError as exc:
+                self.vehicle_error = str(exc)
+                log.warning("vehicle: %s (retrying)", exc)
+                await asyncio.sleep(2.0)
+
+    # ------------------------------------------------------------------ vision thread callbacks
+    def _on_vision(self, out: VisionOutput) -> None:
+        """Runs on the vision thread for every processed frame."""
+        self.latest = out
+        self._latency_ms = (time.monotonic() - out.frame.received_monotonic) * 1000.0
+        box = self._servo_box(out)
+        size = (out.frame.width, out.frame.height)
+        if box is not None:
+            alt = self.vehicle.telemetry().relative_alt_m
+            cmd = self.servo.update(tuple(box.as_list()), size, out.frame.received_monotonic, alt)
+            self._call_soon(self._submit, cmd, out.frame.received_monotonic)
+        else:
+            self.servo.reset()
+        if out.track is not None:
+            self.run.record_track(out, self._event)
+        if self.video_hub.subscribers:
+            self.video_hub.publish_threadsafe(self._video_message(out))
+
+    def _servo_box(self, out: VisionOutput) -> Box | None:
+        if self.perception == "oracle":
+            rec = self.truth.latest
+            age = self.truth.age_s()
+            if rec and rec.get("visible") and rec.get("target_box") and age is not None and age < 0.3:
+                return Box(*rec["target_box"])
+            return None
+        tr = out.track
+        return tr.box if tr is not None and tr.state is TrackStatus.TRACKING else None
+
+    def _video_message(self, out: VisionOutput) -> tuple[dict[str, Any], bytes]:
+        bgr = cv2.cvtColor(out.frame.image, cv2.COLOR_RGB2BGR)
+        ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 80])
+        tr = out.track
+        header = {
+            "frame": out.frame.index,
+            "capture_wall_ms": round(out.wall_time * 1000.0, 1),
+            "track": {
+                "state": tr.state.value if tr else "idle",
+                "box": tr.box.as_list() if tr and tr.box else None,
+                "score": tr.score if tr else None,
+                "outline": out.outline,
+            },
+        }
+        return header, jpeg.tobytes() if ok else b""
+
+    def _call_soon(self, fn: Any, *args: Any) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(fn, *args)
+
+    def _submit(self, cmd: VelocityCommand, stamp: float) -> None:
+        self.command = cmd
+        if self.offboard.state is SessionState.ENGAGED:
+            try:
+                self.offboard.submit(cmd, stamp)
+            except FlightError as exc:
+                self._event("refused", str(exc))
+
+    def _on_truth(self, rec: dict[str, Any]) -> None:
+        self.run.record_truth(rec)
+
+    def _on_flight_event(self, ev: FlightEvent) -> None:
+        self.run.record_flight_event(ev)
+        if ev.kind != "setpoint":
+            self._event(ev.kind, ev.message)
+
+    def _event(self, kind: str, message: str) -> None:
+        self.events.append({"t": time.time(), "kind": kind, "message": message})
+        self.run.event(kind, message)
+
+    # ------------------------------------------------------------------ publishing
+    async def _publish_loop(self) -> None:
+        period = 1.0 / self.publish_hz
+        next_dtw = 0.0
+        while True:
+            t0 = time.monotonic()
+            snap = self.snapshot()
+            self.state_hub.publish(snap)
+            self.run.record_telemetry(self.vehicle.telemetry())
+            if self.run.recorder is not None and self.offboard.state is not SessionState.ENGAGED:
+                self._close_run(self.offboard.reason or "disengaged")
+            if t0 >= next_dtw and self.run.recorder is not None:
+                next_dtw = t0 + 2.0
+                self.run.dtw = await asyncio.to_thread(self.run.live_dtw, follow_dtw)
+            if self.viz is not None:
+                self._update_viz()
+            await asyncio.sleep(max(0.0, period - (time.monotonic() - t0)))
+
+    def _update_viz(self) -> None:
+        rec = self.truth.latest
+        tel = self.vehicle.telemetry()
+        target = (rec["target"]["n"], rec["target"]["e"], rec["target"]["d"]) if rec else None
+        p = tel.position_ned
+        tilt = -(90.0 - self.settings.flight.camera_tilt_deg)
+        with contextlib.suppress(Exception):
+            self.viz.update((p.north_m, p.east_m, p.down_m), tel.yaw_deg, target, camera_tilt_deg=tilt)
+
+    def snapshot(self) -> dict[str, Any]:
+        """The state every subscriber gets (see server.mission_state.snapshot)."""
+        return snapshot(self)
+
+    async def states(self):  # type: ignore[no-untyped-def]
+        async for snap in self.state_hub.subscribe():
+            yield snap
+
+    async def frames(self):  # type: ignore[no-untyped-def]
+        async for item in self.video_hub.subscribe():
+            yield item
+
+    # ------------------------------------------------------------------ operator actions
+    async def set_target(self, query: Query) -> None:
+        """Queue a query for the next frame. Raises QueryError (bad query) or PipelineError (not ready)."""
+        if isinstance(query, Text):
+            from server.pipeline.errors import UnsupportedQueryError
+
+            raise UnsupportedQueryError("no text backend installed: text queries need a CLIP-like model")
+        size = self.vision.frame_size
+        if isinstance(query, Click | Box):
+            if size is None:
+                raise PipelineError("no video frame yet: a click or box needs the live picture")
+            query.validate(*size)
+        elif isinstance(query, Template):
+            query.validate()
+        self.vision.set_queries([query])
+        self._event("target", f"new {type(query).__name__.lower()} query")
+
+    async def clear_target(self) -> None:
+        self.vision.clear()
+        self._event("target", "target cleared")
+
+    async def flight(self, action: str) -> dict[str, Any]:
+        """Run one flight action. Raises FlightError with the reason when refused or failed."""
+        if action not in ACTIONS:
+            raise FlightError(f"unknown action {action!r}")
+        v = self.vehicle
+        if action == "hold":
+            await self.offboard.stop("operator STOP")
+        elif action == "engage":
+            await self._engage()
+        elif action == "disengage":
+            await self.offboard.stop("operator disengage")
+        elif action in ("land", "rtl"):
+            if self.offboard.state is SessionState.ENGAGED:
+                await self.offboard.stop(f"{action} requested")
+            await (v.land() if action == "land" else v.return_to_launch())
+        elif action == "takeoff":
+            await v.takeoff(self.settings.flight.takeoff_alt_m)
+        else:
+            await (v.arm() if action == "arm" else v.disarm())
+        self._event("action", action)
+        return {"detail": f"{action} accepted"}
+
+    async def _engage(self) -> None:
+        if self.perception == "pipeline":
+            tr = self.latest.track if self.latest else None
+            if tr is None or tr.state is not TrackStatus.TRACKING:
+                raise FlightError("engage refused: no target is being tracked (select one on the video)")
+        self.servo.reset()
+        await self.offboard.engage()
+        self._start_run()
+
+    # ------------------------------------------------------------------ runs
+    def _start_run(self) -> None:
+        if self.run.recorder is not None:
+            return
+        rid = new_run_id()
+        meta = {
+            "perception": self.perception,
+            "settings": self.settings.model_dump(mode="json", exclude={"server": {"token"}}),
+            "versions": _versions(),
+        }
+        self.run.open(RunRecorder(self.runs_dir / rid, meta))
+        self._event("run", f"recording {rid}")
+
+    def _close_run(self, reason: str) -> None:
+        summary = self.run.close(reason, follow_dtw)
+        if summary is not None:
+            self._event("run", f"run closed ({reason})")
+
+    def list_runs(self) -> list[dict[str, Any]]:
+        return list_runs(self.runs_dir)
+
+    def get_run(self, run_id: str) -> dict[str, Any]:
+        folder = self.runs_dir / run_id
+        if not (folder / "meta.json").exists() or folder.parent != self.runs_dir:
+            raise KeyError(run_id)
+        run = load_run(folder)
+        truth = run.streams.get("truth", {})
+        return {
+            "id": run.id,
+            "meta": run.meta,
+            "summary": run.summary,
+            "events": run.events[-500:],
+            "truth": {k: truth[k].tolist() for k in TRUTH_COLUMNS if k in truth},
+        }
+
+    async def update_settings(self, patch: dict[str, Any]) -> Settings:
+        """Validate and apply a partial settings change (vision + flight) to the running parts."""
+        merged = self.settings.model_dump()
+        for section, values in patch.items():
+            merged[section].update(values)
+        new = Settings(**merged)  # raises ValidationError: nothing changes
+        self.settings = new
+        self.offboard.limits = build_offboard(self.vehicle, new).limits
+        self.offboard.geofence = build_geofence(new)
+        self.offboard.stale_after_s = new.flight.stale_after_s
+        self.offboard.hold_after_s = new.flight.hold_after_s
+        self.servo = build_servo(new)
+        if self.vision.session is not None:
+            self.vision.session.level = new.vision.redetect
+        self._event("settings", f"settings changed: {sorted(patch)}")
+        return new
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for pkg in ("tar-gcs", "mavsdk", "onnxruntime", "opencv-contrib-python-headless", "av"):
+        with contextlib.suppress(PackageNotFoundError):
+            out[pkg] = version(pkg)
+    return out
