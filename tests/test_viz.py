@@ -1,0 +1,58 @@
+"""The viser scene: frame conversions and a real viser server."""
+
+from __future__ import annotations
+
+import math
+import urllib.request
+
+import numpy as np
+import pytest
+import viser.transforms as vtf
+from hypothesis import given
+from hypothesis import strategies as st
+
+from server.viz import Scene3D, body_wxyz, camera_wxyz, ned_to_enu
+
+angles = st.floats(-360, 360, allow_nan=False)
+
+
+def test_ned_to_enu():
+    np.testing.assert_allclose(ned_to_enu((1.0, 2.0, -5.0)), [2.0, 1.0, 5.0])
+
+
+@given(angles)
+def test_body_forward_points_along_heading(yaw_deg):
+    fwd = vtf.SO3(body_wxyz(yaw_deg)).as_matrix() @ np.array([1.0, 0.0, 0.0])
+    # ENU: heading 0 = north (+y), 90 = east (+x).
+    expected = [math.sin(math.radians(yaw_deg)), math.cos(math.radians(yaw_deg)), 0.0]
+    np.testing.assert_allclose(fwd, expected, atol=1e-9)
+
+
+def test_down_looking_camera_axes():
+    r = vtf.SO3(camera_wxyz(-90.0)).as_matrix()
+    np.testing.assert_allclose(r[:, 2], [0, 0, -1], atol=1e-9)  # optical axis: down
+    np.testing.assert_allclose(r[:, 1], [-1, 0, 0], atol=1e-9)  # image down: body backward
+    np.testing.assert_allclose(r[:, 0], [0, -1, 0], atol=1e-9)  # image right: body right (-y left)
+
+
+@given(st.floats(-90, 0, allow_nan=False))
+def test_camera_rotation_is_proper(tilt):
+    r = vtf.SO3(camera_wxyz(tilt)).as_matrix()
+    np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(r) == pytest.approx(1.0)
+
+
+@pytest.mark.slow
+def test_scene_serves_and_updates():
+    scene = Scene3D(port=0)
+    try:
+        for i in range(5):
+            scene.update((i * 0.5, 0.0, -5.0), 10.0 * i, (i * 0.5 + 1.0, 0.0, 0.0))
+        assert len(scene._trails["drone"]) == 5
+        assert len(scene._trails["target"]) == 5
+        with urllib.request.urlopen(scene.url, timeout=5) as resp:
+            assert resp.status == 200
+        scene.replay(np.zeros((3, 3)), None)
+        assert len(scene._trails["drone"]) == 3
+    finally:
+        scene.stop()
