@@ -1,0 +1,133 @@
+"""`tar-gcs detect IMAGE (--template IMAGE | --click X,Y | --box X0,Y0,X1,Y1) [--json] [--config PATH]`.
+
+Prints one JSON object on stdout: `{"box": [x0, y0, x1, y1] | null, "score": float, "mask_area": int}`.
+
+What the fields mean:
+- `--click` / `--box`: the query is on IMAGE itself. `box` is the tight box of the mask SAM finds from that
+  prompt (XYXY pixels, x1/y1 exclusive), `mask_area` its size in pixels, and `score` SAM's predicted IoU of
+  that mask (0..1: how confident the segmenter is in the mask; 0.0 when SAM found nothing inside a box and
+  the box itself stands in).
+- `--template`: the template's object is searched in IMAGE. `score` is the cosine similarity of the best
+  region's DINO descriptor to the template's. When no region passes the threshold and margin
+  (settings.vision), `box` is null, `mask_area` 0, and `score` the best similarity seen (0.0 if no region at
+  all). Not finding the object is a result, not an error: exit code 0.
+
+Without `--json` a short human-readable line also goes to stderr. Bad input (unreadable image or template,
+a click outside the image, an empty box, a bad number, a missing model, a bad config) -> one line on stderr,
+exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from server.pipeline.errors import PipelineError, QueryError
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Add the detect command's arguments."""
+    parser.add_argument("image", metavar="IMAGE", help="the picture to search (any format OpenCV reads)")
+    query = parser.add_mutually_exclusive_group(required=True)
+    query.add_argument("--template", metavar="IMAGE", help="a picture of the object to find in IMAGE")
+    query.add_argument("--click", metavar="X,Y", help="a point on the object in IMAGE, pixels")
+    query.add_argument("--box", metavar="X0,Y0,X1,Y1", help="a box around the object in IMAGE, XYXY pixels")
+    parser.add_argument("--json", action="store_true", help="only the JSON object (no summary on stderr)")
+    parser.add_argument("--config", metavar="PATH", help="settings YAML (default: built-in defaults + env)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command. Returns the exit code (0 ok, 2 bad input)."""
+    try:
+        result = _detect(args)
+    except (PipelineError, ValueError) as exc:
+        print(f"tar-gcs detect: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    if not args.json:
+        found = f"box {result['box']}" if result["box"] is not None else "nothing found"
+        print(f"{found}, score {result['score']:.3f}, mask {result['mask_area']} px", file=sys.stderr)
+    return 0
+
+
+def _detect(args: argparse.Namespace) -> dict:
+    from server.pipeline.types import Box, Click, Frame, Template
+    from server.settings import load_settings
+
+    image = read_image(args.image, "image")
+    query = None
+    if args.click is not None:
+        x, y = parse_numbers(args.click, 2, "--click")
+        query = Click(x, y)
+        query.validate(image.shape[1], image.shape[0])
+    elif args.box is not None:
+        query = Box(*parse_numbers(args.box, 4, "--box"))
+        query.validate(image.shape[1], image.shape[0])
+    else:
+        query = Template(read_image(args.template, "template"))
+        query.validate()
+    settings = load_settings(args.config)
+
+    from server.pipeline.detect import build_detector
+
+    detector = build_detector(settings)
+    frame = Frame(image, 0, 0.0)
+    if not isinstance(query, Template):
+        enc = detector.encode(frame, query)
+        area = enc.mask.area if enc.mask is not None else 0
+        return _result(enc.box, enc.score, area)
+    descriptor = detector.encode(frame, query).descriptor
+    found = detector.detect(frame, descriptor)
+    if found:
+        return _result(found[0].box, found[0].score, found[0].mask.area)
+    cands = detector.candidates(frame, descriptor)
+    return _result(None, cands[0].score if cands else 0.0, 0)
+
+
+def _result(box: object, score: float, area: int) -> dict:
+    coords = None if box is None else [round(v, 1) for v in box.as_list()]  # type: ignore[attr-defined]
+    return {"box": coords, "score": round(float(score), 4), "mask_area": int(area)}
+
+
+def read_image(path: str, what: str) -> np.ndarray:
+    """Read a picture as HxWx3 uint8 RGB.
+
+    Raises:
+        QueryError: the file is missing or not an image OpenCV can decode.
+    """
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise QueryError(f"cannot read {what} {path}: no such file")
+    data = np.fromfile(str(p), dtype=np.uint8)
+    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if bgr is None:
+        raise QueryError(f"cannot read {what} {path}: not an image OpenCV can decode")
+    return np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+
+
+def parse_numbers(text: str, n: int, flag: str) -> list[float]:
+    """'1,2' -> [1.0, 2.0], exactly n finite numbers.
+
+    Raises:
+        QueryError: wrong count or not numbers.
+    """
+    parts = [s.strip() for s in text.split(",")]
+    try:
+        values = [float(s) for s in parts]
+    except ValueError:
+        values = []
+    if len(values) != n or not all(np.isfinite(values)):
+        names = "X,Y" if n == 2 else "X0,Y0,X1,Y1"
+        raise QueryError(f"{flag} expects {names} ({n} numbers separated by commas), got {text!r}")
+    return values
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__

@@ -1,0 +1,121 @@
+"""`tar-gcs detect` through a real process: JSON output with the real models, and every bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+
+from server.pipeline.types import Box
+from tests.pipeline import scenes
+
+# name -> (height px, left x, top y)
+LAYOUT = {
+    "cat": (170, 60, 250),
+    "cup": (130, 420, 40),
+    "astronaut": (150, 440, 280),
+    "rocket": (120, 150, 30),
+}
+
+
+def _cli() -> list[str]:
+    exe = Path(sys.executable).with_name("tar-gcs")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "server.cli"]
+
+
+def _run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*_cli(), "detect", *args],
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env={**os.environ, **(env or {})},
+        check=False,
+    )
+
+
+def _iou(a: Box, b: list[float]) -> float:
+    ix = max(0.0, min(a.x1, b[2]) - max(a.x0, b[0]))
+    iy = max(0.0, min(a.y1, b[3]) - max(a.y0, b[1]))
+    inter = ix * iy
+    return inter / (a.area + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    d = tmp_path_factory.mktemp("detect")
+    names = list(LAYOUT)
+    image, boxes = scenes.compose(
+        scenes.background("gravel"),
+        [scenes.Placement(scenes.patch(n, LAYOUT[n][0]), LAYOUT[n][1], LAYOUT[n][2]) for n in names],
+    )
+    cv2.imwrite(str(d / "scene.png"), image[:, :, ::-1])
+    # The template is not a crop of the scene: another crop of the photo, mirrored, at 0.6x, recoloured.
+    cat = skimage.data.chelsea()[20:290, 60:400][:, ::-1]
+    tpl = cv2.resize(cat, None, fx=0.6, fy=0.6, interpolation=cv2.INTER_AREA).astype(np.float32)
+    tpl = np.clip(tpl * [1.08, 0.95, 0.9] + 8.0, 0, 255).astype(np.uint8)
+    cv2.imwrite(str(d / "template.png"), tpl[:, :, ::-1])
+    (d / "not_an_image.png").write_text("hello")
+    return {"dir": d, "boxes": dict(zip(names, boxes, strict=True))}
+
+
+@pytest.mark.slow
+@pytest.mark.models
+@pytest.mark.parametrize("query", ["click", "box", "template"])
+def test_detect_prints_the_object(files: dict, query: str) -> None:
+    d, cat = files["dir"], files["boxes"]["cat"]
+    arg = {
+        "click": ["--click", f"{cat.center[0]:g},{cat.center[1]:g}"],
+        "box": ["--box", f"{cat.x0 - 6:g},{cat.y0 - 6:g},{cat.x1 + 6:g},{cat.y1 + 6:g}"],
+        "template": ["--template", str(d / "template.png")],
+    }[query]
+    proc = _run(str(d / "scene.png"), *arg, "--json")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1
+    out = json.loads(lines[0])
+    assert set(out) == {"box", "score", "mask_area"}
+    assert _iou(cat, out["box"]) >= 0.5
+    assert 0.6 <= out["score"] <= 1.0
+    assert 0.5 * cat.area <= out["mask_area"] <= 1.2 * cat.area
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["{img}", "--click", "700,20"], "outside"),
+        (["{img}", "--click", "10"], "--click expects X,Y"),
+        (["{img}", "--box", "10,10,10,40"], "empty"),
+        (["{img}", "--box", "a,b,c,d"], "--box expects"),
+        (["{dir}/missing.png", "--click", "1,1"], "no such file"),
+        (["{dir}/not_an_image.png", "--click", "1,1"], "not an image"),
+        (["{img}", "--template", "{dir}/not_an_image.png"], "cannot read template"),
+        (["{img}", "--click", "5,5", "--config", "{dir}/missing.yaml"], "cannot read settings"),
+    ],
+)
+def test_bad_input_gives_one_line_and_exit_2(files: dict, args: list[str], message: str) -> None:
+    d = files["dir"]
+    proc = _run(*(a.format(img=d / "scene.png", dir=d) for a in args))
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert message in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_missing_model_names_the_fix(files: dict, tmp_path: Path) -> None:
+    proc = _run(str(files["dir"] / "scene.png"), "--click", "5,5", env={"TAR_GCS_MODELS_DIR": str(tmp_path)})
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "models install" in lines[0] or "make setup" in lines[0]
