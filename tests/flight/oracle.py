@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import random
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -56,8 +57,14 @@ def circle_target(
 
 
 async def oracle_follow(
-    sim: Any, session: Any, servo: Any, duration_s: float, radius_m: float = 3.0, speed_m_s: float = 0.6
-) -> list[tuple[float, float, bool]]:
+    sim: Any,
+    session: Any,
+    servo: Any,
+    duration_s: float,
+    radius_m: float = 3.0,
+    speed_m_s: float = 0.6,
+    box_noise_px: float = 0.0,
+) -> list[tuple[float, float, bool, float]]:
     """Feed the servo the truth box of a circling target at 30 Hz, submit its commands to the session.
 
     Args:
@@ -65,24 +72,33 @@ async def oracle_follow(
         session: an engaged OffboardSession.
         servo: a Servo.
         duration_s: how long to follow.
+        box_noise_px: std of Gaussian jitter added to the box (a tracker's noise), pixels.
 
     Returns:
-        (t_s, horizontal distance drone-target m, target in view) per frame.
+        (t_s, horizontal distance drone-target m, target in view, change of the servo's command since the
+        previous frame m/s) per frame.
     """
     cam = DownCamera()
     s0 = sim.state()
     start = (s0.position_ned_m[0], s0.position_ned_m[1])
     t0 = time.monotonic()
-    out: list[tuple[float, float, bool]] = []
+    out: list[tuple[float, float, bool, float]] = []
+    rng = random.Random(0)
+    prev = (0.0, 0.0)
     while (t := time.monotonic() - t0) < duration_s:
         st = sim.state()
         target = circle_target(t, start, radius_m, speed_m_s)
         box = cam.box(st.position_ned_m, st.yaw_deg, target)
+        if box is not None and box_noise_px > 0.0:
+            dx, dy = rng.gauss(0.0, box_noise_px), rng.gauss(0.0, box_noise_px)
+            box = (box[0] + dx, box[1] + dy, box[2] + dx, box[3] + dy)
         now = time.monotonic()
         cmd = servo.update(box, (cam.width, cam.height), now)
+        change = math.hypot(cmd.forward_m_s - prev[0], cmd.right_m_s - prev[1])
+        prev = (cmd.forward_m_s, cmd.right_m_s)
         if box is not None:
             session.submit(cmd, stamp=now)
         err = math.hypot(target[0] - st.position_ned_m[0], target[1] - st.position_ned_m[1])
-        out.append((t, err, box is not None))
+        out.append((t, err, box is not None, change))
         await asyncio.sleep(1.0 / 30.0)
     return out

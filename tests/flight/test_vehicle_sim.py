@@ -227,14 +227,16 @@ def test_oracle_follow_keeps_the_target_in_view(flight: Flight) -> None:
     session = engaged_session(flight)
     servo = Servo(k_x=4.0, k_y=4.0)
 
-    async def fly() -> list[tuple[float, float, bool]]:
-        trace = await oracle_follow(sim, session, servo, duration_s=10.0, radius_m=3.0, speed_m_s=0.6)
+    async def fly() -> list[tuple[float, float, bool, float]]:
+        trace = await oracle_follow(
+            sim, session, servo, duration_s=10.0, radius_m=3.0, speed_m_s=0.6, box_noise_px=3.0
+        )
         await session.stop()
         return trace
 
     trace = flight.run(fly(), 30.0)
-    assert all(visible for _, _, visible in trace)
-    errors = [e for t, e, _ in trace if t > 2.0]
+    assert all(visible for _, _, visible, _ in trace)
+    errors = [e for t, e, _, _ in trace if t > 2.0]
     assert sum(errors) / len(errors) < 1.0
     assert session.state is SessionState.STOPPED
 
