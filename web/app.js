@@ -9,7 +9,7 @@ const $ = (id) => document.getElementById(id);
 const video = $("video");
 const vctx = video.getContext("2d");
 const state = { latest: null, frameW: 640, frameH: 480, drag: null, traj: { drone: [], target: [] },
-  dtw: [], paint: [], lastFrameAt: 0 };
+  dtw: [], paint: [], lastFrameAt: 0, dashAt: 0 };
 window.tarStats = { paintLatencyMs: state.paint, frames: 0 };
 
 function wsUrl(path) {
@@ -30,16 +30,26 @@ async function api(method, path, body, isForm) {
   let data = null;
   try { data = text ? JSON.parse(text) : null; } catch (_) { data = { detail: text }; }
   if (!resp.ok) {
-    const detail = data && data.detail ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : resp.statusText;
-    say(`${path}: ${detail}`, true);
+    const detail = errorText(resp.status, data);
+    say(detail, true);
     throw new Error(detail);
   }
   return data;
 }
 
+// A readable one-line reason from an error response (FastAPI: {"detail": str | [{loc, msg}, ...]}).
+function errorText(status, data) {
+  if (status === 401 || status === 403) return "operator token missing or wrong: open the URL printed by `tar-gcs serve`";
+  const d = data && data.detail;
+  if (typeof d === "string") return d;
+  if (Array.isArray(d)) return d.map((e) => `${(e.loc || []).filter((x) => x !== "body").join(".")}: ${e.msg}`).join("; ");
+  return `HTTP ${status}`;
+}
+
 function say(text, bad) {
   const m = $("message");
   m.textContent = text;
+  m.title = text;
   m.className = bad ? "msg bad" : "msg";
 }
 
@@ -53,7 +63,7 @@ function chip(id, text, cls) {
 function applyState(s) {
   state.latest = s;
   const v = s.vehicle || {};
-  chip("link-state", v.connected ? "link: connected" : "link: disconnected", v.connected ? "ok" : "bad");
+  chip("link-state", v.connected ? "link: connected" : "link: LOST", v.connected ? "ok" : "bad");
   const tr = (s.track && s.track.state) || "idle";
   const score = s.track && s.track.score != null ? ` ${s.track.score.toFixed(2)}` : "";
   chip("track-state", `track: ${tr}${score}`,
@@ -64,7 +74,7 @@ function applyState(s) {
   chip("altitude", `alt: ${alt != null ? alt.toFixed(1) : "-"} m`);
   const batt = v.battery;
   chip("battery", `batt: ${batt != null ? Math.round(batt) + "%" : "-"}`, batt != null && batt < 25 ? "bad" : "");
-  chip("gps", `gps: ${v.gps_fix || "-"}${v.local_position_ok ? " pos ok" : ""}`, v.local_position_ok ? "ok" : "warn");
+  chip("gps", `gps: ${v.gps_fix || "-"}${v.local_position_ok ? " ok" : ""}`, v.local_position_ok ? "ok" : "warn");
   const st = s.stream || {};
   chip("stream-state", st.connected ? `video: ${(st.fps || 0).toFixed(0)} fps ${Math.round(st.latency_ms || 0)} ms`
     : `video: ${st.error ? "down" : "-"}`, st.connected ? "ok" : "bad");
@@ -85,7 +95,7 @@ function setFrameSize(w, h) {
   state.frameW = w; state.frameH = h;
   video.width = w; video.height = h;
   video.dataset.frameWidth = String(w); video.dataset.frameHeight = String(h);
-  video.style.aspectRatio = `${w} / ${h}`;
+  document.documentElement.style.setProperty("--frame-aspect", String(w / h));
 }
 
 function pushTraj(t) {
@@ -122,6 +132,8 @@ function connectVideo() {
       vctx.drawImage(bmp, 0, 0);
       bmp.close();
       drawOverlay(header);
+      video.dataset.frameIndex = String(header.frame);
+      state.lastFrameAt = performance.now();
       requestAnimationFrame(() => {
         if (header.capture_wall_ms) {
           state.paint.push(Date.now() - header.capture_wall_ms);
@@ -133,6 +145,18 @@ function connectVideo() {
     } catch (err) { console.error(err); } finally { busy = false; }
   };
   ws.onclose = () => setTimeout(connectVideo, 1000);
+}
+
+// A frozen picture must not look live: after 1 s without frames, grey it out and say why.
+function watchVideo() {
+  const stale = performance.now() - state.lastFrameAt > 1000;
+  const el = $("video-stale");
+  if (stale) {
+    const st = (state.latest && state.latest.stream) || {};
+    const text = st.error ? `NO VIDEO: ${st.error}` : "NO VIDEO";
+    if (el.textContent !== text) el.textContent = text;
+  }
+  if (el.hidden === stale) el.hidden = !stale;
 }
 
 function drawOverlay(header) {
@@ -157,6 +181,15 @@ function drawOverlay(header) {
     vctx.fillStyle = "#fff";
     vctx.fillText(label, x0 + 4, Math.max(14 * k, y0 - 4 * k));
   }
+  if (!tr.box && tr.state && tr.state !== "idle") {
+    // No box to label (acquiring, lost, redetecting): say it in the corner, where it never covers the target.
+    const label = tr.state.toUpperCase();
+    vctx.font = `600 ${Math.round(16 * k)}px system-ui`;
+    vctx.fillStyle = "rgba(0,0,0,0.6)";
+    vctx.fillRect(8 * k, 8 * k, vctx.measureText(label).width + 12 * k, 24 * k);
+    vctx.fillStyle = tr.state === "lost" ? "#f85149" : "#d29922";
+    vctx.fillText(label, 14 * k, 26 * k);
+  }
   if (state.drag) {
     const d = state.drag;
     vctx.strokeStyle = "#58a6ff"; vctx.setLineDash([6, 4]);
@@ -165,12 +198,17 @@ function drawOverlay(header) {
   }
 }
 
+// CSS pixels on the canvas -> frame pixels (the canvas shows the whole frame, scaled, no letterboxing).
 function framePoint(ev) {
   const r = video.getBoundingClientRect();
-  return { x: ((ev.clientX - r.left) * state.frameW) / r.width, y: ((ev.clientY - r.top) * state.frameH) / r.height };
+  const clamp = (v, hi) => Math.min(Math.max(v, 0), hi - 1);
+  return { x: clamp(((ev.clientX - r.left) * state.frameW) / r.width, state.frameW),
+    y: clamp(((ev.clientY - r.top) * state.frameH) / r.height, state.frameH) };
 }
 
 video.addEventListener("mousedown", (ev) => {
+  if (ev.button !== 0) return;
+  ev.preventDefault();
   const p = framePoint(ev);
   state.drag = { x0: p.x, y0: p.y, x1: p.x, y1: p.y, sx: ev.clientX, sy: ev.clientY };
 });
@@ -186,12 +224,14 @@ window.addEventListener("mouseup", async (ev) => {
   const moved = Math.hypot(ev.clientX - d.sx, ev.clientY - d.sy);
   try {
     if (moved < 6) {
-      await api("POST", "/api/target/click", { x: Math.round(d.x0), y: Math.round(d.y0) });
-      say(`click query at ${Math.round(d.x0)}, ${Math.round(d.y0)}`);
+      const x = Math.round(d.x0 * 10) / 10, y = Math.round(d.y0 * 10) / 10;
+      await api("POST", "/api/target/click", { x, y });
+      say(`click query at ${Math.round(x)}, ${Math.round(y)} px`);
     } else {
-      const box = [Math.min(d.x0, d.x1), Math.min(d.y0, d.y1), Math.max(d.x0, d.x1), Math.max(d.y0, d.y1)].map(Math.round);
+      const box = [Math.min(d.x0, d.x1), Math.min(d.y0, d.y1), Math.max(d.x0, d.x1), Math.max(d.y0, d.y1)]
+        .map((v) => Math.round(v * 10) / 10);
       await api("POST", "/api/target/box", { box });
-      say(`box query ${box.join(", ")}`);
+      say(`box query ${box.map(Math.round).join(", ")} px`);
     }
   } catch (_) { /* said */ }
 });
@@ -233,17 +273,32 @@ document.querySelectorAll("[data-action]").forEach((btn) => btn.addEventListener
   } else flight(action);
 }));
 $("confirm-yes").addEventListener("click", () => {
-  $("confirm-dialog").close();
-  if (pendingAction) flight(pendingAction);
+  const action = pendingAction;
   pendingAction = null;
+  $("confirm-dialog").close();
+  if (action) flight(action);
 });
-$("confirm-no").addEventListener("click", () => { $("confirm-dialog").close(); pendingAction = null; });
-window.addEventListener("keydown", (ev) => { if (ev.key === " " && ev.target === document.body) { ev.preventDefault(); flight("hold"); } });
+$("confirm-no").addEventListener("click", () => $("confirm-dialog").close());
+$("confirm-dialog").addEventListener("close", () => { pendingAction = null; });  // Esc and Cancel: nothing sent
+
+// Space = STOP from anywhere but a text field; it also cancels a pending confirmation.
+const typing = (el) => el && (el.tagName === "INPUT" && el.type !== "checkbox" && el.type !== "file"
+  || el.tagName === "SELECT" || el.tagName === "TEXTAREA");
+window.addEventListener("keydown", (ev) => {
+  if (ev.key !== " " || typing(ev.target) || ev.repeat) return;
+  ev.preventDefault();
+  if ($("confirm-dialog").open) $("confirm-dialog").close();
+  flight("hold");
+}, true);
+window.addEventListener("keyup", (ev) => { if (ev.key === " " && !typing(ev.target)) ev.preventDefault(); }, true);
 
 // ---------- settings ----------
 async function loadSettings() {
-  let data;
-  try { data = await api("GET", "/api/settings"); } catch (_) { return; }
+  try { renderSettings(await api("GET", "/api/settings")); } catch (_) { /* said */ }
+}
+
+// One label + input per scalar field of each editable section; enum fields become selects.
+function renderSettings(data) {
   const form = $("settings-form");
   form.innerHTML = "";
   for (const [section, fields] of Object.entries(data.values || {})) {
@@ -270,6 +325,7 @@ async function loadSettings() {
       }
       input.id = `set-${section}-${name}`; input.dataset.section = section; input.dataset.field = name;
       input.dataset.kind = typeof value;
+      input.dataset.orig = JSON.stringify(value);
       form.appendChild(label); form.appendChild(input);
     }
   }
@@ -277,71 +333,36 @@ async function loadSettings() {
 $("settings-save").addEventListener("click", async (ev) => {
   ev.preventDefault();
   const body = {};
+  // Send only what the operator changed.
   $("settings-form").querySelectorAll("[data-field]").forEach((el) => {
-    const sect = (body[el.dataset.section] = body[el.dataset.section] || {});
-    sect[el.dataset.field] = el.type === "checkbox" ? el.checked : el.dataset.kind === "number" ? Number(el.value) : el.value;
+    const value = el.type === "checkbox" ? el.checked : el.dataset.kind === "number" ? Number(el.value) : el.value;
+    if (JSON.stringify(value) === el.dataset.orig) return;
+    (body[el.dataset.section] = body[el.dataset.section] || {})[el.dataset.field] = value;
   });
-  try { await api("PUT", "/api/settings", body); $("settings-msg").textContent = "applied"; }
-  catch (err) { $("settings-msg").textContent = `refused: ${err.message}`; }
+  const msg = $("settings-msg");
+  if (!Object.keys(body).length) { msg.textContent = "nothing changed"; msg.className = "msg"; return; }
+  try {
+    renderSettings(await api("PUT", "/api/settings", body));
+    msg.textContent = `applied: ${Object.values(body).flatMap(Object.keys).join(", ")}`; msg.className = "msg";
+  }
+  catch (err) { msg.textContent = `refused: ${err.message}`; msg.className = "msg bad"; }
 });
 
-// ---------- dashboard ----------
-function drawTraj() {
-  const c = $("traj"), g = c.getContext("2d");
-  g.clearRect(0, 0, c.width, c.height);
-  const pts = state.traj.drone.concat(state.traj.target);
-  if (pts.length) {
-    let [minN, maxN, minE, maxE] = [Infinity, -Infinity, Infinity, -Infinity];
-    pts.forEach(([n, e]) => { minN = Math.min(minN, n); maxN = Math.max(maxN, n); minE = Math.min(minE, e); maxE = Math.max(maxE, e); });
-    const span = Math.max(maxN - minN, maxE - minE, 2) * 1.15;
-    const cn = (minN + maxN) / 2, ce = (minE + maxE) / 2;
-    const sc = Math.min(c.width, c.height) / span;
-    // East to the right, north up.
-    const xy = ([n, e]) => [c.width / 2 + (e - ce) * sc, c.height / 2 - (n - cn) * sc];
-    const line = (arr, color) => {
-      g.strokeStyle = color; g.lineWidth = 2; g.beginPath();
-      arr.forEach((p, i) => { const [x, y] = xy(p); if (i) g.lineTo(x, y); else g.moveTo(x, y); });
-      g.stroke();
-    };
-    line(state.traj.target, "#d29922");
-    line(state.traj.drone, "#58a6ff");
-    g.fillStyle = "#8b949e"; g.font = "11px system-ui";
-    g.fillText(`${span.toFixed(1)} m across`, 6, c.height - 6);
-  }
-  const d = $("dtw-plot"), h = d.getContext("2d");
-  h.clearRect(0, 0, d.width, d.height);
-  if (state.dtw.length > 1) {
-    const mx = Math.max(...state.dtw, 0.1);
-    h.strokeStyle = "#2ea043"; h.beginPath();
-    state.dtw.forEach((v, i) => {
-      const x = (i / (state.dtw.length - 1)) * d.width, y = d.height - (v / mx) * (d.height - 10);
-      if (i) h.lineTo(x, y); else h.moveTo(x, y);
-    });
-    h.stroke();
-    h.fillStyle = "#8b949e"; h.font = "11px system-ui"; h.fillText(`max ${mx.toFixed(2)} m`, 6, 12);
-  }
-  requestAnimationFrame(drawTraj);
-}
-
-async function loadRuns() {
-  try {
-    const runs = await api("GET", "/api/runs");
-    const body = $("runs-body");
-    body.innerHTML = "";
-    (runs.runs || []).slice(0, 20).forEach((r) => {
-      const tr = document.createElement("tr");
-      const cells = [r.id, r.started || "", r.duration_s != null ? r.duration_s.toFixed(0) : "",
-        r.mean_dtw_m != null ? r.mean_dtw_m.toFixed(2) : "-", r.redetections != null ? r.redetections : "-"];
-      cells.forEach((c) => { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); });
-      body.appendChild(tr);
-    });
-  } catch (_) { /* said */ }
+// The picture fits the window's height: tell the CSS how tall the bar and the rows under the video are.
+function fitLayout() {
+  const root = document.documentElement.style;
+  root.setProperty("--bar-h", `${document.querySelector(".bar").offsetHeight}px`);
+  const below = [...document.querySelectorAll(".video-col > .row")].reduce((h, el) => h + el.offsetHeight + 8, 0);
+  root.setProperty("--below-video", `${below}px`);
 }
 
 async function init() {
+  fitLayout();
+  window.addEventListener("resize", fitLayout);
   try {
     const st = await (await fetch("/api/status")).json();
-    if (st.viser_url) $("viser").src = st.viser_url;
+    if (st.viser_url) { $("viser").src = st.viser_url; $("viser-none").hidden = true; }
+    else $("viser").hidden = true;
     if (st.stream && st.stream.width) setFrameSize(st.stream.width, st.stream.height);
   } catch (_) { say("GCS unreachable", true); }
   if (!TOKEN) say("no operator token: open the URL printed by `tar-gcs serve` (…?token=…)", true);

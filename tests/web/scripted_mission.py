@@ -1,0 +1,309 @@
+"""A scripted mission engine for the browser tests: real JPEG video at 30 fps, live state, recorded inputs.
+
+It implements `server.api.deps.MissionControl` like `tests/api/fake_mission.py`, but streams real frames
+(640x480 real-photo scenes from `tests.pipeline.scenes`, a cat going round an ellipse among distractors)
+with `capture_wall_ms` in each header, and publishes state at `state_hz`. A test can read what the page
+sent (`queries`, `actions`, `settings_puts`) and flip the vehicle link and the video stream down and up
+(`set_link`, `set_stream`) from another thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import AsyncIterator
+from typing import Any
+
+import cv2
+import numpy as np
+
+from server.flight.types import FlightError
+from server.pipeline.types import Box, Click, Query, Template
+from server.settings import Settings
+from tests.pipeline import scenes
+
+WIDTH, HEIGHT = scenes.WIDTH, scenes.HEIGHT
+
+# flight action -> (armed, in_air, flight mode, offboard engaged); None = unchanged.
+_ACTIONS: dict[str, tuple[bool | None, bool | None, str, bool]] = {
+    "arm": (True, None, "HOLD", False),
+    "disarm": (False, False, "HOLD", False),
+    "takeoff": (True, True, "TAKEOFF", False),
+    "land": (None, False, "LAND", False),
+    "rtl": (None, None, "RTL", False),
+    "hold": (None, None, "HOLD", False),
+    "engage": (None, None, "OFFBOARD", True),
+    "disengage": (None, None, "HOLD", False),
+}
+
+
+def encode_frames(n: int, quality: int = 85) -> tuple[list[bytes], list[Box | None], np.ndarray]:
+    """Render and JPEG-encode one loop of the scene.
+
+    Args:
+        n: frames in the loop (the target goes once round its ellipse).
+        quality: JPEG quality 0..100.
+
+    Returns:
+        (JPEG bytes per frame, the target's box per frame in XYXY frame pixels, the first frame as
+        HxWx3 uint8 RGB).
+    """
+    jpegs: list[bytes] = []
+    boxes: list[Box | None] = []
+    first: np.ndarray | None = None
+    for image, box in scenes.sequence(n, target="cat", distractors=("cup", "rocket")):
+        first = image if first is None else first
+        ok, buf = cv2.imencode(
+            ".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+        )
+        if not ok:
+            raise RuntimeError("JPEG encoding failed")
+        jpegs.append(buf.tobytes())
+        boxes.append(box)
+    assert first is not None
+    return jpegs, boxes, first
+
+
+def _outline(box: Box, n: int = 24) -> list[list[float]]:
+    """An ellipse inscribed in the box: a stand-in mask outline, [[x, y], ...] frame pixels."""
+    cx, cy = box.center
+    rx, ry = (box.x1 - box.x0) / 2.0, (box.y1 - box.y0) / 2.0
+    return [
+        [round(cx + rx * math.cos(2 * math.pi * k / n), 1), round(cy + ry * math.sin(2 * math.pi * k / n), 1)]
+        for k in range(n)
+    ]
+
+
+class ScriptedMission:
+    """A mission double with real video and live state (see the module docstring).
+
+    Args:
+        settings: the GCS settings (editable sections change through `update_settings`).
+        fps: video frame rate, frames/s.
+        state_hz: state publish rate, Hz.
+        loop_frames: frames in one loop of the scene.
+        acquire_s: time from a target query to `tracking`, s.
+        viser_url: what /api/status reports as `viser_url` (None: no 3D view).
+    """
+
+    def __init__(
+        self,
+        settings: Settings,
+        *,
+        fps: float = 30.0,
+        state_hz: float = 15.0,
+        loop_frames: int = 90,
+        acquire_s: float = 0.3,
+        viser_url: str | None = None,
+    ) -> None:
+        self.settings = settings
+        self.fps = fps
+        self.state_hz = state_hz
+        self.loop_frames = loop_frames
+        self.acquire_s = acquire_s
+        self.viser_url = viser_url
+        self.queries: list[Query] = []
+        self.actions: list[str] = []
+        self.settings_puts: list[dict[str, Any]] = []
+        self.refuse: set[str] = set()
+        self.link_up = True
+        self.stream_up = True
+        self.first_frame: np.ndarray | None = None
+        self.jpegs: list[bytes] = []
+        self.boxes: list[Box | None] = []
+        self._vehicle: dict[str, Any] = {"armed": False, "in_air": False, "flight_mode": "HOLD"}
+        self._engaged = False
+        self._target_since: float | None = None
+        self._index = 0
+        self._latest: tuple[dict[str, Any], bytes] | None = None
+        self._new_frame: asyncio.Condition | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._t0 = time.monotonic()
+        self._sent_fps = 0.0
+        self._running = False
+
+    # ----- lifecycle -----
+    async def start(self) -> None:
+        """Render the scene and start the 30 fps frame pump."""
+        self.jpegs, self.boxes, self.first_frame = await asyncio.to_thread(encode_frames, self.loop_frames)
+        self._new_frame = asyncio.Condition()
+        self._t0 = time.monotonic()
+        self._running = True
+        self._tasks.append(asyncio.create_task(self._pump()))
+
+    async def stop(self) -> None:
+        self._running = False
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+
+    # ----- test controls (safe to call from another thread: plain attribute writes) -----
+    def set_link(self, up: bool) -> None:
+        """Flip the vehicle link: `vehicle.connected` follows."""
+        self.link_up = up
+
+    def reset(self) -> None:
+        """Back to the start: default settings, no target, nothing recorded, link and stream up, disarmed."""
+        self.settings = Settings()
+        self.queries.clear()
+        self.actions.clear()
+        self.settings_puts.clear()
+        self.refuse.clear()
+        self.link_up = self.stream_up = True
+        self._vehicle = {"armed": False, "in_air": False, "flight_mode": "HOLD"}
+        self._engaged = False
+        self._target_since = None
+
+    def set_stream(self, up: bool) -> None:
+        """Flip the video stream: no frames while down, `stream.connected` false."""
+        self.stream_up = up
+
+    # ----- video -----
+    async def _pump(self) -> None:
+        assert self._new_frame is not None
+        period = 1.0 / self.fps
+        next_t = time.monotonic()
+        window: list[float] = []
+        while self._running:
+            next_t += period
+            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+            if not self.stream_up:
+                window.clear()
+                self._sent_fps = 0.0
+                continue
+            i = self._index % self.loop_frames
+            header = {
+                "frame": self._index,
+                "capture_wall_ms": time.time() * 1000.0,
+                "width": WIDTH,
+                "height": HEIGHT,
+                "track": self._track(i),
+            }
+            self._index += 1
+            now = time.monotonic()
+            window = [t for t in window if now - t < 1.0] + [now]
+            self._sent_fps = float(len(window))
+            async with self._new_frame:
+                self._latest = (header, self.jpegs[i])
+                self._new_frame.notify_all()
+
+    async def frames(self) -> AsyncIterator[tuple[dict[str, Any], bytes]]:
+        """Each new frame once (a slow consumer skips to the latest): (header, JPEG bytes)."""
+        assert self._new_frame is not None
+        seen = [-1]
+        while self._running:
+            async with self._new_frame:
+                await self._new_frame.wait_for(
+                    lambda: self._latest is not None and self._latest[0]["frame"] != seen[0]
+                )
+                assert self._latest is not None
+                header, jpeg = self._latest
+            seen[0] = header["frame"]
+            yield header, jpeg
+
+    # ----- state -----
+    def _track(self, i: int | None = None) -> dict[str, Any]:
+        if self._target_since is None:
+            return {"state": "idle", "box": None, "score": None}
+        if time.monotonic() - self._target_since < self.acquire_s:
+            return {"state": "acquiring", "box": None, "score": None}
+        i = self._index % self.loop_frames if i is None else i
+        box = self.boxes[i] if self.boxes else None
+        if box is None or not self.stream_up:
+            return {"state": "lost", "box": None, "score": None}
+        return {"state": "tracking", "box": box.as_list(), "score": 0.82, "outline": _outline(box)}
+
+    def _truth(self) -> dict[str, list[float]]:
+        t = time.monotonic() - self._t0
+        target = [8.0 * math.cos(0.2 * t), 8.0 * math.sin(0.2 * t), 0.0]
+        drone = [target[0] - 2.0 * math.cos(0.2 * t - 0.3), target[1] - 2.0 * math.sin(0.2 * t - 0.3), -5.0]
+        return {"drone": [round(v, 3) for v in drone], "target": [round(v, 3) for v in target]}
+
+    def snapshot(self) -> dict[str, Any]:
+        """The state the API and /ws/state report (same shape as the real engine's)."""
+        truth = self._truth()
+        v = self._vehicle
+        return {
+            "vehicle": {
+                "connected": self.link_up,
+                "armed": v["armed"],
+                "flight_mode": v["flight_mode"] if self.link_up else None,
+                "in_air": v["in_air"],
+                "position_ned": truth["drone"],
+                "relative_alt_m": -truth["drone"][2] if v["in_air"] else 0.0,
+                "battery": 87.0,
+                "gps_fix": "3D",
+                "local_position_ok": self.link_up,
+            },
+            "track": self._track(),
+            "stream": {
+                "connected": self.stream_up,
+                "fps": self._sent_fps,
+                "latency_ms": 35.0 if self.stream_up else None,
+                "width": WIDTH,
+                "height": HEIGHT,
+                "error": None if self.stream_up else "no frames from the scripted stream",
+            },
+            "offboard": {"engaged": self._engaged, "stale": False, "reason": ""},
+            "truth": truth,
+            "dtw": {"mean_m": round(1.0 + 0.2 * math.sin(time.monotonic() - self._t0), 3)},
+            "viser_url": self.viser_url,
+        }
+
+    async def states(self) -> AsyncIterator[dict[str, Any]]:
+        while self._running:
+            yield self.snapshot()
+            await asyncio.sleep(1.0 / self.state_hz)
+
+    # ----- control -----
+    async def set_target(self, query: Query) -> None:
+        if isinstance(query, Click | Box):
+            query.validate(WIDTH, HEIGHT)
+        if isinstance(query, Template):
+            query.validate()
+        self.queries.append(query)
+        self._target_since = time.monotonic()
+
+    async def clear_target(self) -> None:
+        self._target_since = None
+
+    async def flight(self, action: str) -> dict[str, Any]:
+        if action in self.refuse:
+            raise FlightError(f"{action} refused: vehicle not armed")
+        self.actions.append(action)
+        armed, in_air, mode, engaged = _ACTIONS[action]
+        if armed is not None:
+            self._vehicle["armed"] = armed
+        if in_air is not None:
+            self._vehicle["in_air"] = in_air
+        self._vehicle["flight_mode"] = mode
+        self._engaged = engaged
+        return {"detail": f"{action} accepted"}
+
+    async def update_settings(self, patch: dict[str, Any]) -> Settings:
+        """Merge and re-validate (unsafe values raise pydantic's ValidationError, as the real engine)."""
+        self.settings_puts.append(patch)
+        merged = self.settings.model_dump()
+        for section, values in patch.items():
+            merged[section].update(values)
+        self.settings = Settings(**merged)
+        return self.settings
+
+    def list_runs(self) -> list[dict[str, Any]]:
+        return [
+            {
+                "id": "run-0002",
+                "started": "2026-01-02T10:00:00",
+                "duration_s": 61.0,
+                "mean_dtw_m": 0.84,
+                "redetections": 2,
+            },
+            {"id": "run-0001", "started": "2026-01-01T09:00:00", "duration_s": 30.0},
+        ]
+
+    def get_run(self, run_id: str) -> dict[str, Any]:
+        for run in self.list_runs():
+            if run["id"] == run_id:
+                return run
+        raise KeyError(run_id)

@@ -1,0 +1,292 @@
+"""The operator's page in Debian's Chromium against the served app with a ScriptedMission (real JPEG video).
+
+Screenshots land in artifacts/web/. Every test fails on an uncaught JS error or a console error
+(the `open_page` fixture), except the ones a test expects and names.
+"""
+
+from __future__ import annotations
+
+import base64
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from playwright.sync_api import expect
+
+from server.pipeline.types import Box, Click, Template
+from server.viz import Scene3D
+from tests.web.conftest import Gcs, PageErrors, screenshot, serve_scripted
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+DANGEROUS = ["arm", "takeoff", "engage", "land", "rtl"]
+CANVAS_JS = """() => {
+  const c = document.querySelector('[data-testid="video"]');
+  const r = c.getBoundingClientRect();
+  return {fw: +c.dataset.frameWidth, fh: +c.dataset.frameHeight, cw: c.width, ch: c.height,
+          x: r.left, y: r.top, w: r.width, h: r.height, index: +c.dataset.frameIndex,
+          png: c.toDataURL("image/png")};
+}"""
+
+
+def wait_until(pred: Callable[[], Any], timeout_s: float = 5.0, what: str = "condition") -> Any:
+    """Poll pred() until truthy; fail with `what` after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.05)
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def canvas(page: Any) -> dict[str, Any]:
+    """The video canvas: frame size attributes, CSS box, index of the frame shown and its pixels (RGB)."""
+    info = page.evaluate(CANVAS_JS)
+    png = base64.b64decode(info.pop("png").split(",", 1)[1])
+    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    info["rgb"] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return info
+
+
+def decoded(gcs: Gcs, index: int) -> np.ndarray:
+    """The frame the mission sent as `index`, decoded: HxWx3 uint8 RGB."""
+    jpeg = gcs.mission.jpegs[index % gcs.mission.loop_frames]
+    return cv2.cvtColor(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+
+@pytest.fixture
+def page(gcs: Gcs, open_page: Callable[..., Any]) -> Any:
+    """The operator page on a freshly reset scripted mission, with video playing."""
+    gcs.mission.reset()
+    p = open_page(gcs)
+    p.wait_for_function("window.tarStats.frames >= 3", timeout=20_000)
+    return p
+
+
+def test_video_shows_the_frames_and_fills_the_element(gcs: Gcs, page: Any) -> None:
+    c = canvas(page)
+    assert (c["fw"], c["fh"]) == (640, 480)
+    assert (c["cw"], c["ch"]) == (640, 480)
+    assert abs(c["w"] / c["h"] - 640 / 480) < 0.005, "picture must fill the element: same aspect as the frame"
+    assert abs(c["w"] - 640) > 50, "this window size must scale the canvas"
+    assert c["rgb"].std() > 20, "canvas looks blank"
+    # What is painted is the frame the mission sent (track idle: no overlay on the canvas).
+    diff = np.abs(c["rgb"].astype(np.int16) - decoded(gcs, c["index"]).astype(np.int16))
+    assert diff.mean() < 4.0
+    screenshot(page, "video-idle")
+
+
+@pytest.mark.parametrize("viewport", [{"width": 1400, "height": 860}, {"width": 820, "height": 900}])
+def test_click_becomes_a_click_query_at_the_frame_pixel(
+    gcs: Gcs, open_page: Callable[..., Any], viewport: dict[str, int]
+) -> None:
+    gcs.mission.reset()
+    page = open_page(gcs, viewport=viewport)
+    page.wait_for_function("window.tarStats.frames >= 1", timeout=20_000)
+    c = canvas(page)
+    assert abs(c["w"] - 640) > 50, "the canvas must be scaled at this window size"
+    for u, v in [(0.3, 0.55), (0.9, 0.1)]:
+        n = len(gcs.mission.queries)
+        page.mouse.click(c["x"] + u * c["w"], c["y"] + v * c["h"])
+        wait_until(lambda n=n: len(gcs.mission.queries) > n, what="a click query")
+        q = gcs.mission.queries[-1]
+        assert isinstance(q, Click)
+        assert abs(q.x - u * 640) <= 2, (q, u * 640)
+        assert abs(q.y - v * 480) <= 2, (q, v * 480)
+
+
+def test_drag_becomes_a_box_query(gcs: Gcs, page: Any) -> None:
+    c = canvas(page)
+    to_css = lambda x, y: (c["x"] + x * c["w"] / 640, c["y"] + y * c["h"] / 480)  # noqa: E731
+    page.mouse.move(*to_css(400, 300))
+    page.mouse.down()
+    page.mouse.move(*to_css(300, 250), steps=6)
+    page.mouse.move(*to_css(200, 150), steps=6)
+    page.mouse.up()
+    q = wait_until(lambda: gcs.mission.queries and gcs.mission.queries[-1], what="a box query")
+    assert isinstance(q, Box)
+    assert np.allclose([q.x0, q.y0, q.x1, q.y1], [200, 150, 400, 300], atol=2), q
+
+
+def test_template_upload_reaches_the_mission(gcs: Gcs, page: Any) -> None:
+    assert gcs.mission.first_frame is not None
+    crop = np.ascontiguousarray(gcs.mission.first_frame[100:180, 200:300])
+    ok, png = cv2.imencode(".png", cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))
+    assert ok
+    page.set_input_files(
+        '[data-testid="template-input"]',
+        files=[{"name": "cat.png", "mimeType": "image/png", "buffer": png.tobytes()}],
+    )
+    q = wait_until(lambda: gcs.mission.queries and gcs.mission.queries[-1], what="a template query")
+    assert isinstance(q, Template)
+    assert np.array_equal(q.image, crop)
+    expect(page.get_by_test_id("message")).to_contain_text("template")
+
+
+@pytest.mark.parametrize("action", DANGEROUS)
+def test_dangerous_actions_ask_first(gcs: Gcs, page: Any, action: str) -> None:
+    confirm = page.get_by_test_id("confirm")
+    page.get_by_test_id(action).click()
+    expect(confirm).to_be_visible()
+    if action == "arm":
+        screenshot(page, "confirm-arm")
+    page.get_by_test_id("cancel").click()
+    expect(confirm).to_be_hidden()
+    page.get_by_test_id(action).click()
+    page.keyboard.press("Escape")
+    expect(confirm).to_be_hidden()
+    time.sleep(0.3)
+    assert gcs.mission.actions == [], "cancel / Esc must send nothing"
+    page.get_by_test_id(action).click()
+    confirm.click()
+    wait_until(lambda: gcs.mission.actions == [action], what=f"{action} after confirm")
+    expect(page.get_by_test_id("message")).to_contain_text(action)
+
+
+def test_stop_acts_at_once_and_space_is_stop(gcs: Gcs, page: Any) -> None:
+    page.get_by_test_id("stop").click()
+    wait_until(lambda: gcs.mission.actions == ["hold"], what="hold")
+    expect(page.get_by_test_id("confirm")).to_be_hidden()
+    # Space on a focused danger button is STOP, never that button.
+    page.get_by_test_id("arm").focus()
+    page.keyboard.press("Space")
+    wait_until(lambda: gcs.mission.actions == ["hold", "hold"], what="hold from Space")
+    time.sleep(0.2)
+    expect(page.get_by_test_id("confirm")).to_be_hidden()
+    # Space while a confirmation is open: STOP, and the pending action is dropped.
+    page.get_by_test_id("takeoff").click()
+    expect(page.get_by_test_id("confirm")).to_be_visible()
+    page.keyboard.press("Space")
+    expect(page.get_by_test_id("confirm")).to_be_hidden()
+    wait_until(lambda: gcs.mission.actions == ["hold"] * 3, what="hold from Space in the dialog")
+    expect(page.get_by_test_id("flight-mode")).to_contain_text("HOLD")
+
+
+def test_link_state_follows_the_vehicle_link(gcs: Gcs, page: Any) -> None:
+    link = page.get_by_test_id("link-state")
+    expect(link).to_contain_text("connected")
+    gcs.mission.set_link(False)
+    expect(link).not_to_contain_text("connected")
+    expect(link).to_contain_text("LOST")
+    screenshot(page, "link-lost")
+    gcs.mission.set_link(True)
+    expect(link).to_contain_text("connected")
+
+
+def test_stream_loss_is_shown_and_video_resumes(gcs: Gcs, page: Any) -> None:
+    stale = page.get_by_test_id("video-stale")
+    expect(stale).to_be_hidden()
+    gcs.mission.set_stream(False)
+    expect(stale).to_be_visible(timeout=5_000)
+    expect(page.get_by_test_id("stream-state")).to_contain_text("down")
+    screenshot(page, "video-lost")
+    frames = page.evaluate("window.tarStats.frames")
+    gcs.mission.set_stream(True)
+    expect(stale).to_be_hidden(timeout=5_000)
+    page.wait_for_function(f"window.tarStats.frames > {frames + 5}", timeout=10_000)
+
+
+def test_track_state_and_overlay(gcs: Gcs, page: Any) -> None:
+    track = page.get_by_test_id("track-state")
+    expect(track).to_contain_text("idle")
+    c = canvas(page)
+    page.mouse.click(c["x"] + c["w"] / 2, c["y"] + c["h"] / 2)
+    expect(track).to_contain_text("tracking", timeout=5_000)
+    expect(track).to_contain_text("0.82")
+    page.wait_for_timeout(300)
+    c = canvas(page)
+    box = gcs.mission.boxes[c["index"] % gcs.mission.loop_frames]
+    assert box is not None
+    # The mask outline (blue, an ellipse in the box) is painted over the frame at 45 degrees.
+    cx, cy = box.center
+    px, py = round(cx + 0.7071 * (box.x1 - box.x0) / 2), round(cy + 0.7071 * (box.y1 - box.y0) / 2)
+    patch = c["rgb"][py - 2 : py + 3, px - 2 : px + 3].astype(int).reshape(-1, 3)
+    assert ((patch[:, 2] > 180) & (patch[:, 2] - patch[:, 0] > 80)).any(), patch
+    screenshot(page, "tracking")
+    gcs.mission.set_stream(False)
+    expect(track).to_contain_text("lost", timeout=5_000)
+
+
+def test_settings_change_is_put_and_unsafe_value_refused(
+    gcs: Gcs, page: Any, page_errors: PageErrors
+) -> None:
+    page_errors.allow(r"status of 422")
+    page.locator("#settings-panel summary").click()
+    field = page.locator("#set-flight-max_horizontal_m_s")
+    expect(field).to_have_value("2")
+    field.fill("1.5")
+    page.get_by_test_id("settings-save").click()
+    msg = page.get_by_test_id("settings-msg")
+    expect(msg).to_contain_text("applied")
+    assert gcs.mission.settings_puts == [{"flight": {"max_horizontal_m_s": 1.5}}]
+    assert gcs.mission.settings.flight.max_horizontal_m_s == 1.5
+    field.fill("99")
+    page.get_by_test_id("settings-save").click()
+    expect(msg).to_contain_text("refused")
+    expect(msg).to_contain_text("max_horizontal_m_s")
+    assert gcs.mission.settings.flight.max_horizontal_m_s == 1.5
+    screenshot(page, "settings-refused")
+
+
+def test_refused_action_shows_a_readable_message(gcs: Gcs, page: Any, page_errors: PageErrors) -> None:
+    page_errors.allow(r"status of 409")
+    gcs.mission.refuse.add("arm")
+    page.get_by_test_id("arm").click()
+    page.get_by_test_id("confirm").click()
+    msg = page.get_by_test_id("message")
+    expect(msg).to_have_text("arm refused: vehicle not armed")
+    expect(msg).to_have_class("msg bad")
+    assert gcs.mission.actions == []
+
+
+def test_without_token_the_page_says_how_to_get_one(
+    gcs: Gcs, open_page: Callable[..., Any], page_errors: PageErrors
+) -> None:
+    page_errors.allow(r"status of 401", r"WebSocket")
+    gcs.mission.reset()
+    page = open_page(gcs, with_token=False)
+    msg = page.get_by_test_id("message")
+    expect(msg).to_contain_text("token")
+    page.get_by_test_id("stop").click()
+    expect(msg).to_contain_text("tar-gcs serve")
+    assert gcs.mission.actions == []
+
+
+def test_dashboard_and_runs(gcs: Gcs, page: Any) -> None:
+    expect(page.get_by_test_id("dtw")).to_contain_text(" m")
+    rows = page.locator('[data-testid="runs"] tbody tr')
+    expect(rows).to_have_count(2)
+    expect(rows.first).to_contain_text("run-0002")
+    expect(rows.first).to_contain_text("0.84")
+    page.wait_for_timeout(800)
+    lit = page.evaluate(
+        """() => { const c = document.getElementById('traj');
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+        let n = 0; for (let i = 0; i < d.length; i += 4) if (d[i + 3] > 0) n++; return n; }"""
+    )
+    assert lit > 50, "trajectory plot is empty"
+    expect(page.get_by_test_id("viser")).to_be_hidden()
+
+
+@pytest.fixture(scope="module")
+def gcs_with_viser() -> Iterator[Gcs]:
+    """A GCS whose status points at a real viser scene (server.viz.Scene3D) on a free port."""
+    scene = Scene3D(port=0)
+    server, g = serve_scripted(viser_url=scene.url)
+    scene.update([0.0, 0.0, -5.0], 30.0, [3.0, 1.0, 0.0])
+    yield g
+    server.stop()
+    scene.stop()
+
+
+def test_viser_iframe_comes_from_status(gcs_with_viser: Gcs, open_page: Callable[..., Any]) -> None:
+    page = open_page(gcs_with_viser)
+    frame = page.get_by_test_id("viser")
+    expect(frame).to_have_attribute("src", gcs_with_viser.mission.viser_url or "")
+    expect(page.frame_locator('[data-testid="viser"]').locator("canvas").first).to_be_attached(timeout=20_000)
+    page.wait_for_timeout(1500)
+    screenshot(page, "with-viser")

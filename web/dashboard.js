@@ -1,0 +1,76 @@
+// TAR GCS operator page: the dashboard (XY trajectories, DTW over time, runs table).
+// Loaded before app.js; uses its globals (state, $, api) only when called.
+"use strict";
+
+// Size a canvas's backing store to its CSS box (crisp lines at any window size / pixel ratio).
+function fitCanvas(c) {
+  const r = c.getBoundingClientRect(), k = window.devicePixelRatio || 1;
+  const w = Math.max(1, Math.round(r.width * k)), h = Math.max(1, Math.round(r.height * k));
+  if (c.width !== w || c.height !== h) { c.width = w; c.height = h; }
+  return k;
+}
+
+function drawTraj() {
+  requestAnimationFrame(drawTraj);
+  watchVideo();
+  const c = $("traj"), g = c.getContext("2d");
+  const now = performance.now();
+  if (now - state.dashAt < 200) return;  // 5 Hz is plenty for the dashboard; the video gets the CPU
+  state.dashAt = now;
+  const k = fitCanvas(c); fitCanvas($("dtw-plot"));
+  g.clearRect(0, 0, c.width, c.height);
+  const pts = state.traj.drone.concat(state.traj.target);
+  if (pts.length) {
+    let [minN, maxN, minE, maxE] = [Infinity, -Infinity, Infinity, -Infinity];
+    pts.forEach(([n, e]) => { minN = Math.min(minN, n); maxN = Math.max(maxN, n); minE = Math.min(minE, e); maxE = Math.max(maxE, e); });
+    const span = Math.max(maxN - minN, maxE - minE, 2) * 1.15;
+    const cn = (minN + maxN) / 2, ce = (minE + maxE) / 2;
+    const sc = Math.min(c.width, c.height) / span;
+    // East to the right, north up.
+    const xy = ([n, e]) => [c.width / 2 + (e - ce) * sc, c.height / 2 - (n - cn) * sc];
+    const line = (arr, color) => {
+      if (!arr.length) return;
+      g.strokeStyle = color; g.lineWidth = 2 * k; g.beginPath();
+      arr.forEach((p, i) => { const [x, y] = xy(p); if (i) g.lineTo(x, y); else g.moveTo(x, y); });
+      g.stroke();
+      const [x, y] = xy(arr[arr.length - 1]);  // where it is now
+      g.fillStyle = color; g.beginPath(); g.arc(x, y, 4 * k, 0, 2 * Math.PI); g.fill();
+    };
+    line(state.traj.target, "#d29922");
+    line(state.traj.drone, "#58a6ff");
+    g.fillStyle = "#8b949e"; g.font = `${11 * k}px system-ui`;
+    g.fillText(`${span.toFixed(1)} m across  N\u2191 E\u2192`, 6 * k, c.height - 6 * k);
+  }
+  const d = $("dtw-plot"), h = d.getContext("2d");
+  h.clearRect(0, 0, d.width, d.height);
+  if (state.dtw.length > 1) {
+    const mx = Math.max(...state.dtw, 0.1);
+    h.strokeStyle = "#2ea043"; h.lineWidth = 1.5 * k; h.beginPath();
+    state.dtw.forEach((v, i) => {
+      const x = (i / (state.dtw.length - 1)) * d.width, y = d.height - (v / mx) * (d.height - 10);
+      if (i) h.lineTo(x, y); else h.moveTo(x, y);
+    });
+    h.stroke();
+    h.fillStyle = "#8b949e"; h.font = `${11 * k}px system-ui`;
+    h.fillText(`DTW over time, max ${mx.toFixed(2)} m`, 6 * k, 12 * k);
+  }
+}
+
+async function loadRuns() {
+  try {
+    const runs = await api("GET", "/api/runs");
+    const body = $("runs-body");
+    const key = JSON.stringify(runs.runs || []);
+    if (body.dataset.key === key) return;  // unchanged: no re-render, no flicker
+    body.dataset.key = key;
+    body.innerHTML = "";
+    (runs.runs || []).slice(0, 20).forEach((r) => {
+      const tr = document.createElement("tr");
+      const cells = [r.id, (r.started || "").replace("T", " ").slice(0, 16), r.duration_s != null ? r.duration_s.toFixed(0) : "",
+        r.mean_dtw_m != null ? r.mean_dtw_m.toFixed(2) : "-", r.redetections != null ? r.redetections : "-"];
+      cells.forEach((c) => { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); });
+      body.appendChild(tr);
+    });
+  } catch (_) { /* said */ }
+}
+
