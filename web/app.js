@@ -141,6 +141,7 @@ function connectVideo() {
         }
         window.tarStats.frames += 1;
         window.tarStats.lastHeader = header;
+        if (window.tarOnPaint) window.tarOnPaint(header);  // measurement hook (benchmarks/bench_browser.py)
       });
     } catch (err) { console.error(err); } finally { busy = false; }
   };
