@@ -7,8 +7,9 @@ threshold and beats the runner-up region by the margin.
 
 Two proposal modes:
 - "everything": the FAn baseline, a whole-frame grid of SAM point prompts + NMS, every mask pooled.
-- "guided" (default): peaks of the DINO similarity map to the queries -> a few SAM point prompts. When no
-  patch of the frame reaches `peak_floor`, guided detection returns [] without running SAM at all.
+- "guided" (default): peaks of the DINO similarity map to the queries -> a few SAM prompts (the peak as a
+  point plus the box of the similarity blob around it). When no patch of the frame reaches `peak_floor`,
+  guided detection returns [] without running SAM at all.
 """
 
 from __future__ import annotations
