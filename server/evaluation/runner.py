@@ -1,0 +1,298 @@
+"""Headless flights: the simulator as a child process, and the steps `tar-gcs fly` and `tar-gcs eval` share.
+
+`SimProcess` starts `tar-sim` (python -m sim.cli) on free ports (MAVLink and truth UDP, RTSP port 0), reads
+its endpoints from its start-up lines and stops it with SIGTERM (then SIGKILL) on exit, errors and Ctrl-C.
+The child runs in its own session (a Ctrl-C reaches only the GCS, which lands first and then stops the
+simulator) and, on Linux, gets SIGTERM when the GCS process dies (PR_SET_PDEATHSIG), so none is left behind.
+
+The flight steps drive a started server.mission.Mission through its public actions: wait until the link,
+video (and truth) are up, take off, give the query and wait for `tracking`, engage and follow, STOP
+(Hold), land and wait for disarm. `approach()` (eval only) flies over the target by the truth stream before
+the query, the operator's job of bringing the target into view; scoring starts at engage.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from server.flight.offboard import SessionState
+from server.flight.types import FlightError, NedVelocityCommand
+from server.pipeline.errors import PipelineError
+from server.pipeline.types import Query, TrackStatus
+
+Progress = Callable[[str], None]
+
+
+class EvalError(RuntimeError):
+    """The simulator or a flight step failed. The message is one clear line."""
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass(frozen=True)
+class SimEndpoints:
+    """How the GCS reaches a running simulator: RTSP URL, MAVSDK URL, truth URL (udp://HOST:PORT)."""
+
+    video_url: str
+    mavlink_url: str
+    truth_url: str
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class SimProcess:
+    """`tar-sim --scenario NAME` as a child process on free ports.
+
+    Args:
+        scenario: scenario name (configs/scenarios) or YAML path.
+        log_path: file that gets the simulator's stdout and stderr (default: discarded).
+        fps: render and truth rate, Hz.
+    """
+
+    def __init__(self, scenario: str, *, log_path: Path | None = None, fps: float = 30.0) -> None:
+        self.scenario, self.log_path, self.fps = scenario, log_path, fps
+        self.proc: subprocess.Popen[str] | None = None
+        self.lines: list[str] = []
+        self._log: IO[str] | None = None
+        self._reader: threading.Thread | None = None
+
+    def start(self, timeout_s: float = 40.0) -> SimEndpoints:
+        """Start the simulator and wait for its endpoints. Raises EvalError when it fails or hangs."""
+        mav, truth = free_udp_port(), free_udp_port()
+        cmd = [sys.executable, "-m", "sim.cli", "--scenario", self.scenario, "--fps", f"{self.fps:g}",
+               "--mavlink", f"udpout:127.0.0.1:{mav}", "--rtsp-port", "0",
+               "--truth-udp", f"127.0.0.1:{truth}"]  # fmt: skip
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            self._log = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 (closed in stop())
+        preexec = _die_with_parent if sys.platform.startswith("linux") else None
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=self._log or subprocess.DEVNULL, text=True,
+            start_new_session=True, preexec_fn=preexec,
+        )  # fmt: skip
+        self._reader = threading.Thread(target=self._read, name="tar-sim-stdout", daemon=True)
+        self._reader.start()
+        deadline = time.monotonic() + timeout_s
+        while not any(line.startswith("truth:") for line in self.lines):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                why = f"exited with {self.proc.returncode}" if self.proc.poll() is not None else "hung"
+                last = next((ln for ln in reversed(self.lines) if ln.strip()), "")
+                self.stop()
+                raise EvalError(f"tar-sim {why} while starting scenario {self.scenario!r}: {last}".strip())
+            time.sleep(0.05)
+        video = next(ln.split(": ", 1)[1] for ln in self.lines if ln.startswith("video:"))
+        return SimEndpoints(video.strip(), f"udpin://0.0.0.0:{mav}", f"udp://127.0.0.1:{truth}")
+
+    def _read(self) -> None:
+        assert self.proc is not None
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+            if self._log is not None and not self._log.closed:
+                self._log.write(line)
+                self._log.flush()
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        """SIGTERM, wait, SIGKILL if needed. Idempotent. Returns the exit code (None if never started)."""
+        proc = self.proc
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5.0)
+        if self._reader is not None:
+            self._reader.join(2.0)
+        if self._log is not None:
+            self._log.close()
+        return proc.returncode
+
+    def __enter__(self) -> SimProcess:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.stop()
+
+
+# ---------------------------------------------------------------------------------------- flight steps
+async def wait_for(pred: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.1) -> None:
+    """Poll pred() until it holds. Raises EvalError naming `what` on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            raise EvalError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        await asyncio.sleep(poll_s)
+
+
+async def wait_ready(mission: Any, progress: Progress, *, truth: bool, timeout_s: float = 60.0) -> None:
+    """Wait for the vehicle link + health, the first video frame, the models (pipeline) and truth."""
+    tel = mission.vehicle.telemetry
+    await wait_for(lambda: tel().connected and tel().health_ok, timeout_s, "the vehicle link and health")
+    await wait_for(lambda: mission.vision.frame_size is not None, timeout_s, "the first video frame")
+    if mission.perception == "pipeline":
+        await wait_for(mission.vision.models_ready.is_set, timeout_s, "the vision models to load")
+        if mission.vision.model_error:
+            raise EvalError(mission.vision.model_error)
+    if truth:
+        await wait_for(lambda: mission.truth.count > 0, timeout_s, "the truth stream")
+    w, h = mission.vision.frame_size
+    progress(f"ready: vehicle connected, video {w}x{h}" + (", truth stream up" if truth else ""))
+
+
+async def take_off(mission: Any, progress: Progress, timeout_s: float = 60.0) -> None:
+    """Arm and take off to settings.flight.takeoff_alt_m; return once near it."""
+    alt = mission.settings.flight.takeoff_alt_m
+    await mission.flight("arm")
+    await mission.flight("takeoff")
+    progress(f"armed, taking off to {alt:g} m")
+    tel = mission.vehicle.telemetry
+    await wait_for(lambda: tel().in_air and tel().relative_alt_m >= alt - 0.3, timeout_s, f"{alt:g} m")
+    progress(f"airborne at {tel().relative_alt_m:.1f} m")
+
+
+async def give_query(mission: Any, query: Query, timeout_s: float = 30.0) -> None:
+    """Hand the query to the mission, retrying while the models load. Raises QueryError on a bad query."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            await mission.set_target(query)
+            return
+        except PipelineError as exc:
+            if isinstance(exc, ValueError) or time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.2)
+
+
+def is_tracking(mission: Any) -> bool:
+    out = mission.latest
+    return bool(out and out.track and out.track.state is TrackStatus.TRACKING)
+
+
+async def follow(mission: Any, duration_s: float, progress: Progress, every_s: float = 5.0) -> Path:
+    """Engage, follow for duration_s, then STOP (Hold). Returns the run folder.
+
+    Raises:
+        EvalError: the follow ended early (watchdog, geofence, link loss, takeover): the vehicle is in Hold.
+    """
+    await mission.flight("engage")
+    rec = mission.run.recorder
+    folder = Path(rec.folder) if rec is not None else mission.runs_dir / "unknown"
+    progress(f"engaged: following for {duration_s:g} s (run {folder.name})")
+    t0 = next_note = time.monotonic()
+    while (elapsed := time.monotonic() - t0) < duration_s:
+        if mission.offboard.state is not SessionState.ENGAGED:
+            raise EvalError(f"follow ended after {elapsed:.1f} s: {mission.offboard.reason}")
+        if time.monotonic() >= next_note:
+            next_note += every_s
+            progress(_status_line(mission, elapsed))
+        await asyncio.sleep(0.1)
+    await mission.flight("hold")
+    progress("STOP: Hold")
+    return folder
+
+
+def _status_line(mission: Any, elapsed: float) -> str:
+    snap = mission.snapshot()
+    tr, dtw = snap["track"], snap.get("dtw") or {}
+    line = f"t+{elapsed:4.0f} s  track {tr['state']:<11} redetections {tr['redetections']}"
+    truth = snap.get("truth")
+    if truth:
+        d = math.dist(truth["drone"][:2], truth["target"][:2])
+        line += f"  drone-target {d:.2f} m"
+    if dtw.get("mean_m") is not None:
+        line += f"  mean DTW {dtw['mean_m']:.2f} m"
+    return line
+
+
+async def land(mission: Any, progress: Progress, timeout_s: float = 90.0) -> None:
+    """Land (leaving offboard first) and wait until the vehicle disarms."""
+    tel = mission.vehicle.telemetry
+    with contextlib.suppress(FlightError):
+        if tel().flight_mode == "OFFBOARD" and mission.offboard.state is not SessionState.ENGAGED:
+            await mission.vehicle.stop_offboard()  # eval's approach left it in offboard
+    await mission.flight("land")
+    progress("landing")
+    await wait_for(lambda: not tel().armed, timeout_s, "landing and disarm", poll_s=0.2)
+    progress("landed and disarmed")
+
+
+async def land_safely(mission: Any, progress: Progress) -> None:
+    """After a failure: land if airborne; never raises (logs what failed through progress)."""
+    try:
+        if mission.vehicle.telemetry().armed:
+            await land(mission, progress)
+    except Exception as exc:  # the error that brought us here is what the caller reports
+        progress(f"safe landing failed: {exc}")
+
+
+# ---------------------------------------------------------------------------------------- approach (eval)
+async def approach(
+    mission: Any, step: Callable[[], Awaitable[bool]], timeout_s: float = 90.0, *, gain: float = 0.8
+) -> None:
+    """Fly over the target on the truth stream (NED velocity, offboard) until `await step()` is True.
+
+    The command is gain x horizontal offset plus the target's own velocity (finite difference of truth),
+    capped at settings.flight.max_horizontal_m_s; heading held. The vehicle stays in offboard on return
+    so the mission's engage takes over without a gap, but braked to a hover first (`_settle`).
+
+    Raises:
+        EvalError: no truth, or step() never held within timeout_s.
+    """
+    v, cap = mission.vehicle, mission.settings.flight.max_horizontal_m_s
+    yaw = v.telemetry().yaw_deg
+    await v.set_velocity_ned(NedVelocityCommand(yaw_deg=yaw))
+    await v.start_offboard()
+    prev: tuple[float, float, float] | None = None
+    ff = (0.0, 0.0)
+    deadline = time.monotonic() + timeout_s
+    while not await step():
+        if time.monotonic() > deadline:
+            raise EvalError(f"approach: the target was not acquired within {timeout_s:.0f} s")
+        rec = mission.truth.latest
+        if rec is None:
+            raise EvalError("approach needs the truth stream (none received)")
+        tn, te, now = rec["target"]["n"], rec["target"]["e"], time.monotonic()
+        if prev is None or now - prev[2] >= 0.5:  # the target's velocity over >= 0.5 s (truth is 30 Hz)
+            if prev is not None:
+                ff = ((tn - prev[0]) / (now - prev[2]), (te - prev[1]) / (now - prev[2]))
+            prev = (tn, te, now)
+        vn = gain * (tn - rec["drone"]["n"]) + ff[0]
+        ve = gain * (te - rec["drone"]["e"]) + ff[1]
+        scale = min(1.0, cap / max(math.hypot(vn, ve), 1e-9))
+        await v.set_velocity_ned(NedVelocityCommand(vn * scale, ve * scale, 0.0, yaw))
+        await asyncio.sleep(0.05)
+    await _settle(v, yaw)
+
+
+async def _settle(v: Any, yaw: float, speed_m_s: float = 0.15, timeout_s: float = 3.0) -> None:
+    """Brake to a hover (an operator engages from a hover; braking tilts the unstabilised camera)."""
+    await v.set_velocity_ned(NedVelocityCommand(yaw_deg=yaw))
+    for _ in range(int(timeout_s / 0.05)):
+        if math.hypot(*v.telemetry().velocity_ned_m_s[:2]) <= speed_m_s:
+            return
+        await asyncio.sleep(0.05)

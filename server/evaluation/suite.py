@@ -1,0 +1,267 @@
+"""The paper's experiment cases in simulation, one evaluation run, and the results table.
+
+Case names follow the paper (target_algorithm_modality_obstruction): target apriltag | turtle (our
+photographed object stands in for the toy turtle), algorithm fan (the pipeline) or oracle (the servo on
+the truth box: the controller alone), modality bb (box) | dino (image template) | click, obstruction
+no | o. The paper's real-flight numbers (its Results table, mean DTW in metres) are in PAPER_MEAN_DTW_M.
+
+One run (`run_case`): tar-sim on free ports, the mission engine against it (real RTSP, real MAVSDK, truth
+over UDP), take off, fly over the target by the truth stream (`runner.approach`), give the query (box or
+click from the truth box of the first record where the target is visible and near the image centre, i.e.
+once the approach has brought the drone over it, as an operator would; template:
+the target's own texture, rotated 20 deg and rescaled, never a frame crop), wait for tracking, engage,
+follow, STOP, land; then summary.json + figures from the run folder (server.evaluation.report).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+from server.evaluation import runner
+from server.evaluation.report import write_report
+from server.pipeline.types import Box, Click, Query, Template
+
+PAPER_MEAN_DTW_M: dict[str, float] = {
+    "turtle_fan_bb_no": 0.98,
+    "turtle_fan_dino_no": 0.62,
+    "apriltag_fan_bb_no": 0.98,
+    "apriltag_fan_dino_no": 0.67,
+    "apriltag_fan_dino_o": 1.56,
+    "turtle_fan_dino_o": 1.65,
+    "apriltag_vtm_node": 0.80,
+}
+MODALITY_TAG = {"box": "bb", "template": "dino", "click": "click"}
+GOAL_DTW_M = {"no": 0.3, "o": 0.5}
+# Eval lets the automatic re-detection resume the follow after a ~3 s occlusion instead of the watchdog's
+# Hold at 3 s (the velocity is still zeroed 0.3 s after the target data goes stale).
+EVAL_FLIGHT = {"hold_after_s": 15.0}
+
+
+@dataclass(frozen=True)
+class Case:
+    """One evaluation case: a scenario, a query modality and a perception."""
+
+    target: str
+    modality: str
+    obstruction: bool
+    perception: str = "pipeline"
+
+    @property
+    def name(self) -> str:
+        algo = "fan" if self.perception == "pipeline" else "oracle"
+        return f"{self.target}_{algo}_{MODALITY_TAG[self.modality]}_{'o' if self.obstruction else 'no'}"
+
+    @property
+    def scenario(self) -> str:
+        return f"{self.target}_{'obstruction' if self.obstruction else 'sine'}"
+
+
+def paper_suite() -> list[Case]:
+    """The paper's cases (target x box/template x obstruction), click, and oracle rows."""
+    cases = [
+        Case(t, m, o) for t in ("apriltag", "turtle") for m in ("box", "template") for o in (False, True)
+    ]
+    cases += [Case("apriltag", "click", False), Case("turtle", "click", False)]
+    cases += [Case("apriltag", "box", o, "oracle") for o in (False, True)]
+    return cases
+
+
+def case_for(scenario: str, modality: str, perception: str) -> tuple[str, Case | None]:
+    """(display name, Case if the scenario is one of the paper's) for a `--scenario` run."""
+    for c in paper_suite():
+        if c.scenario == scenario and c.modality == modality:
+            c = Case(c.target, modality, c.obstruction, perception)
+            return c.name, c
+    return f"{Path(scenario).stem}_{perception}_{MODALITY_TAG[modality]}", None
+
+
+# ---------------------------------------------------------------------------------------- queries
+def read_scenario(name_or_path: str) -> dict[str, Any]:
+    """The scenario's YAML as a dict (named ones from configs/scenarios). Raises ValueError if missing."""
+    p = Path(name_or_path)
+    if not p.suffix:
+        p = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / f"{name_or_path}.yaml"
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f"cannot read scenario {name_or_path!r}: {exc}") from None
+    return data if isinstance(data, dict) else {}
+
+
+def template_image(scenario: dict[str, Any], angle_deg: float = 20.0, side_px: int = 160) -> np.ndarray:
+    """A picture of the scenario's target that is not a frame crop: its texture, rotated and rescaled.
+
+    Returns HxWx3 uint8 RGB (grey in all channels when the scenario's camera is grey).
+    """
+    from sim.world import apriltag_image, photo_image  # the texture builders of the simulator itself
+
+    spec, grey = scenario.get("target", {}), bool(scenario.get("camera", {}).get("grayscale"))
+    if spec.get("kind", "apriltag") == "apriltag":
+        img = cv2.cvtColor(apriltag_image(int(spec.get("tag_id", 0))), cv2.COLOR_GRAY2RGB)
+        alpha = np.full(img.shape[:2], 255, np.uint8)
+    else:
+        img, alpha = photo_image(spec.get("photo", "coffee"), float(spec.get("hue_shift_deg", 0.0)))
+    back = np.full_like(img, 128)
+    img = (img * (alpha[..., None] / 255.0) + back * (1 - alpha[..., None] / 255.0)).astype(np.uint8)
+    scale = side_px / max(img.shape[:2])
+    img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    h, w = img.shape[:2]
+    m = cv2.getRotationMatrix2D((w / 2, h / 2), angle_deg, 1.0)
+    size = int(np.ceil(np.hypot(w, h)))
+    m[:, 2] += ((size - w) / 2, (size - h) / 2)
+    img = cv2.warpAffine(img, m, (size, size), flags=cv2.INTER_LINEAR, borderValue=(128, 128, 128))
+    if grey:
+        img = cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
+    return np.ascontiguousarray(img)
+
+
+def truth_query(
+    rec: dict[str, Any] | None, modality: str, size: tuple[int, int], centre_px: float = 60.0
+) -> Box | Click | None:
+    """Box or Click from a truth record whose visible target's box centre lies within centre_px of the
+    image centre (the drone is over it), else None."""
+    if not rec or not rec.get("visible") or not rec.get("target_box"):
+        return None
+    x0, y0, x1, y1 = rec["target_box"]
+    w, h = size
+    if abs((x0 + x1 - w) / 2.0) > centre_px or abs((y0 + y1 - h) / 2.0) > centre_px:
+        return None
+    return Box(x0, y0, x1, y1) if modality == "box" else Click((x0 + x1) / 2.0, (y0 + y1) / 2.0)
+
+
+# ---------------------------------------------------------------------------------------- one run
+def eval_settings(ep: runner.SimEndpoints, scenario: dict[str, Any], runs_dir: Path, config: str | None):
+    """Settings for the GCS against this simulator (camera tilt from the scenario, EVAL_FLIGHT)."""
+    from server.settings import load_settings
+
+    tilt = float(scenario.get("camera", {}).get("tilt_deg", -90.0))
+    return load_settings(
+        config,
+        connection={"video_url": ep.video_url, "mavlink_url": ep.mavlink_url, "truth_url": ep.truth_url},
+        flight={**EVAL_FLIGHT, "camera_tilt_deg": min(90.0, max(0.0, 90.0 + tilt))},
+        server={"runs_dir": str(runs_dir)},
+    )
+
+
+async def _fly_case(mission: Any, modality: str, template: Query | None, duration_s: float, say) -> Path:
+    oracle = mission.perception == "oracle"
+    await runner.wait_ready(mission, say, truth=True)
+    await runner.take_off(mission, say)
+    given: list[Query] = []
+
+    async def step() -> bool:
+        if oracle:
+            rec = mission.truth.latest
+            return truth_query(rec, "box", mission.vision.frame_size) is not None
+        if not given:
+            q = template or truth_query(mission.truth.latest, modality, mission.vision.frame_size)
+            if q is not None:
+                await runner.give_query(mission, q)
+                given.append(q)
+                say(f"query given: {type(q).__name__.lower()}")
+            return False
+        return runner.is_tracking(mission)
+
+    await runner.approach(mission, step)
+    say("tracking" if not oracle else "target in view (oracle)")
+    return await runner.follow(mission, duration_s, say)
+
+
+async def run_case(
+    scenario: str, modality: str, perception: str, duration_s: float, out_dir: Path, *,
+    config: str | None = None, progress: runner.Progress = print, name: str | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """One evaluation run into out_dir (summary.json, trajectory.png, dtw.png, runs/, sim.log).
+
+    Raises:
+        runner.EvalError / FlightError / PipelineError: a step failed (the vehicle was landed first).
+    """
+    from server.mission import Mission
+
+    sc = read_scenario(scenario)
+    template = Template(template_image(sc)) if modality == "template" and perception == "pipeline" else None
+    await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
+    t0 = time.time()
+    with runner.SimProcess(scenario, log_path=out_dir / "sim.log") as sim:
+        ep = sim.start()
+        progress(f"tar-sim up: {ep.video_url}, {ep.mavlink_url}, truth {ep.truth_url}")
+        settings = eval_settings(ep, sc, out_dir / "runs", config)
+        mission = Mission(settings, perception=perception, viz=False, runs_dir=out_dir / "runs")
+        await mission.start()
+        try:
+            folder = await _fly_case(mission, modality, template, duration_s, progress)
+            await runner.land(mission, progress)
+        except BaseException:
+            await asyncio.shield(runner.land_safely(mission, progress))
+            raise
+        finally:
+            await mission.stop()
+    extra = {"case": name or scenario, "scenario": scenario, "modality": modality,
+             "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0)),
+             "follow_s": duration_s}  # fmt: skip
+    return write_report(folder, out_dir, oracle=perception == "oracle", extra=extra)
+
+
+# ---------------------------------------------------------------------------------------- table
+def _fmt(x: Any, nd: int = 2) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
+
+
+def results_table(rows: list[tuple[Case, dict[str, Any] | None, str | None]]) -> str:
+    """Markdown table: our simulated runs beside the paper's real flights."""
+    head = ("| case | perception | sim mean DTW (m) | paper mean DTW (m, real) | goal (m) | met | tracked | "
+            "redetections | unrecovered losses | reacquire (s) | box IoU |")  # fmt: skip
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for case, s, err in rows:
+        goal = GOAL_DTW_M["o" if case.obstruction else "no"]
+        if s is None:
+            lines.append(f"| {case.name} | {case.perception} | failed: {err} | "
+                         f"{_fmt(PAPER_MEAN_DTW_M.get(case.name))} | {goal} | no | | | | | |")  # fmt: skip
+            continue
+        met = "yes" if s["mean_dtw_m"] <= goal and not s["unrecovered_losses"] else "no"
+        re_s = ", ".join(f"{x:.1f}" for x in s["reacquire_s"]) or "-"
+        lines.append(
+            f"| {case.name} | {case.perception} | {s['mean_dtw_m']:.3f} | "
+            f"{_fmt(PAPER_MEAN_DTW_M.get(case.name))} | {goal} | {met} | {_fmt(s['tracked_fraction'])} | "
+            f"{s['redetections']} | {s['unrecovered_losses']} | {re_s} | {_fmt(s['box_iou_mean'])} |"
+        )
+    lines.append(f"| apriltag_vtm_node (paper only: VOXL AprilTag) | - | - | "
+                 f"{PAPER_MEAN_DTW_M['apriltag_vtm_node']} | | | | | | | |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def machine_line() -> str:
+    import os
+
+    return f"{platform.node() or 'unknown host'}: {os.cpu_count()} CPU cores, {platform.machine()}, no GPU"
+
+
+def results_markdown(table: str, duration_s: float, seconds: float) -> str:
+    """docs/results.md: the table with date, machine and how it was made."""
+    return "\n".join([
+        "# Results: the paper's cases in simulation",
+        "",
+        f"Made by `tar-gcs eval --suite paper --duration {duration_s:g}` on {time.strftime('%Y-%m-%d %H:%M')}"
+        f" ({machine_line()}; the suite took {seconds / 60:.1f} min).",
+        "",
+        "Simulated runs (tar-sim: PX4-like vehicle over MAVLink, rendered camera over RTSP, truth stream)"
+        " beside the TAR paper's real flights (Vicon). Mean DTW is over the horizontal N-E trajectories of"
+        " drone and target from engage to STOP, 10 Hz. Goals: <= 0.3 m without obstruction, <= 0.5 m with; no"
+        " unrecovered loss. `met` needs both. Oracle rows feed the servo the truth box (the controller"
+        " alone).",
+        f"Eval settings beyond the defaults: {EVAL_FLIGHT} (the follow survives a ~3 s occlusion).",
+        "",
+        table,
+        "",
+    ])  # fmt: skip
