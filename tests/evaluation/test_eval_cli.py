@@ -1,0 +1,156 @@
+"""`tar-gcs eval`: bad input, the suite's cases and queries, and real runs against tar-sim (slow)."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from server.cli import main
+from server.evaluation.suite import (
+    PAPER_MEAN_DTW_M,
+    Case,
+    paper_suite,
+    read_scenario,
+    results_table,
+    template_image,
+    truth_query,
+)
+from server.pipeline.types import Box, Click
+
+SUMMARY_KEYS = ("mean_dtw_m", "dtw_distance_m", "tracked_fraction", "redetections", "unrecovered_losses",
+                "reacquire_s", "box_iou_mean")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--scenario", "no_such_scenario"], "cannot read scenario"),
+        (["--scenario", "apriltag_sine", "--duration", "0"], "--duration"),
+        (["--scenario", "apriltag_sine", "--config", "missing.yaml"], "does not exist"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args: list[str], match: str, capsys: pytest.CaptureFixture) -> None:
+    assert main(["eval", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tar-gcs eval: error: ")
+    assert match in err
+    assert err.count("\n") == 1
+
+
+def test_the_paper_suite_covers_its_cases_and_names() -> None:
+    names = [c.name for c in paper_suite()]
+    assert len(names) == len(set(names))
+    for paper_case in PAPER_MEAN_DTW_M:
+        if "_fan_" in paper_case:
+            assert paper_case in names
+    assert {"apriltag_fan_click_no", "turtle_fan_click_no"} <= set(names)
+    assert any(c.perception == "oracle" for c in paper_suite())
+    for c in paper_suite():
+        assert read_scenario(c.scenario)["target"]["kind"] == (
+            "apriltag" if c.target == "apriltag" else "photo"
+        )
+        assert bool(read_scenario(c.scenario).get("occluders")) == c.obstruction
+
+
+@pytest.mark.parametrize("scenario", ["apriltag_sine", "turtle_sine", "circle"])
+def test_template_is_the_rotated_texture_in_the_cameras_colours(scenario: str) -> None:
+    sc = read_scenario(scenario)
+    img = template_image(sc)
+    assert img.dtype == np.uint8
+    assert img.ndim == 3
+    assert img.shape[2] == 3
+    assert img.shape[0] == img.shape[1] > 160  # rotated 20 deg: the square grows past the 160 px texture
+    grey = bool(sc["camera"].get("grayscale"))
+    same = np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2])
+    assert same or not grey  # a grey camera gets a grey template
+    assert img[0, 0].tolist() == [128, 128, 128]  # the rotation's corner fill, not a frame's pixels
+
+
+def test_truth_query_waits_for_the_target_near_the_centre() -> None:
+    rec = {"visible": True, "target_box": [300.0, 220.0, 340.0, 260.0]}
+    assert truth_query(rec, "box", (640, 480)) == Box(300.0, 220.0, 340.0, 260.0)
+    assert truth_query(rec, "click", (640, 480)) == Click(320.0, 240.0)
+    assert truth_query({**rec, "visible": False}, "box", (640, 480)) is None
+    assert truth_query({**rec, "target_box": [10.0, 10.0, 50.0, 50.0]}, "box", (640, 480)) is None
+    assert truth_query(None, "box", (640, 480)) is None
+
+
+def test_results_table_puts_paper_numbers_beside_ours() -> None:
+    s = {"mean_dtw_m": 0.25, "tracked_fraction": 0.9, "redetections": 1, "unrecovered_losses": 0,
+         "reacquire_s": [1.5], "box_iou_mean": 0.7}  # fmt: skip
+    table = results_table([(Case("apriltag", "template", False), s, None),
+                           (Case("turtle", "template", True), None, "tracking never acquired")])  # fmt: skip
+    lines = table.splitlines()
+    assert lines[0].startswith("| case |")
+    assert set(lines[1]) == {"|", "-"}
+    row = next(ln for ln in lines if ln.startswith("| apriltag_fan_dino_no "))
+    assert "| 0.250 | 0.67 | 0.3 | yes |" in row
+    failed = next(ln for ln in lines if ln.startswith("| turtle_fan_dino_o "))
+    assert "failed: tracking never acquired" in failed
+    assert "1.65" in failed
+
+
+# ---------------------------------------------------------------------------------------- real runs
+def _eval(tmp: Path, *args: str, timeout_s: float = 360.0) -> tuple[subprocess.CompletedProcess[str], dict]:
+    out = tmp / "out"
+    cmd = [
+        sys.executable,
+        "-m",
+        "server.cli",
+        "eval",
+        "--scenario",
+        "apriltag_sine",
+        "--out",
+        str(out),
+        *args,
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
+    return proc, summary
+
+
+def _rtsp_port_closed(stdout: str) -> bool:
+    m = re.search(r"tar-sim up: rtsp://127\.0\.0\.1:(\d+)/", stdout)
+    assert m, stdout[-2000:]
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", int(m.group(1)))) != 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_eval_oracle_follows_and_leaves_nothing_behind(tmp_path: Path) -> None:
+    proc, s = _eval(tmp_path, "--perception", "oracle", "--duration", "20")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for key in SUMMARY_KEYS:
+        assert key in s
+    assert s["perception"] == "oracle"
+    assert math.isfinite(s["mean_dtw_m"])
+    assert s["mean_dtw_m"] < 1.0  # the controller alone keeps over a 0.4 m/s target
+    assert s["duration_s"] > 15.0
+    assert (tmp_path / "out" / "trajectory.png").stat().st_size > 5000
+    assert (tmp_path / "out" / "dtw.png").stat().st_size > 5000
+    assert list((tmp_path / "out" / "runs").glob("*/truth.csv"))
+    assert "landed and disarmed" in proc.stdout
+    assert _rtsp_port_closed(proc.stdout)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_eval_pipeline_box_tracks_and_follows(tmp_path: Path) -> None:
+    proc, s = _eval(tmp_path, "--modality", "box", "--duration", "20")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert s["perception"] == "pipeline"
+    assert s["frames"] > 20
+    assert s["tracked_fraction"] > 0.5
+    assert s["box_iou_mean"] is not None
+    assert s["box_iou_mean"] > 0.1  # the tracked box is on the target, not on the grass
+    assert s["mean_dtw_m"] < 1.5  # it follows (the goal, 0.3 m, is reported in docs/results.md)
+    assert _rtsp_port_closed(proc.stdout)
