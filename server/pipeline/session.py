@@ -49,6 +49,7 @@ class _Job:
     queries: list[Query] = field(default_factory=list)
     box: Box | None = None
     query_vec: np.ndarray | None = None
+    accept: float = -1.0
 
 
 @dataclass
@@ -148,14 +149,16 @@ class TrackSession:
         redetect: RedetectLevel | str = RedetectLevel.AUTO,
         tracker: str = "csrt",
         tau_frames: int = 10,
-        loss_threshold: float = 0.55,
+        loss_threshold: float = 0.75,
+        redetect_threshold: float = 0.8,
+        slack: float = 0.08,
         loss_checks: int = 2,
         memory_size: int = 32,
         max_side_px: int = 96,
         overlap_iou: float = 0.3,
         reinit_frames: int = 30,
         buffer_frames: int = 90,
-        catchup_steps: int = 8,
+        catchup_steps: int = 6,
     ) -> None:
         """Args:
         detector: a server.pipeline.detect.Detector (encode, detect, describe_region).
@@ -164,6 +167,10 @@ class TrackSession:
         tau_frames: frames between memory checks.
         loss_threshold: a memory check below this cosine similarity fails verification.
         loss_checks: this many failed checks in a row declare loss (operator and auto levels).
+        redetect_threshold: auto level: least similarity of a re-detection to the memory (stricter than
+            the detector's own threshold: look-alikes score 0.55-0.86 on our scenes, the object 0.95+).
+        slack: both thresholds also rise to (median similarity of the passed checks) - slack: an object
+            that matched its memory at 0.98 must come back above 0.90, and drops below it count as drift.
         memory_size: descriptors kept in the memory.
         max_side_px: BoxTracker's target size bound, px.
         overlap_iou: IoU above which the running tracker's fresher box wins over a late result's box.
@@ -176,6 +183,9 @@ class TrackSession:
         self.tracker_kind = tracker
         self.max_side_px = int(max_side_px)
         self.loss_threshold = float(loss_threshold)
+        self.redetect_threshold = float(redetect_threshold)
+        self.slack = float(slack)
+        self._history: deque[float] = deque(maxlen=20)
         self.loss_checks = max(1, int(loss_checks))
         self.overlap_iou = float(overlap_iou)
         self.reinit_frames = max(1, int(reinit_frames))
@@ -295,6 +305,7 @@ class TrackSession:
         self._fails = self._lost_frames = 0
         if state in (TrackStatus.IDLE, TrackStatus.ACQUIRING):
             self.memory.reset()
+            self._history.clear()
 
     def _step_tracker(self, frame: Frame) -> None:
         assert self._tracker is not None
@@ -329,7 +340,14 @@ class TrackSession:
                 self.memory.mark(frame.index)
                 self._worker.submit(_Job("check", gen, frame, box=self._box))
         elif self._state == TrackStatus.REDETECTING and self._worker.idle:
-            self._worker.submit(_Job("redetect", gen, frame, query_vec=self.memory.query()))
+            accept = self._adaptive(self.redetect_threshold)
+            self._worker.submit(_Job("redetect", gen, frame, query_vec=self.memory.query(), accept=accept))
+
+    def _adaptive(self, floor: float) -> float:
+        """`floor`, raised to (median similarity of the passed checks - slack) once there are 3 of them."""
+        if len(self._history) < 3:
+            return floor
+        return max(floor, float(np.median(self._history)) - self.slack)
 
     def _apply_results(self, frame: Frame) -> Mask | None:
         mask = None
@@ -362,9 +380,10 @@ class TrackSession:
             return
         # Similarity is computed here, not in the worker: the memory belongs to the fast path's thread.
         score = self._score = self.memory.similarity(r.descriptor)
-        if score >= self.loss_threshold:
+        if score >= self._adaptive(self.loss_threshold):
             self._fails = 0
             self.memory.add(r.descriptor)
+            self._history.append(score)
             return
         self._fails += 1
         if self.level != RedetectLevel.TRACKER and self._fails >= self.loss_checks:
@@ -412,6 +431,7 @@ class TrackSession:
             return self._acquire(job)
         assert job.query_vec is not None
         found = self.detector.detect(job.frame, job.query_vec[None, :])
+        found = [d for d in found if d.score >= job.accept]
         if not found:
             return _Result("redetect", job.generation, job.frame.index, 0.0)
         best = found[0]

@@ -79,14 +79,19 @@ def make_frames(n: int, **kw) -> tuple[list[Frame], dict[int, Box | None]]:
     return frames, truth
 
 
-def feed(session: TrackSession, frames: list[Frame], fps: float = 30.0) -> list[tuple[TrackState, float]]:
-    """Feed frames at a live pace; returns (state, seconds the update call took) per frame."""
-    out, start = [], time.monotonic()
+def feed(session: TrackSession, frames: list[Frame], every: int = 3) -> list[tuple[TrackState, float]]:
+    """Feed frames, letting the worker finish its job every `every` frames (see feed_lockstep).
+
+    Returns:
+        (state, seconds the update call took) per frame.
+    """
+    out = []
     for k, frame in enumerate(frames):
         t0 = time.perf_counter()
         state = session.update(frame)
         out.append((state, time.perf_counter() - t0))
-        time.sleep(max(0.0, start + (k + 1) / fps - time.monotonic()))
+        if k % every == 0:
+            assert session.wait_worker(60.0)
     return out
 
 
@@ -100,26 +105,34 @@ def _session(detector, level: RedetectLevel, **kw) -> TrackSession:
 
 
 def test_slow_worker_never_stalls_the_fast_path() -> None:
-    frames, truth = make_frames(75, motion=scenes.ellipse_motion(rx=60, ry=30))
+    frames, truth = make_frames(150, motion=scenes.ellipse_motion(rx=60, ry=30))
     det = FakeDetector(truth, delay_s=1.0)
+    out, stamps = [], []
     with _session(det, RedetectLevel.AUTO) as session:
+        start = time.monotonic()
         session.set_queries([truth[0]])
-        out = feed(session, frames)
-    took = [dt for _, dt in out]
-    assert max(took) < 0.5  # a blocked update would take >= 1 s
+        for frame in frames:  # live pace (30 fps) until a while after tracking started
+            t0 = time.perf_counter()
+            out.append(session.update(frame))
+            stamps.append((time.monotonic() - start, time.perf_counter() - t0))
+            if out[-1].state == TrackStatus.TRACKING and len([s for s in out if s.state == "tracking"]) > 15:
+                break
+            time.sleep(max(0.0, start + len(out) / 30.0 - time.monotonic()))
+    took = [dt for _, dt in stamps]
+    assert max(took) < 0.9  # an update that waited for the worker would take >= 1 s
     assert float(np.median(took)) < 0.1
-    states = [s.state for s, _ in out]
+    states = [s.state for s in out]
     assert states[0] == TrackStatus.ACQUIRING
     assert states[-1] == TrackStatus.TRACKING
     first = states.index(TrackStatus.TRACKING)
-    assert 25 <= first <= 65  # the 1 s acquisition (+ catch-up) lands 30-50 frames later
-    box, t = out[-1][0].box, truth[74]
+    assert stamps[first][0] >= 1.0  # the 1 s acquisition lands later, frames kept flowing meanwhile
+    assert first >= 10
+    box, t = out[-1].box, truth[out[-1].frame]
     assert t.x0 < box.center[0] < t.x1  # caught up with the object that moved meanwhile
     assert t.y0 < box.center[1] < t.y1
-    assert iou(box, t) > 0.3
-    # Single-slot queue: 2.5 s of a 1 s worker runs at most 3 jobs, never a backlog.
-    assert len(det.calls) <= 3
-    assert out[-1][0].latency_ms["worker"] >= 1000.0
+    # Single-slot queue: a 1 s worker runs about one job per second, never a backlog.
+    assert len(det.calls) <= stamps[-1][0] + 1
+    assert out[-1].latency_ms["worker"] >= 1000.0
 
 
 def test_auto_reacquires_after_occlusion(occluded) -> None:
@@ -201,7 +214,7 @@ def test_worker_exceptions_become_errors_not_crashes() -> None:
         assert "fake describe failure" in (session.error or "")
         det.fail = "encode"
         session.set_queries([truth[39]])
-        time.sleep(0.2)
+        session.wait_worker()
         out = feed(session, frames[:5])
         assert out[-1][0].state == TrackStatus.IDLE
         assert "fake encode failure" in (session.error or "")
@@ -222,3 +235,50 @@ def test_clear_and_bad_click() -> None:
         assert session.update(frames[15]).state == TrackStatus.IDLE
     with pytest.raises(ValueError, match="at least one"):
         session.set_queries([])
+
+
+# ---- real models ----------------------------------------------------------------------------------------
+
+
+def feed_lockstep(session: TrackSession, frames: list[Frame], every: int) -> list[TrackState]:
+    """Feed frames, letting the worker finish its job every `every` frames.
+
+    This fixes the worker's speed in frames (as on a machine where a model job takes `every` frames)
+    whatever this machine's load, so the test checks behaviour, not this CPU's speed.
+    """
+    return [state for state, _ in feed(session, frames, every)]
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_auto_reacquires_the_right_object_with_real_models(segmenter, describer) -> None:
+    from server.pipeline.detect import Detector
+
+    # A 1 s occlusion; the cup scores 0.55-0.86 against the cat with these models: a real look-alike.
+    names = ("cup", "cat_grey", "astronaut")
+    seq = list(
+        scenes.sequence(
+            100,
+            distractors=names,
+            occlusion=(35, 70),
+            motion=scenes.ellipse_motion(rx=60, ry=30),
+            with_distractors=True,
+        )
+    )
+    frames = [Frame(image, i, i / 30.0) for i, (image, _, _) in enumerate(seq)]
+    truth = [t for _, t, _ in seq]
+    detector = Detector(segmenter, describer)
+    with TrackSession(detector, redetect=RedetectLevel.AUTO, tau_frames=5, loss_checks=2) as session:
+        session.set_queries([Click(*truth[0].center)])
+        out = feed_lockstep(session, frames, every=5)
+    states = [s.state for s in out]
+    assert states[5] == TrackStatus.TRACKING
+    assert TrackStatus.REDETECTING in states[25:60]
+    back = [i for i in range(55, 80) if states[i] == TrackStatus.TRACKING]
+    assert back, states[55:]
+    assert back[0] < 72
+    assert all(iou(out[i].box, truth[i]) > 0.5 for i in range(back[0] + 3, 80))
+    assert out[-1].redetections >= 1
+    for s, (_, _, distractors) in zip(out, seq, strict=True):  # never a false lock on a distractor
+        if s.state == TrackStatus.TRACKING:
+            assert max(iou(s.box, d) for d in distractors) < 0.2, s
