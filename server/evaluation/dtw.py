@@ -20,23 +20,37 @@ Sakoe-Chiba band: ``window=w`` allows cell (i, j) iff ``-w - max(0, n - m) <= j 
 For n == m this is the classic ``|i - j| <= w`` (w = 0 is the diagonal alone). For n != m the band is
 widened on the longer sequence's side by ``|n - m|``, so that (n-1, m-1) is always reachable. This is
 dtaidistance's band with its ``window = w + 1``.
+
+Backends (``backend=``): "numba" runs the same pruned DP as compiled loops (dtw_numba.py: one cell per
+iteration, the path from uint8 moves, one byte per kept cell); "numpy" is the row-vectorised version
+above; "auto" (the default) is numba when it can be imported, else numpy. Both are exact. numba compiles
+on the first call of a process (seconds; cached on disk), never at import.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
+import time
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
-_PRUNE_MIN_CELLS = 40_000  # below this, bounds cost more than they save
+_PRUNE_MIN_CELLS = {"numpy": 40_000, "numba": 250_000}  # below this, bounds cost more than they save
 _COARSE_LEN = 400  # the upper bound's coarse DTW has at most this many samples per sequence
 _TOL = 1e-9  # relative slack on the bounds: rounding must never prune an optimal cell
-_MAX_KEPT_CELLS = 50_000_000  # 400 MB of float64 kept for the path; beyond, dtw() refuses
+_MAX_KEPT_CELLS = 50_000_000  # numpy: 400 MB of float64 kept for the path; beyond, dtw() refuses
+_MAX_KEPT_BYTES = 400_000_000  # numba: 400 MB of uint8 moves kept for the path; beyond, dtw() refuses
+_BACKENDS = ("auto", "numba", "numpy")
 
 
 class DTWInputError(ValueError):
-    """A DTW input is malformed: wrong shape, empty, non-finite, or a bad window."""
+    """A DTW input is malformed: wrong shape, empty, non-finite, a bad window or backend name."""
+
+
+class DTWBackendError(RuntimeError):
+    """backend="numba" was asked for but numba cannot be imported."""
 
 
 @dataclass(frozen=True)
@@ -55,7 +69,7 @@ class DTWResult:
     mean_distance: float
 
 
-def dtw(a: np.ndarray, b: np.ndarray, window: int | None = None) -> DTWResult:
+def dtw(a: np.ndarray, b: np.ndarray, window: int | None = None, backend: str = "auto") -> DTWResult:
     """Exact DTW with the optimal warping path.
 
     Args:
@@ -63,44 +77,90 @@ def dtw(a: np.ndarray, b: np.ndarray, window: int | None = None) -> DTWResult:
         b: (m, d) float array (or (m,)), same d as ``a``.
         window: Sakoe-Chiba band half-width in samples (>= 0), widened by ``|n - m|`` on the longer
             side (see the module docstring); None for no band.
+        backend: "auto", "numba" or "numpy" (see the module docstring); same result up to rounding.
 
     Returns:
         The distance, the path and the mean distance.
 
     Raises:
-        DTWInputError: on wrong shapes, empty or non-finite inputs, a negative window, or when the path
-            would need more than 400 MB (5e7 live cells; only for long, unrelated sequences).
+        DTWInputError: on wrong shapes, empty or non-finite inputs, a negative window, a bad backend, or
+            when the path would need more than 400 MB (numpy: 5e7 live cells, numba: 4e8; only for long,
+            unrelated sequences).
+        DTWBackendError: backend="numba" without numba installed.
     """
-    pa, pb = _check_pair(a, b)
-    w = _check_window(window)
-    rows, distance = _solve(pa, pb, w, keep_rows=True)
-    path = _backtrack(rows, len(pa), len(pb))
+    impl = _check_backend(backend)
+    pa, pb = _check_pair(a, b, impl)
+    distance, path = _solve(pa, pb, _check_window(window), True, impl)
     return DTWResult(distance=distance, path=path, mean_distance=distance / len(path))
 
 
-def dtw_distance(a: np.ndarray, b: np.ndarray, window: int | None = None) -> float:
+def dtw_distance(a: np.ndarray, b: np.ndarray, window: int | None = None, backend: str = "auto") -> float:
     """Exact DTW distance without the path (same value as ``dtw(...).distance``; no path kept).
 
     Args:
         a: (n, d) float array (or (n,)).
         b: (m, d) float array (or (m,)), same d.
         window: Sakoe-Chiba band half-width in samples, as in ``dtw``.
+        backend: "auto", "numba" or "numpy", as in ``dtw``.
 
     Returns:
         The cumulative Euclidean cost along the optimal warping path.
 
     Raises:
-        DTWInputError: on wrong shapes, empty or non-finite inputs, or a negative window.
+        DTWInputError: on wrong shapes, empty or non-finite inputs, a negative window or a bad backend.
+        DTWBackendError: backend="numba" without numba installed.
     """
-    pa, pb = _check_pair(a, b)
-    return _solve(pa, pb, _check_window(window), keep_rows=False)[1]
+    impl = _check_backend(backend)
+    pa, pb = _check_pair(a, b, impl)
+    return _solve(pa, pb, _check_window(window), False, impl)[0]
 
 
-def _check_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Validate both inputs; return them as points (complex for d <= 2: |p - q| is then one call)."""
+def available_backends() -> tuple[str, ...]:
+    """The backends that can run here: ("numba", "numpy") or ("numpy",)."""
+    return ("numba", "numpy") if _numba_kernels() is not None else ("numpy",)
+
+
+def warm_up(backend: str = "auto") -> float:
+    """Compile (or load from numba's disk cache) the kernels with one tiny DTW; returns its seconds.
+
+    The first numba call of a process pays this (seconds; more when nothing is cached); call it at start-up,
+    off any event loop, so that a live DTW does not.
+    """
+    start = time.perf_counter()
+    dtw(np.zeros((2, 2)), np.ones((3, 2)), backend=backend)
+    return time.perf_counter() - start
+
+
+def _numba_kernels() -> ModuleType | None:
+    """The compiled kernels' module, or None without numba (importing it compiles nothing)."""
+    try:
+        return importlib.import_module(".dtw_numba", __package__)
+    except ImportError:
+        return None
+
+
+def _check_backend(backend: str) -> str:
+    """The backend that runs for ``backend``: "numba" or "numpy"."""
+    if backend not in _BACKENDS:
+        raise DTWInputError(f"backend must be one of {', '.join(_BACKENDS)}; got {backend!r}")
+    if backend == "numpy" or _numba_kernels() is not None:
+        return "numpy" if backend == "numpy" else "numba"
+    if backend == "auto":
+        return "numpy"
+    raise DTWBackendError("backend='numba' needs the numba package (pip install numba); or use 'numpy'")
+
+
+def _check_pair(a: np.ndarray, b: np.ndarray, backend: str) -> tuple[np.ndarray, np.ndarray]:
+    """Validate both inputs; return them as points.
+
+    numba: (n, d) C-contiguous float64. numpy: complex for d <= 2 (|p - q| is then one call), real (n,)
+    for d = 1, else (n, d).
+    """
     a2, b2 = _check_sequence(a, "a"), _check_sequence(b, "b")
     if a2.shape[1] != b2.shape[1]:
         raise DTWInputError(f"a has d={a2.shape[1]} but b has d={b2.shape[1]}; both must be (n, d)")
+    if backend == "numba":
+        return np.require(a2, requirements="CW"), np.require(b2, requirements="CW")  # one compiled type
     if a2.shape[1] == 1:
         return a2[:, 0], b2[:, 0]
     if a2.shape[1] == 2:
@@ -151,20 +211,45 @@ def _band_offsets(n: int, m: int, w: int | None) -> tuple[int, int]:
     return -w - max(0, n - m), w + max(0, m - n)
 
 
-def _solve(a: np.ndarray, b: np.ndarray, w: int | None, keep_rows: bool):
-    """Run the pruned DP; return (rows or None, distance). rows[i] = (first column, D values)."""
+def _solve(a: np.ndarray, b: np.ndarray, w: int | None, keep: bool, backend: str):
+    """Run the pruned DP; return (distance, path or None)."""
     n, m = len(a), len(b)
-    if n * m < _PRUNE_MIN_CELLS:
+    if n * m < _PRUNE_MIN_CELLS[backend]:
         limits = np.full(n, np.inf)
     else:
-        upper = _upper_bound(a, b, w)
+        upper = _upper_bound(a, b, w, backend)
         limits = upper * (1 + _TOL) + _TOL - _rest_lower_bound(a, b) * (1 - _TOL)
-    rows, distance = _dp(a, b, w, limits, keep_rows)
+    distance, path = _run(a, b, w, limits, keep, None, backend)
     if not math.isfinite(distance) and np.isfinite(limits).any():  # never with valid bounds: stay exact
-        rows, distance = _dp(a, b, w, np.full(n, np.inf), keep_rows)
+        distance, path = _run(a, b, w, np.full(n, np.inf), keep, None, backend)
     if not math.isfinite(distance):
         raise DTWInputError(f"DTW cost overflowed to {distance}; inputs are too large (rescale them)")
-    return rows, distance
+    return distance, path
+
+
+def _run(a, b, w: int | None, limits: np.ndarray, keep: bool, cols: tuple | None, backend: str):
+    """One DP (see _dp for the arguments) on ``backend``; (D[n-1, m-1] or inf, path or None)."""
+    if backend == "numba":
+        return _run_numba(a, b, w, limits, keep, cols)
+    rows, distance = _dp(a, b, w, limits, keep, cols)
+    return distance, (_backtrack(rows, len(a), len(b)) if rows is not None else None)
+
+
+def _run_numba(a, b, w: int | None, limits: np.ndarray, keep: bool, cols: tuple | None):
+    """_run on the compiled kernels; a and b are (n, d) float64."""
+    n, m = len(a), len(b)
+    bands = (*_band_offsets(n, m, w), *(cols or (np.zeros(n), np.full(n, m - 1))))
+    distance, path, full = _numba_kernels().run(a, b, bands, limits, keep, _MAX_KEPT_BYTES)
+    if full:
+        raise _too_big(n, m, _MAX_KEPT_BYTES // 10**6)
+    return distance, path
+
+
+def _too_big(n: int, m: int, megabytes: int) -> DTWInputError:
+    return DTWInputError(
+        f"dtw path for {n}x{m} samples needs over {megabytes} MB (little pruning: unrelated "
+        "trajectories?); use dtw_distance, a window, or a lower rate"
+    )
 
 
 def _dp(a, b, w: int | None, limits: np.ndarray, keep_rows: bool, cols: tuple | None = None):
@@ -204,10 +289,7 @@ def _dp(a, b, w: int | None, limits: np.ndarray, keep_rows: bool, cols: tuple | 
             rows.append((clo, row))
             kept += len(row)
             if kept > _MAX_KEPT_CELLS:
-                raise DTWInputError(
-                    f"dtw path for {n}x{m} samples needs over {_MAX_KEPT_CELLS * 8 // 10**6} MB (little "
-                    "pruning: unrelated trajectories?); use dtw_distance, a window, or a lower rate"
-                )
+                raise _too_big(n, m, _MAX_KEPT_CELLS * 8 // 10**6)
         prev, cur, (plo, phi), (clo, chi) = cur, prev, (clo, chi), (plo, phi)
     return (rows if keep_rows else None), (float(prev[m]) if phi == m - 1 else math.inf)
 
@@ -237,7 +319,7 @@ def _row(pred: np.ndarray, cost: np.ndarray) -> np.ndarray:
     return pred
 
 
-def _upper_bound(a: np.ndarray, b: np.ndarray, w: int | None) -> float:
+def _upper_bound(a: np.ndarray, b: np.ndarray, w: int | None, backend: str = "numpy") -> float:
     """Cost of one valid warping path inside the band, close to the optimal one (as fastdtw finds).
 
     A coarse DTW (block means of f samples) gives a path; the DP restricted to its cells (widened by one
@@ -246,18 +328,18 @@ def _upper_bound(a: np.ndarray, b: np.ndarray, w: int | None) -> float:
     n, m = len(a), len(b)
     f = max(1, math.ceil(max(n, m) / _COARSE_LEN))
     ca, cb = _coarsen(a, f), _coarsen(b, f)
-    coarse_rows, _ = _dp(ca, cb, None, np.full(len(ca), np.inf), keep_rows=True)
-    ci, cj = np.array(_backtrack(coarse_rows, len(ca), len(cb))).T
+    _, coarse_path = _run(ca, cb, None, np.full(len(ca), np.inf), True, None, backend)
+    ci, cj = np.array(coarse_path).T
     qlo, qhi = np.full(len(ca), len(cb)), np.zeros(len(ca), dtype=int)
     np.minimum.at(qlo, ci, cj)
     np.maximum.at(qhi, ci, cj)
     coarse_row = np.arange(n) // f
     col_lo = np.maximum((qlo[coarse_row] - 1) * f, 0)
     col_hi = np.minimum((qhi[coarse_row] + 2) * f - 1, m - 1)
-    if w is None:
+    if w is None and backend == "numpy":
         return _skewed_band_dp(a, b, col_lo, col_hi)
-    _, upper = _dp(a, b, w, np.full(n, np.inf), keep_rows=False, cols=(col_lo, col_hi))
-    return upper  # inf when the band misses the window: then no pruning, still exact
+    # inf when the band misses the window: then no pruning, still exact
+    return _run(a, b, w, np.full(n, np.inf), False, (col_lo, col_hi), backend)[0]
 
 
 def _skewed_band_dp(a: np.ndarray, b: np.ndarray, col_lo: np.ndarray, col_hi: np.ndarray) -> float:
