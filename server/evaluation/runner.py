@@ -39,6 +39,18 @@ class EvalError(RuntimeError):
     """The simulator or a flight step failed. The message is one clear line."""
 
 
+class FollowEndedError(EvalError):
+    """The follow ended before its duration (watchdog, geofence, link, takeover); the vehicle is in Hold.
+
+    Attributes:
+        folder: the run folder recorded up to then (it can still be scored).
+    """
+
+    def __init__(self, message: str, folder: Path) -> None:
+        super().__init__(message)
+        self.folder = folder
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -197,7 +209,7 @@ async def follow(mission: Any, duration_s: float, progress: Progress, every_s: f
     """Engage, follow for duration_s, then STOP (Hold). Returns the run folder.
 
     Raises:
-        EvalError: the follow ended early (watchdog, geofence, link loss, takeover): the vehicle is in Hold.
+        FollowEndedError: the follow ended early (watchdog, geofence, link loss, takeover): Hold.
     """
     await mission.flight("engage")
     rec = mission.run.recorder
@@ -206,7 +218,7 @@ async def follow(mission: Any, duration_s: float, progress: Progress, every_s: f
     t0 = next_note = time.monotonic()
     while (elapsed := time.monotonic() - t0) < duration_s:
         if mission.offboard.state is not SessionState.ENGAGED:
-            raise EvalError(f"follow ended after {elapsed:.1f} s: {mission.offboard.reason}")
+            raise FollowEndedError(f"follow ended after {elapsed:.1f} s: {mission.offboard.reason}", folder)
         if time.monotonic() >= next_note:
             next_note += every_s
             progress(_status_line(mission, elapsed))

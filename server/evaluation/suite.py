@@ -197,8 +197,13 @@ async def run_case(
         settings = eval_settings(ep, sc, out_dir / "runs", config)
         mission = Mission(settings, perception=perception, viz=False, runs_dir=out_dir / "runs")
         await mission.start()
+        ended: str | None = None
         try:
-            folder = await _fly_case(mission, modality, template, duration_s, progress)
+            try:
+                folder = await _fly_case(mission, modality, template, duration_s, progress)
+            except runner.FollowEndedError as exc:  # the run until then is a result: score it
+                folder, ended = exc.folder, str(exc)
+                progress(ended)
             await runner.land(mission, progress)
         except BaseException:
             await asyncio.shield(runner.land_safely(mission, progress))
@@ -207,7 +212,7 @@ async def run_case(
             await mission.stop()
     extra = {"case": name or scenario, "scenario": scenario, "modality": modality,
              "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0)),
-             "follow_s": duration_s}  # fmt: skip
+             "follow_s": duration_s, "ended_early": ended}  # fmt: skip
     return write_report(folder, out_dir, oracle=perception == "oracle", extra=extra)
 
 
@@ -229,7 +234,9 @@ def results_table(rows: list[tuple[Case, dict[str, Any] | None, str | None]]) ->
             lines.append(f"| {case.name} | {case.perception} | failed: {err} | "
                          f"{_fmt(PAPER_MEAN_DTW_M.get(case.name))} | {goal} | no | | | | | |")  # fmt: skip
             continue
-        met = "yes" if s["mean_dtw_m"] <= goal and not s["unrecovered_losses"] else "no"
+        early = s.get("ended_early")
+        met = "yes" if s["mean_dtw_m"] <= goal and not s["unrecovered_losses"] and not early else "no"
+        met += f" (ended early: {early.split(': ', 1)[-1]})" if early else ""
         re_s = ", ".join(f"{x:.1f}" for x in s["reacquire_s"]) or "-"
         lines.append(
             f"| {case.name} | {case.perception} | {s['mean_dtw_m']:.3f} | "
