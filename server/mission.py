@@ -161,6 +161,7 @@ class Mission:
             self._call_soon(self._submit, cmd, out.frame.received_monotonic)
         else:
             self.servo.reset()
+            self.command = VelocityCommand()  # no target: the snapshot must not show a stale command
         if out.track is not None:
             self.run.record_track(out, self._event)
         if self.video_hub.subscribers:
@@ -210,8 +211,9 @@ class Mission:
         self.run.record_truth(rec)
 
     def _on_flight_event(self, ev: FlightEvent) -> None:
-        self.run.record_flight_event(ev)
-        if ev.kind != "setpoint":
+        if ev.kind == "setpoint":
+            self.run.record_flight_event(ev)
+        else:  # _event also writes it to the run's events (once)
             self._event(ev.kind, ev.message)
 
     def _event(self, kind: str, message: str) -> None:

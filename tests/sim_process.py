@@ -1,0 +1,273 @@
+"""`tar-sim` and `tar-gcs serve` as real processes on free ports (tests and benchmarks drive them).
+
+    with SimProcess("apriltag_sine") as sim:       # RTSP, MAVLink udpout and truth UDP on free ports
+        settings = sim.gcs_settings(tmp_path)       # the GCS's Settings pointing at it
+        ...
+        sim.stop(); sim.start()                     # same ports again: a link / stream drop and its return
+
+    with GcsProcess(sim.gcs_config(tmp_path), token="t") as gcs:   # uvicorn on a free port
+        httpx.get(gcs.url + "/api/status")
+
+The vehicle takes off faster than PX4's defaults (FAST_PARAMS) so that each test spends seconds, not tens
+of seconds, in the air. The scenario is copied to a temporary YAML with those params on top.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from server.settings import Settings
+from sim.link import free_udp_port
+from sim.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+FAST_PARAMS = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 2.0, "MPC_Z_V_AUTO_DN": 2.0, "COM_DISARM_LAND": 0.5}
+
+
+class SimProcessError(RuntimeError):
+    """tar-sim did not come up (its stderr tail is in the message)."""
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (bind port 0, read it, close)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def fast_scenario(
+    name: str, folder: Path, params: dict[str, float] | None = None, overrides: dict[str, Any] | None = None
+) -> Path:
+    """Write scenario `name` with FAST_PARAMS (+ params) and `overrides` (deep-merged) as a YAML in `folder`.
+
+    Example: overrides={"target": {"motion": {"speed_m_s": 0.2}}} slows the target. Returns the path.
+    """
+    spec = _merge(load_scenario(name).model_dump(mode="json"), overrides or {})
+    vehicle = spec.setdefault("vehicle", {})
+    vehicle["params"] = {**vehicle.get("params", {}), **FAST_PARAMS, **(params or {})}
+    path = folder / f"{name}_fast.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+class SimProcess:
+    """One `tar-sim` process; `start()` may be called again after `stop()` and reuses the same ports.
+
+    Args:
+        scenario: a scenario name (configs/scenarios/) or YAML path.
+        fps: frame and truth rate, Hz.
+        params: extra PX4 params for the vehicle.
+        overrides: scenario values to change (see fast_scenario).
+    """
+
+    def __init__(
+        self,
+        scenario: str = "apriltag_sine",
+        *,
+        fps: float = 30.0,
+        params: dict[str, float] | None = None,
+        overrides: dict[str, Any] | None = None,
+    ) -> None:
+        self._tmp = tempfile.TemporaryDirectory(prefix="tar-sim-")
+        self.scenario_path = fast_scenario(scenario, Path(self._tmp.name), params, overrides)
+        self.fps = fps
+        self.rtsp_port = free_tcp_port()
+        self.mavlink_port = free_udp_port()
+        self.truth_port = free_udp_port()
+        self.proc: subprocess.Popen[str] | None = None
+        self.stdout: list[str] = []
+        self._stderr: list[str] = []
+
+    @property
+    def rtsp_url(self) -> str:
+        return f"rtsp://127.0.0.1:{self.rtsp_port}/live"
+
+    @property
+    def mavlink_url(self) -> str:
+        """The GCS's MAVSDK URL (it listens; the simulator sends)."""
+        return f"udpin://127.0.0.1:{self.mavlink_port}"
+
+    @property
+    def truth_url(self) -> str:
+        return f"udp://127.0.0.1:{self.truth_port}"
+
+    def command(self) -> list[str]:
+        return [
+            sys.executable, "-c", "import sys; from sim.cli import main; sys.exit(main())",
+            "--scenario", str(self.scenario_path), "--mavlink", f"udpout:127.0.0.1:{self.mavlink_port}",
+            "--rtsp-port", str(self.rtsp_port), "--truth-udp", f"127.0.0.1:{self.truth_port}",
+            "--fps", str(self.fps),
+        ]  # fmt: skip
+
+    def start(self, timeout_s: float = 30.0) -> SimProcess:
+        """Start tar-sim; wait until it printed its truth line (every part is up). Raises SimProcessError."""
+        if self.running:
+            return self
+        self.stdout, self._stderr = [], []
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.proc = subprocess.Popen(
+            self.command(), cwd=REPO, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        )
+        ready = threading.Event()
+        threading.Thread(target=self._pump, args=(self.proc.stdout, self.stdout, ready), daemon=True).start()
+        threading.Thread(target=self._pump, args=(self.proc.stderr, self._stderr, None), daemon=True).start()
+        deadline = time.monotonic() + timeout_s
+        while not ready.wait(0.1):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                raise SimProcessError(f"tar-sim did not start: {self.stderr_tail()}")
+        return self
+
+    @staticmethod
+    def _pump(stream: Any, into: list[str], ready: threading.Event | None) -> None:
+        for line in stream:
+            into.append(line.rstrip("\n"))
+            if ready is not None and line.startswith("truth: "):
+                ready.set()
+
+    def stderr_tail(self, lines: int = 8) -> str:
+        return " | ".join(self._stderr[-lines:]) or "(no stderr)"
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        """SIGTERM, wait, then SIGKILL; returns the exit code (None if it was not started)."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5.0)
+        return proc.returncode
+
+    def kill(self) -> None:
+        """SIGKILL: the abrupt loss of video, link and truth at once."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5.0)
+        self.proc = None
+
+    def gcs_settings(self, runs_dir: Path, **sections: dict[str, Any]) -> Settings:
+        """Settings for a GCS talking to this simulator (takeoff 6 m; sections override, e.g. flight={})."""
+        base: dict[str, Any] = {
+            "connection": {"video_url": self.rtsp_url, "mavlink_url": self.mavlink_url,
+                           "truth_url": self.truth_url, "connect_timeout_s": 5.0},
+            "server": {"runs_dir": str(runs_dir), "viser_port": free_tcp_port()},
+            "flight": {"takeoff_alt_m": 6.0, "link_timeout_s": 1.5},
+        }  # fmt: skip
+        for name, values in sections.items():
+            base[name] = {**base.get(name, {}), **values}
+        return Settings(**base)
+
+    def gcs_config(self, folder: Path, **sections: dict[str, Any]) -> Path:
+        """The same settings as a YAML file for `tar-gcs serve --config` (returns its path)."""
+        data = self.gcs_settings(folder / "runs", **sections).model_dump(mode="json", exclude_none=True)
+        path = folder / "gcs.yaml"
+        path.write_text(yaml.safe_dump(data))
+        return path
+
+    def close(self) -> None:
+        self.stop()
+        self._tmp.cleanup()
+
+    def __enter__(self) -> SimProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class GcsProcess:
+    """`tar-gcs serve --config PATH --port FREE` with env TAR_GCS_TOKEN; waits until /api/status answers.
+
+    Args:
+        config: the settings YAML (SimProcess.gcs_config).
+        token: the operator token (env TAR_GCS_TOKEN).
+    """
+
+    def __init__(self, config: Path, token: str) -> None:
+        self.config, self.token = config, token
+        self.port = free_tcp_port()
+        self.proc: subprocess.Popen[str] | None = None
+        self.output: list[str] = []
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}"
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"}
+
+    def start(self, timeout_s: float = 60.0) -> GcsProcess:
+        """Start the server; raise SimProcessError (with its output) when /api/status does not answer."""
+        import httpx
+
+        cmd = [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main())", "serve",
+               "--config", str(self.config), "--port", str(self.port)]  # fmt: skip
+        env = {**os.environ, "TAR_GCS_TOKEN": self.token, "PYTHONUNBUFFERED": "1"}
+        self.proc = subprocess.Popen(
+            cmd, cwd=REPO, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        )
+        threading.Thread(
+            target=SimProcess._pump, args=(self.proc.stdout, self.output, None), daemon=True
+        ).start()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            try:
+                if httpx.get(self.url + "/api/status", timeout=2.0).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                pass
+            time.sleep(0.2)
+        tail = " | ".join(self.output[-10:])
+        self.stop()
+        raise SimProcessError(f"tar-gcs serve did not answer on {self.url}: {tail}")
+
+    def stop(self, timeout_s: float = 20.0) -> int | None:
+        """SIGINT (uvicorn's graceful shutdown: the lifespan stops the mission), then SIGKILL."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5.0)
+        return proc.returncode
+
+    def __enter__(self) -> GcsProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
