@@ -116,7 +116,8 @@ def _receive(url: str, seconds: float) -> list[tuple[float, Any]]:
     with connect(url, open_timeout=10, max_size=2**24) as ws:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            out.append((time.time(), ws.recv(timeout=5)))
+            msg = ws.recv(timeout=5)
+            out.append((time.time(), msg))  # the arrival time, taken after recv() returned
     return out
 
 
