@@ -1,8 +1,10 @@
-"""Benchmark: our exact DTW vs fastdtw (the paper's library) and dtaidistance, on 2-D trajectories.
+"""Benchmark: our exact DTW (numba and numpy backends) vs fastdtw (the paper's library) and dtaidistance.
 
-Prints a markdown table per size: median wall time, speed ratio (their time / ours with path), the DTW
-distance each returns and its relative error vs our exact value. Run:
-``.venv/bin/python benchmarks/bench_dtw.py [--sizes 1000 3000] [--repeats 3]``.
+Prints the numba JIT compile time (cold, in a subprocess with an empty cache dir) and the first call's
+time in this process (a load from numba's disk cache once compiled), then a markdown table per size of
+2-D trajectories: median wall time after a warm-up, speed ratios (fastdtw radius=1's time / this method's,
+dtaidistance C's time / this method's), the DTW distance each returns and its relative error vs our exact
+value. Run: ``.venv/bin/python benchmarks/bench_dtw.py [--sizes 1000 3000] [--repeats 3]``.
 
 Notes printed with the table:
 - fastdtw is approximate (coarse-to-fine with a radius), and pure Python. Its default ``dist`` is the
@@ -15,16 +17,24 @@ Notes printed with the table:
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 
 import numpy as np
 
-from server.evaluation.dtw import dtw, dtw_distance
+from server.evaluation.dtw import available_backends, dtw, dtw_distance, warm_up
 
 _SLOW_S = 10.0  # a method slower than this per run is run once
+_MIN_TOTAL_S = 0.5  # fast methods repeat until they have run this long (at most _MAX_RUNS runs)
+_MAX_RUNS = 50
 _PYTHON_DTAI_MAX = 1000
+_FASTDTW = "fastdtw radius=1 dist=euclidean"
+_DTAI_C = "dtaidistance dtw_ndim.distance_fast (C)"
 
 
 def independent_walks(n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -52,9 +62,16 @@ def trajectories(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def timed(fn: Callable[[], float], repeats: int) -> tuple[float, int, float]:
-    """(median seconds, runs, value) of ``fn``; a run over _SLOW_S seconds ends the repeats."""
-    times, value = [], float("nan")
-    for _ in range(repeats):
+    """(median seconds, runs, value) of ``fn`` after one warm-up run (none if that took over _SLOW_S).
+
+    At least ``repeats`` runs, more (up to _MAX_RUNS) until _MIN_TOTAL_S; a run over _SLOW_S ends them.
+    """
+    t0 = time.perf_counter()
+    value = float(fn())
+    if time.perf_counter() - t0 > _SLOW_S:
+        return time.perf_counter() - t0, 1, value
+    times: list[float] = []
+    while len(times) < repeats or (sum(times) < _MIN_TOTAL_S and len(times) < _MAX_RUNS):
         t0 = time.perf_counter()
         value = float(fn())
         times.append(time.perf_counter() - t0)
@@ -63,20 +80,40 @@ def timed(fn: Callable[[], float], repeats: int) -> tuple[float, int, float]:
     return statistics.median(times), len(times), value
 
 
+def compile_times() -> None:
+    """Print numba's cold compile time (fresh cache dir, subprocess) and this process's first call."""
+    if "numba" not in available_backends():
+        print("numba not installed: only the numpy backend runs")
+        return
+    code = "from server.evaluation.dtw import warm_up; print(warm_up('numba'))"
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        out = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+        )
+    first = warm_up("numba")
+    print(
+        f"numba JIT compile, cold (empty cache): {float(out.stdout.split()[-1]):.1f} s; first call in this "
+        f"process (numba's disk cache): {first:.2f} s. Not in the timings below (they warm up first)."
+    )
+
+
 def methods(a: np.ndarray, b: np.ndarray) -> list[tuple[str, Callable[[], float]]]:
     """Named callables returning a DTW distance; third-party ones only if importable.
 
     dtaidistance's pure-Python version (minutes at 3000x3000) only runs up to _PYTHON_DTAI_MAX samples.
     """
-    out: list[tuple[str, Callable[[], float]]] = [
-        ("ours: dtw (with path)", lambda: dtw(a, b).distance),
-        ("ours: dtw_distance (no path)", lambda: dtw_distance(a, b)),
-    ]
+    out: list[tuple[str, Callable[[], float]]] = []
+    for backend in available_backends():
+        out.append((f"ours {backend}: dtw (with path)", lambda be=backend: dtw(a, b, backend=be).distance))
+        out.append(
+            (f"ours {backend}: dtw_distance (no path)", lambda be=backend: dtw_distance(a, b, backend=be))
+        )
     try:
         from fastdtw import fastdtw
         from scipy.spatial.distance import euclidean
 
-        out.append(("fastdtw radius=1 dist=euclidean", lambda: fastdtw(a, b, radius=1, dist=euclidean)[0]))
+        out.append((_FASTDTW, lambda: fastdtw(a, b, radius=1, dist=euclidean)[0]))
         out.append(("fastdtw radius=1 default dist (L1!)", lambda: fastdtw(a, b, radius=1)[0]))
     except ImportError:
         print("fastdtw or scipy not installed: skipped")
@@ -88,12 +125,7 @@ def methods(a: np.ndarray, b: np.ndarray) -> list[tuple[str, Callable[[], float]
             python_dtai = lambda: dtw_ndim.distance(a, b, inner_dist="euclidean")  # noqa: E731
             out.append(("dtaidistance dtw_ndim.distance (Python)", python_dtai))
         if dtai_dtw.try_import_c():
-            out.append(
-                (
-                    "dtaidistance dtw_ndim.distance_fast (C)",
-                    lambda: dtw_ndim.distance_fast(a, b, inner_dist="euclidean"),
-                )
-            )
+            out.append((_DTAI_C, lambda: dtw_ndim.distance_fast(a, b, inner_dist="euclidean")))
         else:
             print("dtaidistance C library not available: distance_fast skipped")
     except ImportError:
@@ -105,13 +137,17 @@ def bench_size(n: int, repeats: int) -> None:
     """Print one markdown table for n x n 2-D trajectories."""
     a, b = trajectories(n)
     results = [(name, *timed(fn, repeats)) for name, fn in methods(a, b)]
-    ours_s, _, exact = results[0][1:]
+    exact = results[0][3]
+    ref_s = {name: sec for name, sec, _, _ in results}
     print(f"\n### DTW {n}x{n}, 2-D (exact distance {exact:.4f} m)\n")
-    print("| method | median s | runs | time / ours (path) | distance | rel. error vs exact |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| method | median s | runs | fastdtw r=1 s / this | dtaidist. C s / this | distance | rel. error |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for name, sec, runs, value in results:
+        ratios = [f"{ref_s[ref] / sec:.1f}x" if ref in ref_s else "-" for ref in (_FASTDTW, _DTAI_C)]
         err = (value - exact) / exact
-        print(f"| {name} | {sec:.4f} | {runs} | {sec / ours_s:.2f}x | {value:.4f} | {err:+.2e} |")
+        print(f"| {name} | {sec:.4f} | {runs} | {' | '.join(ratios)} | {value:.4f} | {err:+.2e} |")
 
 
 def fastdtw_errors(n: int) -> None:
@@ -141,14 +177,16 @@ def main() -> int:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 3000])
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    compile_times()
     for n in args.sizes:
         bench_size(n, args.repeats)
     fastdtw_errors(min(args.sizes))
     print(
         "\nfastdtw is approximate (error column) and its default dist is L1 for d > 1; "
         "dtaidistance runs with inner_dist='euclidean' (its default, squared Euclidean, is another metric). "
-        f"Methods slower than {_SLOW_S:.0f} s per run are run once; dtaidistance's Python version only up to "
-        f"{_PYTHON_DTAI_MAX} samples."
+        f"Each method runs once to warm up, then >= --repeats times (fast ones until {_MIN_TOTAL_S} s); "
+        f"methods slower than {_SLOW_S:.0f} s per run are run once; dtaidistance's Python version only up to "
+        f"{_PYTHON_DTAI_MAX} samples. Ratios above 1 mean this method is faster."
     )
     return 0
 

@@ -1,4 +1,4 @@
-"""Exact dynamic time warping (DTW) between two trajectories, in pure numpy.
+"""Exact dynamic time warping (DTW) between two trajectories: compiled with numba, or pure numpy.
 
 The paper (TAR, after FAn) scores following by DTW between the drone's and the target's trajectories:
 `distance` is the cumulative Euclidean cost along the optimal warping path and `mean_distance` is that cost
@@ -143,8 +143,10 @@ def _check_backend(backend: str) -> str:
     """The backend that runs for ``backend``: "numba" or "numpy"."""
     if backend not in _BACKENDS:
         raise DTWInputError(f"backend must be one of {', '.join(_BACKENDS)}; got {backend!r}")
-    if backend == "numpy" or _numba_kernels() is not None:
-        return "numpy" if backend == "numpy" else "numba"
+    if backend == "numpy":
+        return "numpy"
+    if _numba_kernels() is not None:
+        return "numba"
     if backend == "auto":
         return "numpy"
     raise DTWBackendError("backend='numba' needs the numba package (pip install numba); or use 'numpy'")
