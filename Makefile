@@ -16,9 +16,14 @@ $(STAMP): pyproject.toml scripts/system-deps.sh
 	$(PY) -m pip install -q --disable-pip-version-check -e ".[dev,sim]"
 	touch $(STAMP)
 
-models: $(STAMP)
+models: $(STAMP) $(VENV)/.numba-warm
 	@bash scripts/system-deps.sh
 	$(VENV)/bin/tar-gcs models install
+
+# Compile the numba DTW kernels once (numba caches them on disk) so no test or run pays it.
+$(VENV)/.numba-warm: $(STAMP) server/evaluation/dtw_numba.py
+	$(PY) -c "from server.evaluation.dtw import warm_up; print(f'numba DTW kernels ready ({warm_up():.1f} s)')"
+	touch $@
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -233,7 +233,7 @@ class Mission:
                 self._close_run(self.offboard.reason or "disengaged")
             if t0 >= next_dtw and self.run.recorder is not None:
                 next_dtw = t0 + 2.0
-                self.run.dtw = await asyncio.to_thread(self.run.live_dtw, follow_dtw)
+                self.run.dtw = await asyncio.to_thread(self.run.live_dtw, _live_dtw)
             if self.viz is not None:
                 self._update_viz()
             await asyncio.sleep(max(0.0, period - (time.monotonic() - t0)))
@@ -325,7 +325,7 @@ class Mission:
         self._event("run", f"recording {rid}")
 
     def _close_run(self, reason: str) -> None:
-        summary = self.run.close(reason, follow_dtw)
+        summary = self.run.close(reason, _live_dtw)
         if summary is not None:
             self._event("run", f"run closed ({reason})")
 
@@ -362,6 +362,11 @@ class Mission:
             self.vision.session.level = new.vision.redetect
         self._event("settings", f"settings changed: {sorted(patch)}")
         return new
+
+
+def _live_dtw(*args: Any) -> dict[str, float] | None:
+    """DTW for the live GCS: the numpy backend, so no JIT compile ever stalls the vision thread."""
+    return follow_dtw(*args, backend="numpy")
 
 
 def _versions() -> dict[str, str]:
