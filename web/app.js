@@ -66,8 +66,10 @@ function applyState(s) {
   chip("link-state", v.connected ? "link: connected" : "link: LOST", v.connected ? "ok" : "bad");
   const tr = (s.track && s.track.state) || "idle";
   const score = s.track && s.track.score != null ? ` ${s.track.score.toFixed(2)}` : "";
-  chip("track-state", `track: ${tr}${score}`,
-    tr === "tracking" ? "ok" : tr === "lost" ? "bad" : tr === "idle" ? "" : "warn");
+  // Without frames the tracker's last word is stale: never show it green as if it were live.
+  const blind = tr !== "idle" && performance.now() - state.lastFrameAt > 1000;
+  chip("track-state", `track: ${tr}${score}${blind ? " (no video)" : ""}`,
+    tr === "lost" ? "bad" : blind ? "warn" : tr === "tracking" ? "ok" : tr === "idle" ? "" : "warn");
   chip("armed-state", v.armed ? "ARMED" : "disarmed", v.armed ? "warn" : "");
   chip("flight-mode", `mode: ${v.flight_mode || "-"}`, v.flight_mode === "OFFBOARD" ? "ok" : "");
   const alt = v.relative_alt_m != null ? v.relative_alt_m : (v.position_ned ? -v.position_ned[2] : null);

@@ -1,0 +1,148 @@
+"""Helpers for the end-to-end browser test: a /api/status sampler, IoU, frame -> CSS pixels, the page.
+
+The sampler polls `GET /api/status` of a real `tar-gcs serve` in a thread and keeps one compact row per
+answer, so a failing step can say what the tracker and the vehicle did over time (track box vs truth box
+IoU, score, state, drone-target distance) and the whole timeline can be saved next to the screenshots.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+CANVAS_RECT_JS = """() => {
+  const c = document.querySelector('[data-testid="video"]');
+  const r = c.getBoundingClientRect();
+  return {x: r.left, y: r.top, w: r.width, h: r.height,
+          fw: +c.dataset.frameWidth, fh: +c.dataset.frameHeight};
+}"""
+
+
+def iou(a: list[float] | None, b: list[float] | None) -> float | None:
+    """Intersection over union of two XYXY pixel boxes; None when either is missing."""
+    if not a or not b:
+        return None
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    inter = max(0.0, w) * max(0.0, h)
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def frame_to_css(rect: dict[str, float], x: float, y: float) -> tuple[float, float]:
+    """Frame pixel (x right, y down) -> page CSS pixel, through the canvas's bounding rect and frame size.
+
+    Args:
+        rect: CANVAS_RECT_JS's result: CSS box {x, y, w, h} and frame size {fw, fh} (data-frame-*).
+    """
+    return rect["x"] + x * rect["w"] / rect["fw"], rect["y"] + y * rect["h"] / rect["fh"]
+
+
+@dataclass
+class Sample:
+    """One /api/status answer, reduced. Distances in metres (NED, horizontal), boxes XYXY frame pixels."""
+
+    t: float
+    link: bool
+    mode: str | None
+    alt_m: float | None
+    track: str
+    score: float | None
+    box: list[float] | None
+    truth_box: list[float] | None
+    visible: bool | None
+    iou: float | None
+    dist_m: float | None
+    target_ne: list[float] | None
+    drone_ne: list[float] | None
+    engaged: bool
+    offboard_reason: str | None
+    stream_fps: float
+    frame_age_ms: float
+    cmd_m_s: list[float]
+
+    @classmethod
+    def from_status(cls, s: dict[str, Any], t0: float) -> Sample:
+        v, tr, tru, ob = s["vehicle"], s["track"], s.get("truth") or {}, s["offboard"]
+        drone, target = tru.get("drone"), tru.get("target")
+        dist = math.hypot(drone[0] - target[0], drone[1] - target[1]) if drone and target else None
+        return cls(
+            t=round(time.monotonic() - t0, 2), link=bool(v["connected"]), mode=v["flight_mode"],
+            alt_m=v.get("relative_alt_m"), track=tr["state"], score=tr["score"], box=tr["box"],
+            truth_box=tru.get("target_box"), visible=tru.get("visible"),
+            iou=iou(tr["box"], tru.get("target_box")),
+            dist_m=dist, target_ne=target[:2] if target else None,
+            drone_ne=drone[:2] if drone else None, engaged=bool(ob["engaged"]),
+            offboard_reason=ob.get("reason"), stream_fps=float(s["stream"]["fps"] or 0.0),
+            frame_age_ms=float(s["stream"]["latency_ms"] or 0.0),
+            cmd_m_s=[round(ob["command"]["forward_m_s"], 2), round(ob["command"]["right_m_s"], 2)],
+        )  # fmt: skip
+
+    def brief(self) -> str:
+        r = lambda x: None if x is None else round(x, 2)  # noqa: E731
+        return (
+            f"t={self.t} {self.track} score={r(self.score)} iou={r(self.iou)} vis={self.visible} "
+            f"dist={r(self.dist_m)} mode={self.mode} engaged={self.engaged} ({self.offboard_reason}) "
+            f"cmd={self.cmd_m_s} fps={self.stream_fps:.0f} age={self.frame_age_ms:.0f}ms"
+        )
+
+
+class StatusSampler:
+    """Polls GET {url}/api/status at `hz` in a thread; `rows` grows until stop()."""
+
+    def __init__(self, url: str, hz: float = 5.0) -> None:
+        self.url, self.period = url, 1.0 / hz
+        self.rows: list[Sample] = []
+        self.latest: dict[str, Any] | None = None
+        self.t0 = time.monotonic()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        with httpx.Client(timeout=5.0) as client:
+            while not self._stop.wait(self.period):
+                try:
+                    s = client.get(self.url + "/api/status").json()
+                except (httpx.HTTPError, ValueError):
+                    continue
+                self.latest = s
+                self.rows.append(Sample.from_status(s, self.t0))
+
+    def since(self, t: float) -> list[Sample]:
+        return [r for r in self.rows if r.t >= t]
+
+    def now(self) -> float:
+        return round(time.monotonic() - self.t0, 2)
+
+    def wait(self, pred: Any, timeout_s: float, what: str) -> Sample:
+        """The first new row with pred(row) true; AssertionError with the recent timeline after timeout_s."""
+        start = self.now()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            hit = next((r for r in self.since(start) if pred(r)), None)
+            if hit is not None:
+                return hit
+            time.sleep(0.05)
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}:\n{self.tail()}")
+
+    def tail(self, n: int = 15) -> str:
+        return "\n".join(r.brief() for r in self.rows[-n:])
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("\n".join(json.dumps(asdict(r)) for r in self.rows) + "\n")
+
+    def start(self) -> StatusSampler:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
