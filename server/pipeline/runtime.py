@@ -60,6 +60,9 @@ class OnnxModel:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = int(threads)
         opts.inter_op_num_threads = 1
+        # No spin-waiting between inferences: on a few cores the spinning threads starve the tracker's
+        # fast path (and the setpoint stream) that share the CPU with the worker.
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.log_severity_level = 3
         try:
             self._session = ort.InferenceSession(
