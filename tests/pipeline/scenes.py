@@ -209,7 +209,7 @@ def sequence(
             placements.append(panel)
         image, boxes = compose(bg, placements)
         truth = None if hidden else boxes[0]
-        yield (image, truth, boxes[1:]) if with_distractors else (image, truth)
+        yield (image, truth, boxes[1 : 1 + len(others)]) if with_distractors else (image, truth)
 
 
 def _scaled(img: np.ndarray, s: float) -> np.ndarray:
