@@ -251,7 +251,9 @@ def results_table(rows: list[tuple[Case, dict[str, Any] | None, str | None]]) ->
 def machine_line() -> str:
     import os
 
-    return f"{platform.node() or 'unknown host'}: {os.cpu_count()} CPU cores, {platform.machine()}, no GPU"
+    load = os.getloadavg()[1] if hasattr(os, "getloadavg") else float("nan")
+    return (f"{platform.node() or 'unknown host'}: {os.cpu_count()} CPU cores, {platform.machine()}, no GPU,"
+            f" load average {load:.1f} over the last 5 min")  # fmt: skip
 
 
 def results_markdown(table: str, duration_s: float, seconds: float) -> str:
