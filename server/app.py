@@ -10,11 +10,13 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.api import flight, live, runs, status, target
 from server.api import settings as settings_api
+from server.api.limits import BodyLimitMiddleware, validation_error_handler
 from server.settings import Settings
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
@@ -54,6 +56,8 @@ def create_app(
     app.state.settings = settings
     for module in (status, target, flight, settings_api, runs, live):
         app.include_router(module.router)
+    app.add_exception_handler(RequestValidationError, validation_error_handler)
+    app.add_middleware(BodyLimitMiddleware)
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
 
     @app.get("/", include_in_schema=False)

@@ -2,7 +2,8 @@
 
 Owns the parts' lifetimes, publishes one state snapshot at `publish_hz` (>= 10 Hz), streams video frames to
 subscribers, records runs (engage -> disengage) and keeps running when the stream or the vehicle link drops.
-Threads: the vision loop (server.vision_loop) runs on its own thread; everything else on the event loop.
+Threads: the vision loop (server.vision_loop) on its own thread; the flight side (vehicle, offboard stream,
+truth, publishing) on its own event loop thread (server.loop_thread); the web server keeps its own loop.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from server.flight.offboard import FlightEvent, SessionState
 from server.flight.types import FlightError, VelocityCommand
 from server.flight.vehicle import MavsdkVehicle, Vehicle
 from server.hub import LatestHub
+from server.loop_thread import LoopThread
 from server.mission_state import RunTracker, snapshot
 from server.pipeline.errors import PipelineError
 from server.pipeline.types import Box, Click, Query, Template, Text, TrackStatus
@@ -85,26 +87,35 @@ class Mission:
         self._want_viz = viz
         self.viz: Any = None
         self._tasks: list[asyncio.Task[None]] = []
+        self._flight = LoopThread("flight")
         self._loop: asyncio.AbstractEventLoop | None = None
         self._last_state: TrackStatus | None = None
         self._latency_ms = 0.0
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
-        """Start every part; none of them blocks start-up (connections retry in the background)."""
-        self._loop = asyncio.get_running_loop()
-        self.state_hub.bind(self._loop)
-        self.video_hub.bind(self._loop)
+        """Start every part; none of them blocks start-up (connections retry in the background).
+
+        The flight side (vehicle, offboard stream, truth, publishing) runs on its own event loop thread.
+        """
+        api_loop = asyncio.get_running_loop()
+        self.state_hub.bind(api_loop)
+        self.video_hub.bind(api_loop)
         self.runs_dir.mkdir(parents=True, exist_ok=True)
         if self._want_viz:
             self._start_viz()
+        self._flight.start()
+        self._loop = self._flight.loop
+        await self._flight.run(self._start_flight())
+        self.vision.start()
+
+    async def _start_flight(self) -> None:
         if self.settings.connection.truth_url:
             try:
                 await self.truth.start(self.settings.connection.truth_url)
             except (OSError, ValueError) as exc:
                 self.truth_error = f"truth stream: {exc}"
                 log.error("%s", self.truth_error)
-        self.vision.start()
         self._tasks = [
             asyncio.create_task(self._connect_vehicle(), name="vehicle-connect"),
             asyncio.create_task(self._publish_loop(), name="publish"),
@@ -121,6 +132,14 @@ class Mission:
 
     async def stop(self) -> None:
         """Stop everything; an engaged follow is stopped into Hold first; the run record is closed."""
+        if self._loop is not None:
+            await self._flight.run(self._stop_flight())
+        await asyncio.to_thread(self.vision.stop)
+        await asyncio.to_thread(self._flight.stop)
+        if self.viz is not None:
+            self.viz.stop()
+
+    async def _stop_flight(self) -> None:
         if self.offboard.state is SessionState.ENGAGED:
             with contextlib.suppress(FlightError):
                 await asyncio.wait_for(self.offboard.stop("GCS shutting down"), 5.0)
@@ -129,12 +148,9 @@ class Mission:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         await self.offboard.close()
-        await asyncio.to_thread(self.vision.stop)
         self.truth.close()
         with contextlib.suppress(Exception):
             await asyncio.wait_for(self.vehicle.close(), 5.0)
-        if self.viz is not None:
-            self.viz.stop()
 
     async def _connect_vehicle(self) -> None:
         while True:
@@ -194,10 +210,7 @@ class Mission:
         return header, jpeg.tobytes() if ok else b""
 
     def _call_soon(self, fn: Any, *args: Any) -> None:
-        loop = self._loop
-        if loop is not None and not loop.is_closed():
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(fn, *args)
+        self._flight.call_soon(fn, *args)
 
     def _submit(self, cmd: VelocityCommand, stamp: float) -> None:
         self.command = cmd
@@ -227,7 +240,7 @@ class Mission:
         while True:
             t0 = time.monotonic()
             snap = self.snapshot()
-            self.state_hub.publish(snap)
+            self.state_hub.publish_threadsafe(snap)
             self.run.record_telemetry(self.vehicle.telemetry())
             if self.run.recorder is not None and self.offboard.state is not SessionState.ENGAGED:
                 self._close_run(self.offboard.reason or "disengaged")
@@ -281,7 +294,10 @@ class Mission:
         self._event("target", "target cleared")
 
     async def flight(self, action: str) -> dict[str, Any]:
-        """Run one flight action. Raises FlightError with the reason when refused or failed."""
+        """Run one flight action (on the flight loop). Raises FlightError with the reason when refused."""
+        return await self._flight.run(self._flight_action(action))
+
+    async def _flight_action(self, action: str) -> dict[str, Any]:
         if action not in ACTIONS:
             raise FlightError(f"unknown action {action!r}")
         v = self.vehicle
@@ -348,6 +364,9 @@ class Mission:
 
     async def update_settings(self, patch: dict[str, Any]) -> Settings:
         """Validate and apply a partial settings change (vision + flight) to the running parts."""
+        return await self._flight.run(self._apply_settings(patch))
+
+    async def _apply_settings(self, patch: dict[str, Any]) -> Settings:
         merged = self.settings.model_dump()
         for section, values in patch.items():
             merged[section].update(values)

@@ -261,22 +261,12 @@ def test_stop_holds_and_closes_the_run(gcs: GcsProcess) -> None:
     assert r.json()["summary"]["reason"] == "operator STOP"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a NaN in a JSON body (Python's json accepts it) makes the 422 response unencodable: 500",
-)
 def test_nan_in_a_json_body_is_a_422(gcs: GcsProcess) -> None:
     headers = {**gcs.headers, "Content-Type": "application/json"}
     r = httpx.post(gcs.url + "/api/target/box", headers=headers, content=b'{"box": [NaN, 1, 2, 3]}')
     assert r.status_code == 422
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="FastAPI's 422 body echoes the whole input: validating and encoding a 7 MB JSON list blocks "
-    "the event loop (setpoints, link watch: the follow stops as 'link lost') for seconds; needs a "
-    "validation-error handler (no input echo) and a JSON size limit in server/app.py",
-)
 def test_a_huge_malformed_body_cannot_stall_the_setpoints(gcs: GcsProcess) -> None:
     r = act(gcs, "engage")
     assert r.status_code == 200, r.text
@@ -285,7 +275,7 @@ def test_a_huge_malformed_body_cannot_stall_the_setpoints(gcs: GcsProcess) -> No
         t0 = time.time()
         r = httpx.post(gcs.url + "/api/target/box", headers=gcs.headers, json={"box": list(range(1_000_000))})
         t1 = time.time()
-        assert r.status_code == 422
+        assert r.status_code == 413  # refused by size before parsing
         assert status(gcs)["offboard"]["engaged"], "the follow stopped"
         _, gap = setpoint_rate(setpoint_times(gcs, s["run"]["id"], t0 - 0.5, t1 + 0.5))
         assert gap < 0.3, f"a {gap:.2f} s gap in the setpoint stream"

@@ -206,3 +206,33 @@ def test_websocket_without_token_is_closed(client):
     with pytest.raises(WebSocketDisconnect) as info, client.websocket_connect("/ws/state") as ws:
         ws.receive_text()
     assert info.value.code == 1008
+
+
+def test_nan_in_json_is_422_not_500(client):
+    headers = {**AUTH, "Content-Type": "application/json"}
+    r = client.post("/api/target/box", content=b'{"box": [NaN, 1, 2, 3]}', headers=headers)
+    assert r.status_code == 422
+    assert "NaN" not in r.text  # the input is never echoed
+    assert mission(client).queries == []
+
+
+def test_oversized_json_body_is_413(client):
+    r = client.post("/api/target/box", json={"box": list(range(100_000))}, headers=AUTH)
+    assert r.status_code == 413
+    assert mission(client).queries == []
+
+
+def test_oversized_body_without_length_is_413(client):
+    def chunks():
+        for _ in range(100):
+            yield b"[" * 1024
+
+    headers = {**AUTH, "Content-Type": "application/json"}
+    r = client.post("/api/target/box", content=chunks(), headers=headers)
+    assert r.status_code == 413
+
+
+def test_validation_error_names_the_field(client):
+    r = client.post("/api/target/click", json={"x": 1}, headers=AUTH)
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"][-1] == "y"
