@@ -58,7 +58,7 @@ class FlightSettings(Section):
     max_vertical_m_s: float = Field(1.0, gt=0.0, le=5.0)
     max_yawspeed_deg_s: float = Field(45.0, gt=0.0, le=180.0)
     stale_after_s: float = Field(0.3, gt=0.0, le=2.0)
-    hold_after_s: float = Field(3.0, gt=0.0, le=60.0)
+    hold_after_s: float = Field(5.0, gt=0.0, le=60.0)  # > a 1-2 s occlusion + one re-detection round
     geofence_radius_m: float = Field(50.0, gt=0.0, le=1000.0)
     min_alt_m: float = Field(1.0, ge=0.0, le=100.0)
     max_alt_m: float = Field(30.0, gt=0.0, le=120.0)
