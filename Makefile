@@ -37,4 +37,4 @@ run: setup
 	bash scripts/run.sh
 
 bench: setup
-	for b in benchmarks/bench_*.py; do $(PY) $$b || exit 1; done
+	$(VENV)/bin/tar-gcs bench
