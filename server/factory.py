@@ -26,6 +26,7 @@ def build_track_session(settings: Settings, detector: object | None = None) -> T
         tracker=v.tracker,
         tau_frames=v.tau_frames,
         loss_threshold=v.loss_threshold,
+        redetect_threshold=v.redetect_threshold,
         loss_checks=v.loss_checks,
         memory_size=v.memory_size,
         max_side_px=v.tracker_max_side_px,

@@ -94,9 +94,9 @@ def _queries(args: argparse.Namespace) -> list[tuple[str, Any]]:
 
 
 def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
+    from server.factory import build_track_session
     from server.pipeline.detect import build_detector
     from server.pipeline.errors import SourceError
-    from server.pipeline.session import TrackSession
     from server.pipeline.source import open_source
     from server.pipeline.types import Box, Click
     from server.settings import load_settings
@@ -105,7 +105,6 @@ def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
     queries = _queries(args)
     overrides = {"vision": {"redetect": args.redetect}} if args.redetect else {}
     settings = load_settings(args.config, **overrides)
-    v = settings.vision
     source = open_source(args.source, paced=not args.fast)
     with source:
         detector = build_detector(settings)
@@ -117,17 +116,7 @@ def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
                 q.validate(first.width, first.height)
         rate = float(getattr(source, "frame_rate", 30.0) or 30.0)
         outputs.open(first.width, first.height, rate)
-        session = TrackSession(
-            detector,
-            redetect=v.redetect,
-            tracker=v.tracker,
-            tau_frames=v.tau_frames,
-            loss_threshold=v.loss_threshold,
-            redetect_threshold=v.redetect_threshold,
-            loss_checks=v.loss_checks,
-            memory_size=v.memory_size,
-            max_side_px=v.tracker_max_side_px,
-        )
+        session = build_track_session(settings, detector)
         with session:
             session.set_queries(queries)
             stats = _loop(session, source, first, outputs, args.max_frames, rate, args.fast)
