@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import numpy as np
 
 from server.evaluation.records import RunRecorder, list_runs, load_run, new_run_id
 from server.evaluation.score import follow_dtw
@@ -348,11 +349,14 @@ class Mission:
     def list_runs(self) -> list[dict[str, Any]]:
         return list_runs(self.runs_dir)
 
-    def get_run(self, run_id: str) -> dict[str, Any]:
+    def _run_folder(self, run_id: str) -> Path:
         folder = self.runs_dir / run_id
         if not (folder / "meta.json").exists() or folder.parent != self.runs_dir:
             raise KeyError(run_id)
-        run = load_run(folder)
+        return folder
+
+    def get_run(self, run_id: str) -> dict[str, Any]:
+        run = load_run(self._run_folder(run_id))
         truth = run.streams.get("truth", {})
         return {
             "id": run.id,
@@ -361,6 +365,22 @@ class Mission:
             "events": run.events[-500:],
             "truth": {k: truth[k].tolist() for k in TRUTH_COLUMNS if k in truth},
         }
+
+    def replay_run(self, run_id: str) -> dict[str, Any]:
+        """Put a recorded run's trajectories (truth, else telemetry for the drone) into the 3D view."""
+        run = load_run(self._run_folder(run_id))
+        truth, tel = run.streams.get("truth", {}), run.streams.get("telemetry", {})
+        if truth.get("t") is not None and len(truth["t"]):
+            drone = np.stack([truth["drone_n"], truth["drone_e"], truth["drone_d"]], axis=1)
+            target = np.stack([truth["target_n"], truth["target_e"], truth["target_d"]], axis=1)
+        elif tel.get("t") is not None and len(tel["t"]):
+            drone, target = np.stack([tel["n"], tel["e"], tel["d"]], axis=1), None
+        else:
+            return {"id": run_id, "replayed": False, "detail": "the run holds no trajectory"}
+        if self.viz is None:
+            return {"id": run_id, "replayed": False, "detail": "the 3D view is not running"}
+        self.viz.replay(drone, target)
+        return {"id": run_id, "replayed": True, "points": len(drone)}
 
     async def update_settings(self, patch: dict[str, Any]) -> Settings:
         """Validate and apply a partial settings change (vision + flight) to the running parts."""

@@ -21,6 +21,7 @@ import pytest
 
 from server.evaluation.records import load_run
 from server.mission import Mission
+from server.viz import Scene3D
 from tests.flight.conftest import LoopThread
 from tests.sim_process import SimProcess
 
@@ -167,6 +168,19 @@ def test_oracle_follow_stop_and_run_record(engine: Engine) -> None:
     assert rate >= 20.0, f"setpoints at {rate:.1f} Hz"
     messages = [(ev["kind"], ev.get("message")) for ev in run.events]
     assert len(messages) == len(set(messages)), "an event was written twice"
+
+    assert e.mission.replay_run(run_id)["replayed"] is False  # no 3D view in this engine
+    scene = Scene3D(port=0)
+    try:
+        e.mission.viz = scene
+        replay = e.mission.replay_run(run_id)
+        assert replay["replayed"] is True
+        assert replay["points"] == len(run.streams["truth"]["t"])
+        assert len(scene._trails["drone"]) > 1
+        assert len(scene._trails["target"]) > 1
+    finally:
+        e.mission.viz = None
+        scene.stop()
 
 
 def test_kill_sim_mid_run_then_recover(engine: Engine) -> None:

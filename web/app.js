@@ -9,7 +9,7 @@ const $ = (id) => document.getElementById(id);
 const video = $("video");
 const vctx = video.getContext("2d");
 const state = { latest: null, frameW: 640, frameH: 480, drag: null, traj: { drone: [], target: [] },
-  dtw: [], paint: [], lastFrameAt: 0, dashAt: 0 };
+  dtw: [], dtwT: [], marks: [], lastMarkT: 0, paint: [], lastFrameAt: 0, dashAt: 0 };
 window.tarStats = { paintLatencyMs: state.paint, frames: 0 };
 
 function wsUrl(path) {
@@ -86,10 +86,18 @@ function applyState(s) {
   if (st.width && st.height && (st.width !== state.frameW || st.height !== state.frameH)) setFrameSize(st.width, st.height);
   if (s.truth) pushTraj(s.truth);
   else if (v.position_ned) pushTraj({ drone: v.position_ned, target: null });
+  (s.events || []).forEach((ev) => {
+    if ((ev.kind === "loss" || ev.kind === "redetection") && ev.t > state.lastMarkT) {
+      state.marks.push({ t: ev.t, kind: ev.kind });
+      state.lastMarkT = ev.t;
+      if (state.marks.length > 200) state.marks.shift();
+    }
+  });
   if (s.dtw && s.dtw.mean_m != null) {
     $("dtw-now").textContent = `DTW: ${s.dtw.mean_m.toFixed(2)} m`;
     state.dtw.push(s.dtw.mean_m);
-    if (state.dtw.length > 600) state.dtw.shift();
+    state.dtwT.push(s.t || Date.now() / 1000);
+    if (state.dtw.length > 600) { state.dtw.shift(); state.dtwT.shift(); }
   }
 }
 

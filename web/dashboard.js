@@ -44,15 +44,23 @@ function drawTraj() {
   const d = $("dtw-plot"), h = d.getContext("2d");
   h.clearRect(0, 0, d.width, d.height);
   if (state.dtw.length > 1) {
+    // DTW of the running follow over time, with target losses (red) and re-detections (green) marked.
     const mx = Math.max(...state.dtw, 0.1);
-    h.strokeStyle = "#2ea043"; h.lineWidth = 1.5 * k; h.beginPath();
+    const t0 = state.dtwT[0], t1 = Math.max(state.dtwT[state.dtwT.length - 1], t0 + 1);
+    const tx = (t) => ((t - t0) / (t1 - t0)) * d.width;
+    state.marks.filter((m) => m.t >= t0).forEach((m) => {
+      h.strokeStyle = m.kind === "loss" ? "#f85149" : "#2ea043"; h.lineWidth = 1 * k;
+      h.setLineDash([3 * k, 3 * k]); h.beginPath(); h.moveTo(tx(m.t), 0); h.lineTo(tx(m.t), d.height); h.stroke();
+    });
+    h.setLineDash([]);
+    h.strokeStyle = "#58a6ff"; h.lineWidth = 1.5 * k; h.beginPath();
     state.dtw.forEach((v, i) => {
-      const x = (i / (state.dtw.length - 1)) * d.width, y = d.height - (v / mx) * (d.height - 10);
+      const x = tx(state.dtwT[i]), y = d.height - (v / mx) * (d.height - 10);
       if (i) h.lineTo(x, y); else h.moveTo(x, y);
     });
     h.stroke();
     h.fillStyle = "#8b949e"; h.font = `${11 * k}px system-ui`;
-    h.fillText(`DTW over time, max ${mx.toFixed(2)} m`, 6 * k, 12 * k);
+    h.fillText(`DTW over time, max ${mx.toFixed(2)} m  (red: lost, green: re-detected)`, 6 * k, 12 * k);
   }
 }
 
@@ -69,6 +77,17 @@ async function loadRuns() {
       const cells = [r.id, (r.started || "").replace("T", " ").slice(0, 16), r.duration_s != null ? r.duration_s.toFixed(0) : "",
         r.mean_dtw_m != null ? r.mean_dtw_m.toFixed(2) : "-", r.redetections != null ? r.redetections : "-"];
       cells.forEach((c) => { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); });
+      const td = document.createElement("td");
+      const btn = document.createElement("button");
+      btn.textContent = "3D"; btn.className = "small"; btn.title = "replay this run in the 3D view";
+      btn.dataset.testid = "replay"; btn.setAttribute("data-testid", "replay");
+      btn.addEventListener("click", async () => {
+        try {
+          const res = await api("POST", `/api/runs/${encodeURIComponent(r.id)}/replay`);
+          say(res.replayed ? `run ${r.id} shown in the 3D view` : `run ${r.id}: ${res.detail}`, !res.replayed);
+        } catch (_) { /* said */ }
+      });
+      td.appendChild(btn); tr.appendChild(td);
       body.appendChild(tr);
     });
   } catch (_) { /* said */ }

@@ -24,3 +24,12 @@ async def get_run(run_id: str, mission: MissionDep) -> dict[str, Any]:
         return mission.get_run(run_id)
     except KeyError as exc:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from exc
+
+
+@router.post("/{run_id}/replay")
+async def replay_run(run_id: str, mission: MissionDep) -> dict[str, Any]:
+    """Show a recorded run's drone and target trajectories in the 3D view; 404 when unknown."""
+    try:
+        return mission.replay_run(run_id)
+    except KeyError as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from exc

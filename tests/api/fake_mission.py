@@ -88,3 +88,9 @@ class FakeMission:
         if run_id != "run-1":
             raise KeyError(run_id)
         return {"id": run_id}
+
+    def replay_run(self, run_id: str) -> dict[str, Any]:
+        if run_id != "run-1":
+            raise KeyError(run_id)
+        self.actions.append(f"replay {run_id}")
+        return {"id": run_id, "replayed": True}

@@ -186,6 +186,15 @@ def test_runs(client):
     assert client.get("/api/runs/nope", headers=AUTH).status_code == 404
 
 
+def test_run_replay(client):
+    assert client.post("/api/runs/run-1/replay").status_code == 401
+    r = client.post("/api/runs/run-1/replay", headers=AUTH)
+    assert r.status_code == 200
+    assert r.json()["replayed"] is True
+    assert mission(client).actions == ["replay run-1"]
+    assert client.post("/api/runs/nope/replay", headers=AUTH).status_code == 404
+
+
 def test_state_websocket(client):
     with client.websocket_connect(f"/ws/state?token={TOKEN}") as ws:
         snap = json.loads(ws.receive_text())

@@ -307,3 +307,8 @@ class ScriptedMission:
             if run["id"] == run_id:
                 return run
         raise KeyError(run_id)
+
+    def replay_run(self, run_id: str) -> dict[str, Any]:
+        self.get_run(run_id)
+        self.actions.append(f"replay {run_id}")
+        return {"id": run_id, "replayed": True, "points": 10}

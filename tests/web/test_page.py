@@ -270,6 +270,9 @@ def test_dashboard_and_runs(gcs: Gcs, page: Any) -> None:
     )
     assert lit > 50, "trajectory plot is empty"
     expect(page.get_by_test_id("viser")).to_be_hidden()
+    rows.first.get_by_test_id("replay").click()
+    expect(page.get_by_test_id("message")).to_contain_text("run-0002 shown in the 3D view")
+    assert "replay run-0002" in gcs.mission.actions
 
 
 @pytest.fixture(scope="module")
