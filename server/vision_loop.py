@@ -63,6 +63,9 @@ class VisionLoop:
         source_factory: opens the frame source (retried every `retry_s` when it raises).
         session_factory: builds the TrackSession (called once, on this thread).
         on_output: called with each VisionOutput, on this thread (must be cheap and thread-safe).
+        retry_s: seconds between attempts to open the source.
+        gap_s: a break in the video longer than this (s) drops the track (`session.mark_lost`): after a
+            reconnect the old track must not carry on in the new stream.
     """
 
     def __init__(
@@ -72,11 +75,15 @@ class VisionLoop:
         on_output: Callable[[VisionOutput], None],
         *,
         retry_s: float = 2.0,
+        gap_s: float = 1.0,
     ) -> None:
         self._source_factory = source_factory
         self._session_factory = session_factory
         self._on_output = on_output
         self.retry_s = retry_s
+        self.gap_s = gap_s
+        # the last frame's (index, received_monotonic, the source's reconnect count)
+        self._prev: tuple[int, float, int] | None = None
         self.source: FrameSource | None = None
         self.session: Any = None
         self.model_error: str | None = None
@@ -145,11 +152,34 @@ class VisionLoop:
             self.frame_size = (frame.width, frame.height)
             wall = time.time() - max(0.0, time.monotonic() - frame.received_monotonic)
             try:
+                self._check_gap(frame)
                 out = self._process(frame, wall)
             except Exception:
                 log.exception("vision loop: frame %d failed", frame.index)
                 continue
             self._on_output(out)
+
+    def _check_gap(self, frame: Frame) -> None:
+        """Tell the session about a break in the video (`session.mark_lost`).
+
+        A break: the source reconnected, or it delivered (almost) nothing for more than gap_s (under 2
+        frames/s across the stretch; frames this loop skipped while busy were still received and counted
+        in Frame.index, so one slow update here is not a break).
+        """
+        stats = self.source.stats() if hasattr(self.source, "stats") else None
+        reconnects = stats.reconnects if stats is not None else 0
+        prev, self._prev = self._prev, (frame.index, frame.received_monotonic, reconnects)
+        if prev is None or self.session is None:
+            return
+        dt = frame.received_monotonic - prev[1]
+        reason = None
+        if reconnects > prev[2]:
+            reason = f"the video source reconnected ({dt:.1f} s between frames)"
+        elif dt > self.gap_s and frame.index - prev[0] < 2.0 * dt:
+            reason = f"no video for {dt:.1f} s"
+        if reason is not None:
+            log.warning("vision: %s: dropping the track", reason)
+            self.session.mark_lost(reason)
 
     def _process(self, frame: Frame, wall: float) -> VisionOutput:
         session = self.session

@@ -186,3 +186,47 @@ def test_live_rtsp_frames_at_the_stream_rate(rtsp_url: str) -> None:
     span = collect.items[-1].frame.received_monotonic - collect.items[first].frame.received_monotonic
     rate = (len(collect.items) - 1 - first) / span
     assert rate > 15.0, f"{rate:.1f} frames/s from a 30 fps stream"
+
+
+class LostSession(StubSession):
+    """StubSession that records mark_lost calls with the frame count they came before."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.lost: list[tuple[int, str]] = []
+
+    def mark_lost(self, reason: str) -> None:
+        self.lost.append((self.n, reason))
+
+
+class ScriptedSource:
+    """Frames with given (index, received_monotonic), served once `ready` is set (the session exists)."""
+
+    def __init__(self, stamps: list[tuple[int, float]], ready: threading.Event) -> None:
+        self.stamps, self.ready = list(stamps), ready
+        self.image = np.zeros((48, 64, 3), np.uint8)
+
+    def read(self, timeout_s: float = 1.0) -> Frame | None:
+        if not self.ready.wait(timeout_s) or not self.stamps:
+            time.sleep(timeout_s)
+            return None
+        index, received = self.stamps.pop(0)
+        return Frame(self.image, index, received, received)
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_break_in_the_video_drops_the_track_but_a_busy_loop_does_not() -> None:
+    t0 = time.monotonic()
+    stamps = [(i, t0 + i / 30) for i in range(10)]
+    stamps.append((10, t0 + 9 / 30 + 1.5))  # the next frame 1.5 s late: the stream stopped
+    stamps += [(i, stamps[-1][1] + (i - 10) / 30) for i in range(11, 20)]
+    stamps.append((65, stamps[-1][1] + 1.5))  # 1.5 s later, but 45 frames arrived meanwhile: a busy loop
+    session = LostSession()
+    holder: dict[str, VisionLoop] = {}
+    collect = Collect(len(stamps))
+    loop = VisionLoop(lambda: ScriptedSource(stamps, holder["loop"].models_ready), lambda: session, collect)
+    holder["loop"] = loop
+    _run(loop, collect)
+    assert session.lost == [(10, "no video for 1.5 s")]  # before the first frame after the break

@@ -170,6 +170,7 @@ class TrackState:
         score: cosine similarity of the object to the query/memory when known, else None.
         latency_ms: named latencies of this frame (e.g. {"track": 4.1}).
         redetections: how many re-detections the session has made so far.
+        error: the session's last worker error (one line), None when its last job succeeded.
     """
 
     frame: int
@@ -180,6 +181,7 @@ class TrackState:
     score: float | None = None
     latency_ms: dict[str, float] = field(default_factory=dict)
     redetections: int = 0
+    error: str | None = None
 
     def to_json(self) -> dict:
         """JSON-ready dict (the `--jsonl` record)."""
@@ -191,4 +193,5 @@ class TrackState:
             "score": None if self.score is None else round(float(self.score), 4),
             "latency_ms": {k: round(v, 2) for k, v in self.latency_ms.items()},
             "redetections": self.redetections,
+            "error": self.error,
         }

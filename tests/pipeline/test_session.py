@@ -30,6 +30,8 @@ class FakeDetector:
     truth: dict[int, Box | None]
     delay_s: float = 0.0
     blind: bool = False  # describe_region never sees the target (forces failed verification)
+    gate: threading.Event | None = None  # encode waits for it (a slow acquisition, as long as a test likes)
+    offset: tuple[float, float] = (0.0, 0.0)  # encode's box is the truth shifted by this (a wrong lock)
     fail: str | None = None  # "encode" | "describe" | "detect": raise there
     calls: list[str] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -48,6 +50,8 @@ class FakeDetector:
 
     def encode(self, frame: Frame, query) -> QueryEncoding:
         self._enter("encode")
+        if self.gate is not None:
+            assert self.gate.wait(30.0)
         truth = self.truth.get(frame.index)
         if isinstance(query, Click):
             query.validate(frame.width, frame.height)
@@ -56,6 +60,8 @@ class FakeDetector:
             box = truth
         else:
             box = query.clipped(frame.width, frame.height)
+        dx, dy = self.offset
+        box = Box(box.x0 + dx, box.y0 + dy, box.x1 + dx, box.y1 + dy)
         return QueryEncoding(TARGET, self._mask(frame, box), box, 0.95)
 
     def describe_region(self, frame: Frame, box: Box) -> QueryEncoding:
@@ -101,7 +107,8 @@ def occluded() -> tuple[list[Frame], dict[int, Box | None]]:
 
 
 def _session(detector, level: RedetectLevel, **kw) -> TrackSession:
-    return TrackSession(detector, redetect=level, tau_frames=kw.pop("tau_frames", 5), loss_checks=2, **kw)
+    kw = {"tau_frames": 5, "loss_checks": 2, **kw}
+    return TrackSession(detector, redetect=level, **kw)
 
 
 def test_slow_worker_never_stalls_the_fast_path() -> None:
@@ -235,6 +242,133 @@ def test_clear_and_bad_click() -> None:
         assert session.update(frames[15]).state == TrackStatus.IDLE
     with pytest.raises(ValueError, match="at least one"):
         session.set_queries([])
+
+
+# ---- carrying results forward, early verification, stream breaks -----------------------------------------
+
+
+@pytest.fixture(scope="module")
+def moving() -> tuple[list[Frame], dict[int, Box | None]]:
+    """The cat crossing the frame: its box on frame 0 and on frame 30 do not overlap."""
+    motion = scenes.linear_motion((130, 240), (530, 240), (1.0, 1.0))
+    frames, truth = make_frames(90, distractors=(), motion=motion)
+    assert iou(truth[0], truth[30]) == 0.0
+    return frames, truth
+
+
+def _assert_on_target(out: list[tuple[TrackState, float]], truth: dict[int, Box | None]) -> None:
+    for s, _ in out:
+        if s.state == TrackStatus.TRACKING:
+            assert iou(s.box, truth[s.frame]) > 0.3, s
+
+
+def test_a_result_older_than_the_buffer_never_starts_a_tracker_at_its_box(moving) -> None:
+    frames, truth = moving
+    det = FakeDetector(truth, gate=threading.Event())
+    with _session(det, RedetectLevel.AUTO, buffer_frames=10) as session:
+        session.set_queries([truth[0]])
+        waiting = [(session.update(f), 0.0) for f in frames[:30]]  # acquisition blocked for 30 frames
+        det.gate.set()
+        assert session.wait_worker(30.0)
+        out = waiting + feed(session, frames[30:])
+    states = [s.state for s, _ in out]
+    assert set(states[:31]) == {TrackStatus.ACQUIRING}  # the stale box was never tracked
+    assert out[30][0].box is None
+    assert "detect" in det.calls  # it searched the current frames instead
+    first = states.index(TrackStatus.TRACKING)
+    assert first < 40
+    assert states[-1] == TrackStatus.TRACKING
+    _assert_on_target(out, truth)
+    assert out[-1][0].redetections == 0  # finishing an acquisition is not a re-detection
+    assert TrackStatus.LOST not in states
+
+
+def test_mark_lost_during_acquisition_makes_its_box_stale(moving) -> None:
+    frames, truth = moving
+    det = FakeDetector(truth, gate=threading.Event())
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        out = [(session.update(f), 0.0) for f in frames[:10]]
+        session.mark_lost("the video source reconnected")  # e.g. the stream broke after frame 9
+        out += [(session.update(f), 0.0) for f in frames[10:30]]
+        det.gate.set()
+        assert session.wait_worker(30.0)
+        out += feed(session, frames[30:])
+    states = [s.state for s, _ in out]
+    assert set(states[:31]) == {TrackStatus.ACQUIRING}
+    assert "detect" in det.calls
+    assert states[-1] == TrackStatus.TRACKING
+    _assert_on_target(out, truth)
+
+
+def test_a_wrong_lock_is_caught_by_the_first_check_right_after_adoption(moving) -> None:
+    frames, truth = moving
+    det = FakeDetector(truth, offset=(0.0, 150.0))  # the acquired box lies on grass below the cat
+    with _session(det, RedetectLevel.AUTO, tau_frames=1000) as session:  # no periodic check in this clip
+        session.set_queries([truth[0]])
+        out = feed(session, frames[:40], every=1)
+    states = [s.state for s, _ in out]
+    first = states.index(TrackStatus.TRACKING)
+    assert iou(out[first][0].box, truth[first]) == 0.0  # the wrong lock
+    assert det.calls[:2] == ["encode", "describe"]  # the check came right after adoption
+    assert states[first + 1] == TrackStatus.ACQUIRING  # one worker round later: searching again
+    assert states[-1] == TrackStatus.TRACKING
+    assert all(iou(out[i][0].box, truth[i]) > 0.5 for i in range(first + 5, 40))
+    assert out[-1][0].redetections == 0
+    assert TrackStatus.LOST not in states
+
+
+def test_a_check_far_below_the_threshold_is_a_loss_at_once(moving) -> None:
+    frames, truth = moving
+    det = FakeDetector(truth)
+    with _session(det, RedetectLevel.OPERATOR, tau_frames=3, loss_checks=5) as session:
+        session.set_queries([truth[0]])
+        out = feed(session, frames[:20], every=1)
+        assert out[-1][0].state == TrackStatus.TRACKING
+        det.blind = True  # from now on the tracked region looks like grass (similarity 0)
+        calls = len(det.calls)
+        out = feed(session, frames[20:40], every=1)
+    states = [s.state for s, _ in out]
+    assert TrackStatus.LOST in states
+    assert det.calls[calls:].count("describe") == 1  # one check, not loss_checks of them
+
+
+@pytest.mark.parametrize("level", list(RedetectLevel))
+def test_mark_lost_drops_the_track_on_the_next_frame(moving, level: RedetectLevel) -> None:
+    frames, truth = moving
+    det = FakeDetector(truth)
+    with _session(det, level) as session:
+        session.set_queries([truth[0]])
+        before = feed(session, frames[:20])
+        assert before[-1][0].state == TrackStatus.TRACKING
+        thread = threading.Thread(target=session.mark_lost, args=("the video source reconnected",))
+        thread.start()
+        thread.join()
+        out = feed(session, frames[20:60])
+    states = [s.state for s, _ in out]
+    assert states[0] == TrackStatus.LOST
+    assert out[0][0].box is None
+    if level == RedetectLevel.OPERATOR:
+        assert set(states) == {TrackStatus.LOST}
+        return
+    if level == RedetectLevel.AUTO:
+        assert states[1] == TrackStatus.REDETECTING
+    else:  # tracker: re-initialised from the last good box, never a detection
+        assert "detect" not in det.calls
+    assert states[-1] == TrackStatus.TRACKING
+    assert out[-1][0].redetections == 1
+    assert iou(out[-1][0].box, truth[59]) > 0.5
+
+
+def test_track_state_json_carries_the_error() -> None:
+    frames, truth = make_frames(12, motion=scenes.ellipse_motion(rx=40, ry=20))
+    det = FakeDetector(truth, fail="encode")
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        out = feed(session, frames, every=1)
+    record = out[-1][0].to_json()
+    assert record["state"] == "idle"
+    assert "fake encode failure" in record["error"]
 
 
 # ---- real models ----------------------------------------------------------------------------------------

@@ -1,0 +1,280 @@
+"""TrackSession's slow path: jobs, results, the single-slot worker thread, the frame buffer, catching a
+tracker up through buffered frames, and the jobs themselves (acquire, check, search).
+
+The frame buffer keeps the fast path's recent frames so a result computed on an older frame can be carried
+forward to the present. It knows where it cannot: frames that fell out of it (older than its capacity) and
+breaks in the stream that its owner marked (`mark_break`: the video source reconnected; the caller knows,
+the buffer cannot: in offline use frames also arrive seconds apart while the caller waits for the worker).
+A catch-up never steps across such a gap; it reports it instead, and the session searches the current
+frames.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from server.pipeline.track import BoxTracker
+from server.pipeline.types import Box, Frame, Mask, Query
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Job:
+    """One unit of slow-path work.
+
+    Attributes:
+        kind: "acquire" (encode queries), "check" (describe the tracked box), "search" (detect the memory's
+            descriptor: re-detection, or the acquisition's search when its result could not be carried
+            forward).
+        generation: the session's target/search generation when submitted (stale results are dropped).
+        frame: the frame to work on.
+        queries: acquire: the operator's queries.
+        box: check: the tracked box on `frame`, XYXY pixels.
+        query_vec: search: (384,) float32 unit descriptor to look for.
+        accept: search: least similarity of a detection.
+    """
+
+    kind: str
+    generation: int
+    frame: Frame
+    queries: list[Query] = field(default_factory=list)
+    box: Box | None = None
+    query_vec: np.ndarray | None = None
+    accept: float = -1.0
+
+
+@dataclass
+class Result:
+    """What a job produced (applied by the fast path).
+
+    Attributes:
+        box: acquire/search: the object's box on the job's frame, XYXY pixels (None: nothing found).
+        mask: the object's mask on the job's frame.
+        score: search: similarity of the detection; acquire: 1.0 for a click/box, else the detection's.
+        descriptor: check: the tracked region's (384,) descriptor; acquire: the found region's or None.
+        original: acquire: the chosen query's (384,) descriptor.
+        extras: acquire: the other queries' descriptors.
+        tracker: a tracker caught up to frame `tracked_to`, None when it could not be (see `gap`).
+        tracked_to: index of the last frame the tracker saw.
+        gap: the catch-up could not bridge from the job's frame to the present (frames left the buffer,
+            a stream break, or a failed tracker step): the box is stale.
+        error: one line when the job raised.
+    """
+
+    kind: str
+    generation: int
+    frame_index: int
+    worker_ms: float
+    box: Box | None = None
+    mask: Mask | None = None
+    score: float | None = None
+    descriptor: np.ndarray | None = None
+    original: np.ndarray | None = None
+    extras: list[np.ndarray] = field(default_factory=list)
+    tracker: BoxTracker | None = None
+    tracked_to: int = -1
+    gap: bool = False
+    error: str | None = None
+
+
+def one_line(exc: BaseException) -> str:
+    """'ExcType: first line of the message'."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+class Worker:
+    """One daemon thread running jobs from a single slot (a new job replaces a pending one; no backlog)."""
+
+    def __init__(self, run: Callable[[Job], Result], name: str = "track-worker") -> None:
+        self._run = run
+        self._cond = threading.Condition()
+        self._slot: Job | None = None
+        self._busy = False
+        self._stop = False
+        self.results: deque[Result] = deque()
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread.start()
+
+    @property
+    def idle(self) -> bool:
+        with self._cond:
+            return self._slot is None and not self._busy
+
+    def submit(self, job: Job) -> None:
+        with self._cond:
+            self._slot = job
+            self._cond.notify()
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._slot is not None or self._busy:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(min(left, 0.05))
+        return True
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        with self._cond:
+            self._stop = True
+            self._slot = None
+            self._cond.notify()
+        self._thread.join(timeout_s)
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._slot is None and not self._stop:
+                    self._cond.wait()
+                if self._stop:
+                    return
+                job, self._slot, self._busy = self._slot, None, True
+            t0 = time.perf_counter()
+            try:
+                result = self._run(job)
+            except Exception as exc:  # a worker failure must never kill the session
+                log.exception("tracking worker failed on a %s job", job.kind)
+                result = Result(job.kind, job.generation, job.frame.index, 0.0, error=one_line(exc))
+            result.worker_ms = (time.perf_counter() - t0) * 1e3
+            self.results.append(result)
+            with self._cond:
+                self._busy = False
+                self._cond.notify_all()
+
+
+class FrameBuffer:
+    """The fast path's recent frames (thread-safe), and where they stop being continuous.
+
+    Args:
+        capacity: frames kept (>= 2).
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self._frames: deque[Frame] = deque(maxlen=max(2, int(capacity)))
+        self._lock = threading.Lock()
+        self._evicted = -1  # index of the newest frame that left the buffer
+        self._break = -1  # index of the first frame after the newest stream break
+
+    def append(self, frame: Frame) -> None:
+        with self._lock:
+            if len(self._frames) == self._frames.maxlen:
+                self._evicted = self._frames[0].index
+            self._frames.append(frame)
+
+    def mark_break(self, index: int) -> None:
+        """Declare a break before frame `index` (e.g. the caller saw a reconnect)."""
+        with self._lock:
+            self._break = max(self._break, int(index))
+
+    def since(self, index: int) -> tuple[list[Frame], bool]:
+        """The buffered frames newer than `index`, oldest first, and whether they do NOT continue it.
+
+        Returns:
+            (frames, gap): gap is True when frames newer than `index` left the buffer or a stream break
+            marked after `index`; the frames are then not a continuation of frame `index`.
+        """
+        with self._lock:
+            newer = [f for f in self._frames if f.index > index]
+            gap = self._evicted > index or self._break > index
+        return newer, gap
+
+
+def catch_up(
+    tracker: BoxTracker, frame: Frame, box: Box, frames: FrameBuffer, steps: int
+) -> tuple[BoxTracker | None, int]:
+    """Start `tracker` on `frame` at `box` and step it through the frames buffered since (strided).
+
+    Frames keep arriving while this runs; it makes up to 2 * `steps` steps and leaves the last one or two
+    frames to the fast path.
+
+    Returns:
+        (tracker, index of the last frame it saw), or (None, that index) when it cannot bridge to the
+        present: a gap in the buffer (see FrameBuffer.since) or a failed tracker step.
+    """
+    tracker.init(frame.image, box)
+    done, budget = frame.index, 2 * steps
+    while budget > 0:
+        newer, gap = frames.since(done)
+        if gap:
+            return None, done
+        if len(newer) <= 2:
+            break
+        stride = max(1, -(-len(newer) // steps))
+        chosen = newer[stride - 1 :: stride][:budget]
+        budget -= len(chosen)
+        for f in chosen:
+            ok, _ = tracker.update(f.image)
+            if not ok:
+                return None, f.index
+            done = f.index
+    return tracker, done
+
+
+# ---- the jobs (run on the worker thread) ---------------------------------------------------------------
+
+
+def run_job(
+    job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
+) -> Result:
+    """Run one job with the detector; trackers for found objects are caught up through `frames`.
+
+    Args:
+        job: the job.
+        detector: a server.pipeline.detect.Detector (encode, detect, describe_region).
+        frames: the fast path's frame buffer.
+        new_tracker: makes an uninitialised BoxTracker.
+        steps: catch-up steps per round (see catch_up).
+    """
+    if job.kind == "check":
+        assert job.box is not None
+        enc = detector.describe_region(job.frame, job.box)
+        return Result("check", job.generation, job.frame.index, 0.0, mask=enc.mask, descriptor=enc.descriptor)
+    if job.kind == "acquire":
+        return _acquire(job, detector, frames, new_tracker, steps)
+    assert job.query_vec is not None
+    found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
+    if not found:
+        return Result("search", job.generation, job.frame.index, 0.0)
+    best = found[0]
+    tracker, done = catch_up(new_tracker(), job.frame, best.box, frames, steps)
+    return Result(
+        "search", job.generation, job.frame.index, 0.0, box=best.box, mask=best.mask, score=best.score,
+        tracker=tracker, tracked_to=done, gap=tracker is None,
+    )  # fmt: skip
+
+
+def _acquire(
+    job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
+) -> Result:
+    """Encode the queries on the job's frame; the first click/box gives the region, else detection."""
+    encodings = [detector.encode(job.frame, q) for q in job.queries]
+    located = [(i, e) for i, e in enumerate(encodings) if e.box is not None]
+    if located:
+        chosen, enc = located[0]
+        box, mask, score, original, region = enc.box, enc.mask, 1.0, enc.descriptor, None
+    else:
+        found = detector.detect(job.frame, np.stack([e.descriptor for e in encodings]))
+        if not found:
+            return Result("acquire", job.generation, job.frame.index, 0.0)
+        best = found[0]
+        chosen, box, mask, score = best.query_index, best.box, best.mask, best.score
+        original = encodings[chosen].descriptor
+        region = detector.describe_region(job.frame, best.box).descriptor
+    extras = [e.descriptor for i, e in enumerate(encodings) if i != chosen]
+    tracker, done = catch_up(new_tracker(), job.frame, box, frames, steps)
+    return Result(
+        "acquire", job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score,
+        descriptor=region, original=original, extras=extras, tracker=tracker, tracked_to=done,
+        gap=tracker is None,
+    )  # fmt: skip

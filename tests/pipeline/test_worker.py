@@ -1,0 +1,56 @@
+"""The session's frame buffer and catch-up: they must know where the buffered frames stop continuing."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from server.pipeline.track import BoxTracker, iou
+from server.pipeline.types import Box, Frame
+from server.pipeline.worker import FrameBuffer, catch_up
+from tests.pipeline import scenes
+
+MOTION = scenes.linear_motion((200, 240), (400, 240), (1.0, 1.0))
+
+
+def _scene(n: int) -> tuple[list[Frame], list[Box]]:
+    seq = list(scenes.sequence(n, distractors=(), motion=MOTION))
+    return [Frame(image, i, i / 30.0, i / 30.0) for i, (image, _) in enumerate(seq)], [t for _, t in seq]
+
+
+def test_since_reports_frames_that_left_the_buffer() -> None:
+    buf = FrameBuffer(5)
+    image = np.zeros((4, 4, 3), np.uint8)
+    for i in range(12):
+        buf.append(Frame(image, i, i / 30.0, i / 30.0))
+    frames, gap = buf.since(9)
+    assert [f.index for f in frames] == [10, 11]
+    assert not gap
+    frames, gap = buf.since(3)  # frames 4..6 are gone: 7.. do not continue frame 3
+    assert [f.index for f in frames] == [7, 8, 9, 10, 11]
+    assert gap
+
+
+def test_since_reports_marked_stream_breaks() -> None:
+    buf = FrameBuffer(50)
+    image = np.zeros((4, 4, 3), np.uint8)
+    for i in range(10):
+        buf.append(Frame(image, i, 0.0, i / 30.0 + (5.0 if i >= 6 else 0.0)))
+    assert not buf.since(4)[1]  # a late frame alone is no break (offline callers wait between frames)
+    buf.mark_break(6)
+    assert buf.since(4)[1]  # the break lies after frame 4
+    assert not buf.since(6)[1]  # frames 7.. continue frame 6
+
+
+def test_catch_up_follows_continuous_frames_and_refuses_a_gap() -> None:
+    frames, truth = _scene(40)
+    buf = FrameBuffer(90)
+    for f in frames:
+        buf.append(f)
+    tracker, done = catch_up(BoxTracker("csrt"), frames[0], truth[0], buf, steps=6)
+    assert tracker is not None
+    assert done >= 37  # the last frame or two are left to the fast path
+    assert iou(tracker.box, truth[done]) > 0.5
+    buf.mark_break(21)
+    tracker, done = catch_up(BoxTracker("csrt"), frames[0], truth[0], buf, steps=6)
+    assert tracker is None  # it never steps across the break
+    assert done == 0
