@@ -24,6 +24,10 @@ acquisition learns its descriptors and SEARCHES the current frames while the sta
 every level: it is still the operator's query being acquired, not a re-detection); a search's result is
 dropped and the search goes on.
 
+Drift (auto level): each check also runs detection on its frame (the encoders are cached by then); when
+the best detection lies away from the tracked box, the tracker is re-centred there (caught up as above).
+A small target on textured ground is easily dropped by the box tracker, which then "tracks" the ground.
+
 Verification: the first memory check runs as soon as the worker is free after a tracker is adopted, and
 one failed first check is enough: a wrong lock from the acquisition's own result goes back to searching
 (ACQUIRING), a wrong lock from a search is a loss (LOST, then REDETECTING at the auto level). Later checks
@@ -299,7 +303,12 @@ class TrackSession:
         if self._state == TrackStatus.TRACKING and self._box is not None:
             if self._unverified or self._fails or self.memory.due(frame.index):
                 self.memory.mark(frame.index)
-                self._worker.submit(Job("check", gen, frame, box=self._box))
+                job = Job("check", gen, frame, box=self._box)
+                if (
+                    self.level == RedetectLevel.AUTO
+                ):  # also look for it elsewhere: re-centre a drifted tracker
+                    job.query_vec, job.accept = self.memory.query(), self._adaptive(self.redetect_threshold)
+                self._worker.submit(job)
         elif self._state == TrackStatus.REDETECTING or (
             self._state == TrackStatus.ACQUIRING and self._searching
         ):
@@ -326,11 +335,12 @@ class TrackSession:
                 continue
             self._error = None
             if r.kind == "check":
-                self._on_check(r)
+                adopted = self._on_check(r, frame)
             elif r.kind == "acquire":
-                mask = self._on_acquired(r, frame) or mask
-            elif r.box is not None and r.tracker is not None:
-                mask = self._adopt(r, frame) or mask  # a search that found it (else it searches again)
+                adopted = self._on_acquired(r, frame)
+            else:  # a search: adopt what it found, else it searches again
+                adopted = r.box is not None and r.tracker is not None and self._adopt(r, frame)
+            mask = r.mask if adopted and r.mask is not None else mask
         return mask
 
     def _on_error(self, r: Result) -> None:
@@ -339,11 +349,11 @@ class TrackSession:
         if r.kind == "acquire":
             self._reset_target(TrackStatus.IDLE)
 
-    def _on_acquired(self, r: Result, frame: Frame) -> Mask | None:
+    def _on_acquired(self, r: Result, frame: Frame) -> bool:
         if r.box is None:
             self._state = TrackStatus.IDLE
             self._error = "acquisition found no object for the query"
-            return None
+            return False
         self.memory.reset(r.original)
         for extra in [*r.extras, r.descriptor]:
             if extra is not None:
@@ -353,11 +363,15 @@ class TrackSession:
                 "acquisition result of frame %d is stale at frame %d: searching", r.frame_index, frame.index
             )
             self._searching = True
-            return None
+            return False
         return self._adopt(r, frame)
 
-    def _adopt(self, r: Result, frame: Frame) -> Mask | None:
-        """Take over a caught-up tracker from an acquisition or a search; never one across a gap."""
+    def _adopt(self, r: Result, frame: Frame) -> bool:
+        """Take over a caught-up tracker (acquisition, search, check correction); never one across a gap.
+
+        Returns:
+            True when adopted.
+        """
         assert r.tracker is not None
         new, ok, box = r.tracker, True, r.tracker.box
         if r.tracked_to < frame.index:
@@ -366,38 +380,52 @@ class TrackSession:
         if not ok or box is None:
             if self._state == TrackStatus.ACQUIRING:
                 self._searching = True
-            return None  # stale or lost during catch-up: search the fresh frames
+            return False  # stale or lost during catch-up: search the fresh frames
         self._adopted = True
+        log.info(
+            "%s result of frame %d (tracked to %d) adopted at frame %d: box %s, score %.2f",
+            r.kind, r.frame_index, r.tracked_to, frame.index, [round(v) for v in box.as_list()],
+            r.score or 0.0,
+        )  # fmt: skip
         if self._state in (TrackStatus.LOST, TrackStatus.REDETECTING):
             self._redetections += 1
-        self._unverified = r.kind  # "acquire": a wrong lock searches once more; "search": it is a loss
+        # the first check verifies it: "acquire": a wrong lock searches once more; "search": it is a loss
+        self._unverified = None if r.kind == "check" else r.kind
         self._generation += 1  # results of the search that found it are done
         self._tracker, self._box, self._last_good = new, box, box
         self._state, self._score, self._fails, self._searching = TrackStatus.TRACKING, r.score, 0, False
         self.memory.mark(frame.index)
-        return r.mask
+        return True
 
-    def _on_check(self, r: Result) -> None:
+    def _on_check(self, r: Result, frame: Frame) -> bool:
+        """Apply a memory check. Returns True when it re-centred the tracker on a detection."""
         if self._state != TrackStatus.TRACKING or r.descriptor is None or not len(self.memory):
-            return
+            return False
+        if r.tracker is not None and self._adopt(r, frame):
+            log.info(
+                "check of frame %d found the object away from the tracked box: re-centred", r.frame_index
+            )
+            return True
         # Similarity is computed here, not in the worker: the memory belongs to the fast path's thread.
         score = self._score = self.memory.similarity(r.descriptor)
         first, self._unverified = self._unverified, None
         threshold = self._adaptive(self.loss_threshold)
+        log.debug("check of frame %d: similarity %.3f (threshold %.3f)", r.frame_index, score, threshold)
         if score >= threshold:
             self._fails = 0
             self.memory.add(r.descriptor)
             self._history.append(score)
-            return
+            return False
         self._fails += 1
         if self.level == RedetectLevel.TRACKER:
-            return
+            return False
         if first == "acquire":
             log.info("first check after acquisition failed (similarity %.2f): searching", score)
             self._back_to_search()
         elif first or self._fails >= self.loss_checks or score < threshold - self.hard_drop:
             log.info("verification failed %d times (similarity %.2f): lost", self._fails, score)
             self._declare_lost()
+        return False
 
     # ---- worker thread ------------------------------------------------------------------------------
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from server.pipeline.track import BoxTracker
+from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Frame, Mask, Query
 
 log = logging.getLogger(__name__)
@@ -237,9 +237,7 @@ def run_job(
         steps: catch-up steps per round (see catch_up).
     """
     if job.kind == "check":
-        assert job.box is not None
-        enc = detector.describe_region(job.frame, job.box)
-        return Result("check", job.generation, job.frame.index, 0.0, mask=enc.mask, descriptor=enc.descriptor)
+        return _check(job, detector, frames, new_tracker, steps)
     if job.kind == "acquire":
         return _acquire(job, detector, frames, new_tracker, steps)
     assert job.query_vec is not None
@@ -278,3 +276,27 @@ def _acquire(
         descriptor=region, original=original, extras=extras, tracker=tracker, tracked_to=done,
         gap=tracker is None,
     )  # fmt: skip
+
+
+def _check(
+    job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
+) -> Result:
+    """Describe the tracked box, and look for the object on the same frame (its encoders are cached then).
+
+    When the best detection (similarity >= job.accept) lies elsewhere than the tracked box (IoU < 0.5),
+    the result carries it with a caught-up tracker: the tracker drifted (onto the ground beside a small
+    target, typically) and the session re-centres it there.
+    """
+    assert job.box is not None
+    enc = detector.describe_region(job.frame, job.box)
+    result = Result("check", job.generation, job.frame.index, 0.0, mask=enc.mask, descriptor=enc.descriptor)
+    if job.query_vec is None:
+        return result
+    found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
+    if found and iou(found[0].box, job.box) < 0.5:
+        best = found[0]
+        tracker, done = catch_up(new_tracker(), job.frame, best.box, frames, steps)
+        result.box, result.mask, result.score = best.box, best.mask, best.score
+        result.tracker, result.tracked_to = tracker, done
+        result.gap = tracker is None
+    return result

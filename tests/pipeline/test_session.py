@@ -138,7 +138,8 @@ def test_slow_worker_never_stalls_the_fast_path() -> None:
     assert t.x0 < box.center[0] < t.x1  # caught up with the object that moved meanwhile
     assert t.y0 < box.center[1] < t.y1
     # Single-slot queue: a 1 s worker runs about one job per second, never a backlog.
-    assert len(det.calls) <= stamps[-1][0] + 1
+    jobs = [c for c in det.calls if c != "detect"]  # a check job describes, then detects on the same frame
+    assert len(jobs) <= stamps[-1][0] + 1
     assert out[-1].latency_ms["worker"] >= 1000.0
 
 
@@ -301,17 +302,21 @@ def test_mark_lost_during_acquisition_makes_its_box_stale(moving) -> None:
     _assert_on_target(out, truth)
 
 
-def test_a_wrong_lock_is_caught_by_the_first_check_right_after_adoption(moving) -> None:
+@pytest.mark.parametrize("level", [RedetectLevel.AUTO, RedetectLevel.OPERATOR])
+def test_a_wrong_lock_is_caught_by_the_first_check_right_after_adoption(moving, level: RedetectLevel) -> None:
     frames, truth = moving
     det = FakeDetector(truth, offset=(0.0, 150.0))  # the acquired box lies on grass below the cat
-    with _session(det, RedetectLevel.AUTO, tau_frames=1000) as session:  # no periodic check in this clip
+    with _session(det, level, tau_frames=1000) as session:  # no periodic check in this clip
         session.set_queries([truth[0]])
         out = feed(session, frames[:40], every=1)
     states = [s.state for s, _ in out]
     first = states.index(TrackStatus.TRACKING)
     assert iou(out[first][0].box, truth[first]) == 0.0  # the wrong lock
     assert det.calls[:2] == ["encode", "describe"]  # the check came right after adoption
-    assert states[first + 1] == TrackStatus.ACQUIRING  # one worker round later: searching again
+    if level == RedetectLevel.AUTO:  # the check's detection re-centred the tracker within one round
+        assert iou(out[first + 1][0].box, truth[first + 1]) > 0.5
+    else:  # no detection while tracking at this level: the failed first check searches again
+        assert states[first + 1] == TrackStatus.ACQUIRING
     assert states[-1] == TrackStatus.TRACKING
     assert all(iou(out[i][0].box, truth[i]) > 0.5 for i in range(first + 5, 40))
     assert out[-1][0].redetections == 0
