@@ -63,15 +63,19 @@ def failsafe_delay_s(conn: mavutil.mavfile, vehicle: SimVehicle) -> float:
     conn.mav.command_long_send(1, 1, MAV.MAV_CMD_NAV_TAKEOFF, 0, *[float("nan")] * 7)
     while not (vehicle.state().in_air and vehicle.state().mode == "HOLD"):
         time.sleep(0.02)
-    for _ in range(10):
-        conn.mav.set_position_target_local_ned_send(0, 1, 1, 8, 0x5C7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
-        time.sleep(0.05)
-    conn.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 129, 6, 0, 0, 0, 0, 0)
-    ack = conn.recv_match(
-        type="COMMAND_ACK", blocking=True, timeout=2.0, condition="COMMAND_ACK.command==176"
-    )
-    if ack is None or ack.result != MAV.MAV_RESULT_ACCEPTED or vehicle.state().mode != "OFFBOARD":
-        raise SystemExit(f"offboard not engaged: {ack}")
+    for _attempt in range(3):  # a request can be lost on a busy machine: ask again, judge by the vehicle
+        for _ in range(10):
+            conn.mav.set_position_target_local_ned_send(0, 1, 1, 8, 0x5C7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+            time.sleep(0.05)
+        conn.mav.command_long_send(1, 1, MAV.MAV_CMD_DO_SET_MODE, 0, 129, 6, 0, 0, 0, 0, 0)
+        deadline = time.monotonic() + 1.0
+        while vehicle.state().mode != "OFFBOARD" and time.monotonic() < deadline:
+            conn.mav.set_position_target_local_ned_send(0, 1, 1, 8, 0x5C7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+            time.sleep(0.05)
+        if vehicle.state().mode == "OFFBOARD":
+            break
+    else:
+        raise SystemExit(f"offboard not engaged (mode {vehicle.state().mode}); events: {vehicle.events[-5:]}")
     conn.mav.set_position_target_local_ned_send(0, 1, 1, 8, 0x5C7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     last = time.monotonic()
     while vehicle.state().mode == "OFFBOARD":
