@@ -205,12 +205,32 @@ def is_tracking(mission: Any) -> bool:
     return bool(out and out.track and out.track.state is TrackStatus.TRACKING)
 
 
-async def follow(mission: Any, duration_s: float, progress: Progress, every_s: float = 5.0) -> Path:
-    """Engage, follow for duration_s, then STOP (Hold). Returns the run folder.
+async def wait_steady_tracking(mission: Any, hold_s: float = 1.0, timeout_s: float = 30.0) -> None:
+    """Wait until the target has been tracked without a break for hold_s (as an operator would before
+    engaging: a fresh tracker can still drop a target it locked a few frames ago).
 
     Raises:
+        EvalError: tracking did not hold for hold_s within timeout_s.
+    """
+    since: float | None = None
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        now = time.monotonic()
+        since = (since or now) if is_tracking(mission) else None
+        if since is not None and now - since >= hold_s:
+            return
+        await asyncio.sleep(0.05)
+    raise EvalError(f"tracking did not hold for {hold_s:g} s within {timeout_s:g} s")
+
+
+async def follow(mission: Any, duration_s: float, progress: Progress, every_s: float = 5.0) -> Path:
+    """Wait for steady tracking, engage, follow for duration_s, then STOP (Hold). Returns the run folder.
+
+    Raises:
+        EvalError: tracking never held steady before engaging.
         FollowEndedError: the follow ended early (watchdog, geofence, link loss, takeover): Hold.
     """
+    await wait_steady_tracking(mission)
     await mission.flight("engage")
     rec = mission.run.recorder
     folder = Path(rec.folder) if rec is not None else mission.runs_dir / "unknown"
