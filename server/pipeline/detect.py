@@ -37,6 +37,9 @@ DESCRIPTOR_DIM = 384
 # 448 px, 0.90 at 140-182 px, while distractors stayed <= 0.6). Two sizes average out the unknown scale.
 TEMPLATE_SIDES_PX = (140, 182)
 PATCH_PX = 14
+# describe_box trims this fraction of a tracked box from each side: the tracker's box hugs the object
+# loosely, and the trimmed core holds mostly the object's patches.
+BOX_INSET = 0.15
 TEXT_UNSUPPORTED = (
     "no text backend installed: text queries need a CLIP-like model, none ships on this machine"
 )
@@ -199,6 +202,64 @@ class Detector:
             m, score = _box_mask(box, frame.width, frame.height), 0.0
         region = Mask(m, score)
         return QueryEncoding(self._features(frame).pool(m), region, region.box(), score)
+
+    def describe_box(self, frame: Frame, box: Box, inset: float = BOX_INSET) -> np.ndarray:
+        """DINO-only descriptor of a box (no SAM): the patches inside the box shrunk by `inset` pooled.
+
+        The cheap verification descriptor: one DINO pass per frame (cached), no segmentation. Compare it
+        only with other box-pooled descriptors (it carries some background that a mask-pooled one lacks).
+
+        Args:
+            frame: the frame.
+            box: XYXY pixel box on `frame`.
+            inset: fraction of the box's width and height trimmed from each side (0 <= inset < 0.5).
+
+        Returns:
+            (384,) float32 unit descriptor.
+
+        Raises:
+            QueryError: the box is empty or outside the frame.
+        """
+        box.validate(frame.width, frame.height)
+        box = _grow(box.clipped(frame.width, frame.height), -min(max(inset, 0.0), 0.45))
+        return _unit(self._features(frame).pool_box(box))
+
+    def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box, inset: float = BOX_INSET) -> float:
+        """How well the box holds the object of a mask-pooled `descriptor`, DINO only (no SAM).
+
+        The patches inside the box (shrunk by `inset`) are pooled with weights max(0, similarity to
+        `descriptor`), so the object's patches dominate the background's, and the pool is compared with
+        `descriptor`: comparable with detection scores (about 0.9+ on the object, low on other things).
+
+        Returns:
+            Cosine similarity in [-1, 1].
+        """
+        box.validate(frame.width, frame.height)
+        b = _grow(box.clipped(frame.width, frame.height), -min(max(inset, 0.0), 0.45))
+        feats = self._features(frame)
+        d = _unit(descriptor)
+        y0, y1, x0, x1 = _patch_span(b, feats.patches.shape[:2], (frame.width, frame.height))
+        patches = feats.patches[y0:y1, x0:x1].reshape(-1, feats.patches.shape[2])
+        w = np.clip(patches @ d, 0.0, None)
+        if float(w.sum()) <= 0.0:
+            return float(np.max(patches @ d))
+        return float(_unit((w[:, None] * patches).sum(axis=0)) @ d)
+
+    def peak_elsewhere(self, frame: Frame, descriptor: np.ndarray, box: Box) -> bool:
+        """Whether the DINO similarity map to `descriptor` peaks away from `box` (cached features only).
+
+        True when the best patch outside the box grown by 25 % reaches `peak_floor` and beats the best
+        patch inside it: only then can a detection find the object elsewhere, so a drift check runs SAM.
+        """
+        feats = self._features(frame)
+        sim = feats.similarity(descriptor)
+        y0, y1, x0, x1 = _patch_span(_grow(box, 0.25), sim.shape, (frame.width, frame.height))
+        inside = sim[y0:y1, x0:x1]
+        outside = sim.copy()
+        outside[y0:y1, x0:x1] = -np.inf
+        best_out = float(outside.max())
+        best_in = float(inside.max()) if inside.size else -1.0
+        return best_out >= self.peak_floor and best_out > best_in
 
     def encode_template(self, template: Template) -> QueryEncoding:
         """Descriptor of a template picture's dominant object.
@@ -373,6 +434,17 @@ def _round14(v: float) -> int:
 def _grow(box: Box, frac: float) -> Box:
     dx, dy = frac * (box.x1 - box.x0), frac * (box.y1 - box.y0)
     return Box(box.x0 - dx, box.y0 - dy, box.x1 + dx, box.y1 + dy)
+
+
+def _patch_span(box: Box, grid_hw: tuple[int, int], size_wh: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1) patch-grid rows/columns a pixel box touches, never empty."""
+    gh, gw = grid_hw
+    sx, sy = gw / float(size_wh[0]), gh / float(size_wh[1])
+    x0 = min(gw - 1, max(0, int(box.x0 * sx)))
+    y0 = min(gh - 1, max(0, int(box.y0 * sy)))
+    x1 = max(x0 + 1, min(gw, int(np.ceil(box.x1 * sx))))
+    y1 = max(y0 + 1, min(gh, int(np.ceil(box.y1 * sy))))
+    return y0, y1, x0, x1
 
 
 def _box_mask(box: Box, width: int, height: int) -> np.ndarray:

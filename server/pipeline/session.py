@@ -3,9 +3,14 @@
 Fast path: `update(frame)` runs the box tracker on every frame, applies whatever the worker has finished
 and returns a TrackState; it never waits for the worker. Slow path: ONE worker thread with a single-slot
 job queue (server.pipeline.worker: a new job replaces a pending one; never a backlog) runs the models:
-acquisition (encode the queries on the first frame after `set_queries`), memory checks (describe the
-tracked box, compare it with the memory: verification) and searches (detection with the memory's mean
-descriptor).
+acquisition (encode the queries on the first frame after `set_queries`), memory checks (pool the DINO
+features in the tracked box, no SAM, and compare with the box memory: verification) and searches
+(detection with the memory's mean descriptor).
+
+Two memories, each comparing like with like: `memory` holds mask-pooled descriptors (the queries' and the
+acquired region's; what detection compares its SAM regions with) and drives searches; `box_memory` holds
+box-pooled descriptors (Detector.describe_box: the acquired box's, then every passed check's) and is what
+a check is compared with.
 
 Re-detection levels:
 - tracker: only the tracker. On tracker failure the state is LOST and no box is reported; the tracker keeps
@@ -24,15 +29,19 @@ acquisition learns its descriptors and SEARCHES the current frames while the sta
 every level: it is still the operator's query being acquired, not a re-detection); a search's result is
 dropped and the search goes on.
 
-Drift (auto level): each check also runs detection on its frame (the encoders are cached by then); when
-the best detection lies away from the tracked box, the tracker is re-centred there (caught up as above).
+Drift (auto level): when a check's DINO similarity map to the memory peaks away from the tracked box, the
+check also runs detection on its frame; when the best detection lies away from the tracked box, the
+tracker is re-centred there (caught up as above).
 A small target on textured ground is easily dropped by the box tracker, which then "tracks" the ground.
 
-Verification: the first memory check runs as soon as the worker is free after a tracker is adopted, and
-one failed first check is enough: a wrong lock from the acquisition's own result goes back to searching
-(ACQUIRING), a wrong lock from a search is a loss (LOST, then REDETECTING at the auto level). Later checks
-follow every tau frames (back to back after a failed one) and need `loss_checks` fails in a row, or one
-that is `hard_drop` below the threshold (the tracker slid onto an occluder or the ground).
+Verification: a check's score is the lower of its box descriptor's similarity to the box memory and
+Detector.match_in_box of the box to the memory's query (the latter is what catches a wrong lock: the box
+memory starts from the acquired box itself). The first memory check runs as soon as the worker is free
+after a tracker is adopted, and one failed first check is enough: a wrong lock from the acquisition's own
+result goes back to searching (ACQUIRING, with the box memory emptied), a wrong lock from a search is a
+loss (LOST, then REDETECTING at the auto level). Later checks follow every tau frames (back to back after
+a failed one) and need `loss_checks` fails in a row, or one that is `hard_drop` below the threshold (the
+tracker slid onto an occluder or the ground).
 
 `mark_lost(reason)` (any thread; e.g. the video source reconnected) drops the track on the next frame:
 auto -> LOST then REDETECTING, operator -> LOST, tracker -> LOST with the tracker re-initialised from its
@@ -82,7 +91,8 @@ class TrackSession:
         catchup_steps: int = 6,
     ) -> None:
         """Args:
-        detector: a server.pipeline.detect.Detector (encode, detect, describe_region).
+        detector: a server.pipeline.detect.Detector (encode, detect, describe_region, describe_box,
+            peak_elsewhere).
         redetect: re-detection level (tracker, operator, auto).
         tracker: BoxTracker kind.
         tau_frames: frames between memory checks.
@@ -114,6 +124,7 @@ class TrackSession:
         self.catchup_steps = max(1, int(catchup_steps))
         BoxTracker(tracker, max_side_px=max_side_px)  # validates the kind now, in the caller's thread
         self.memory = DescriptorMemory(tau_frames, max(2, memory_size))
+        self.box_memory = DescriptorMemory(tau_frames, max(2, memory_size))
         self._history: list[float] = []
         self._lock = threading.Lock()
         self._pending: list[Query] | None = None
@@ -256,6 +267,7 @@ class TrackSession:
         self._searching, self._unverified = False, None
         if state in (TrackStatus.IDLE, TrackStatus.ACQUIRING):
             self.memory.reset()
+            self.box_memory.reset()
             self._history.clear()
 
     def _declare_lost(self) -> None:
@@ -276,6 +288,7 @@ class TrackSession:
         self._fails = 0
         self._unverified = None
         self._state, self._searching = TrackStatus.ACQUIRING, True
+        self.box_memory.reset()  # it began at the wrong box; the next passed check starts it again
 
     # ---- fast path: tracker and scheduling ----------------------------------------------------------
 
@@ -303,11 +316,12 @@ class TrackSession:
         if self._state == TrackStatus.TRACKING and self._box is not None:
             if self._unverified or self._fails or self.memory.due(frame.index):
                 self.memory.mark(frame.index)
-                job = Job("check", gen, frame, box=self._box)
-                if (
-                    self.level == RedetectLevel.AUTO
-                ):  # also look for it elsewhere: re-centre a drifted tracker
-                    job.query_vec, job.accept = self.memory.query(), self._adaptive(self.redetect_threshold)
+                job = Job("check", gen, frame, box=self._box, query_vec=self.memory.query())
+                # auto: also look for it elsewhere: re-centre a drifted tracker
+                job.drift, job.accept = (
+                    self.level == RedetectLevel.AUTO,
+                    self._adaptive(self.redetect_threshold),
+                )
                 self._worker.submit(job)
         elif self._state == TrackStatus.REDETECTING or (
             self._state == TrackStatus.ACQUIRING and self._searching
@@ -358,6 +372,7 @@ class TrackSession:
         for extra in [*r.extras, r.descriptor]:
             if extra is not None:
                 self.memory.add(extra)
+        self.box_memory.reset(r.box_descriptor)
         if r.tracker is None:
             log.info(
                 "acquisition result of frame %d is stale at frame %d: searching", r.frame_index, frame.index
@@ -406,14 +421,16 @@ class TrackSession:
                 "check of frame %d found the object away from the tracked box: re-centred", r.frame_index
             )
             return True
-        # Similarity is computed here, not in the worker: the memory belongs to the fast path's thread.
-        score = self._score = self.memory.similarity(r.descriptor)
+        score = self._check_score(r)
+        if score is None:
+            return False
+        self._score = score
         first, self._unverified = self._unverified, None
         threshold = self._adaptive(self.loss_threshold)
         log.debug("check of frame %d: similarity %.3f (threshold %.3f)", r.frame_index, score, threshold)
         if score >= threshold:
             self._fails = 0
-            self.memory.add(r.descriptor)
+            self.box_memory.add(r.descriptor)
             self._history.append(score)
             return False
         self._fails += 1
@@ -426,6 +443,17 @@ class TrackSession:
             log.info("verification failed %d times (similarity %.2f): lost", self._fails, score)
             self._declare_lost()
         return False
+
+    def _check_score(self, r: Result) -> float | None:
+        """A check's similarity: the lower of its box descriptor's to the box memory and its match_in_box.
+
+        Computed here, not in the worker: the memories belong to the fast path's thread. An empty box
+        memory (its acquired box was a wrong lock) takes match_in_box alone. None: nothing to score.
+        """
+        scores = [r.score] if r.score is not None else []
+        if len(self.box_memory):
+            scores.append(self.box_memory.similarity(r.descriptor))
+        return min(scores) if scores else None
 
     # ---- worker thread ------------------------------------------------------------------------------
 

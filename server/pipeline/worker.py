@@ -32,15 +32,16 @@ class Job:
     """One unit of slow-path work.
 
     Attributes:
-        kind: "acquire" (encode queries), "check" (describe the tracked box), "search" (detect the memory's
-            descriptor: re-detection, or the acquisition's search when its result could not be carried
-            forward).
+        kind: "acquire" (encode queries), "check" (DINO-describe the tracked box), "search" (detect the
+            memory's descriptor: re-detection, or the acquisition's search when its result could not be
+            carried forward).
         generation: the session's target/search generation when submitted (stale results are dropped).
         frame: the frame to work on.
         queries: acquire: the operator's queries.
         box: check: the tracked box on `frame`, XYXY pixels.
-        query_vec: search: (384,) float32 unit descriptor to look for.
-        accept: search: least similarity of a detection.
+        query_vec: search/check: (384,) float32 unit (mask-pooled) descriptor to look for.
+        accept: search: least similarity of a detection; check: of a drift detection.
+        drift: check: also look for the object away from the tracked box (auto level).
     """
 
     kind: str
@@ -50,6 +51,7 @@ class Job:
     box: Box | None = None
     query_vec: np.ndarray | None = None
     accept: float = -1.0
+    drift: bool = False
 
 
 @dataclass
@@ -59,8 +61,12 @@ class Result:
     Attributes:
         box: acquire/search: the object's box on the job's frame, XYXY pixels (None: nothing found).
         mask: the object's mask on the job's frame.
-        score: search: similarity of the detection; acquire: 1.0 for a click/box, else the detection's.
-        descriptor: check: the tracked region's (384,) descriptor; acquire: the found region's or None.
+        score: search: similarity of the detection; acquire: 1.0 for a click/box, else the detection's;
+            check: Detector.match_in_box of the tracked box to job.query_vec (None without one), or a
+            drift detection's similarity when `tracker` is set.
+        descriptor: check: the tracked box's (384,) box-pooled descriptor (Detector.describe_box);
+            acquire: the found region's mask-pooled descriptor or None.
+        box_descriptor: acquire: the acquired box's (384,) box-pooled descriptor (the checks' reference).
         original: acquire: the chosen query's (384,) descriptor.
         extras: acquire: the other queries' descriptors.
         tracker: a tracker caught up to frame `tracked_to`, None when it could not be (see `gap`).
@@ -78,6 +84,7 @@ class Result:
     mask: Mask | None = None
     score: float | None = None
     descriptor: np.ndarray | None = None
+    box_descriptor: np.ndarray | None = None
     original: np.ndarray | None = None
     extras: list[np.ndarray] = field(default_factory=list)
     tracker: BoxTracker | None = None
@@ -231,7 +238,8 @@ def run_job(
 
     Args:
         job: the job.
-        detector: a server.pipeline.detect.Detector (encode, detect, describe_region).
+        detector: a server.pipeline.detect.Detector (encode, detect, describe_region, describe_box,
+            peak_elsewhere).
         frames: the fast path's frame buffer.
         new_tracker: makes an uninitialised BoxTracker.
         steps: catch-up steps per round (see catch_up).
@@ -270,27 +278,33 @@ def _acquire(
         original = encodings[chosen].descriptor
         region = detector.describe_region(job.frame, best.box).descriptor
     extras = [e.descriptor for i, e in enumerate(encodings) if i != chosen]
+    box_desc = detector.describe_box(job.frame, box)  # the frame's DINO features are cached by now
     tracker, done = catch_up(new_tracker(), job.frame, box, frames, steps)
     return Result(
         "acquire", job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score,
-        descriptor=region, original=original, extras=extras, tracker=tracker, tracked_to=done,
-        gap=tracker is None,
+        descriptor=region, box_descriptor=box_desc, original=original, extras=extras, tracker=tracker,
+        tracked_to=done, gap=tracker is None,
     )  # fmt: skip
 
 
 def _check(
     job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
 ) -> Result:
-    """Describe the tracked box, and look for the object on the same frame (its encoders are cached then).
+    """DINO-describe the tracked box (no SAM); look for the object elsewhere when the similarity map says so.
 
-    When the best detection (similarity >= job.accept) lies elsewhere than the tracked box (IoU < 0.5),
+    The check costs one DINO pass. With `job.drift` (auto level), when the similarity map to it peaks
+    away from the tracked box (Detector.peak_elsewhere), a detection runs on the same frame; when its best
+    detection (similarity >= job.accept) lies elsewhere than the tracked box (IoU < 0.5),
     the result carries it with a caught-up tracker: the tracker drifted (onto the ground beside a small
     target, typically) and the session re-centres it there.
     """
     assert job.box is not None
-    enc = detector.describe_region(job.frame, job.box)
-    result = Result("check", job.generation, job.frame.index, 0.0, mask=enc.mask, descriptor=enc.descriptor)
+    desc = detector.describe_box(job.frame, job.box)
+    result = Result("check", job.generation, job.frame.index, 0.0, descriptor=desc)
     if job.query_vec is None:
+        return result
+    result.score = detector.match_in_box(job.frame, job.query_vec, job.box)
+    if not job.drift or not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
         return result
     found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
     if found and iou(found[0].box, job.box) < 0.5:

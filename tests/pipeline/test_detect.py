@@ -353,3 +353,24 @@ def test_absent_object_gives_nothing(detector: Detector, frames: dict) -> None:
     assert detector.detect(frames["C"][0], q) == []
     with pytest.raises(UnsupportedQueryError, match="no text backend installed"):
         detector.encode(fa, Text("the cat"))
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_box_check_is_dino_only_and_tells_the_object_from_the_ground(describer, frames: dict) -> None:
+    """describe_box / match_in_box / peak_elsewhere need no segmenter (None here) and tell the cat apart."""
+    dino_only = Detector(None, describer)
+    (fa, ba), (fb, bb) = frames["A"], frames["B"]
+    query = dino_only.describe_box(fa, ba["cat"])  # the reference the session's box memory starts from
+    ground = Box(290, 200, 380, 270)
+    assert all(_iou(ground, b) == 0.0 for b in bb.values())
+    cat, cup = dino_only.describe_box(fb, bb["cat"]), dino_only.describe_box(fb, bb["cup"])
+    on_ground = dino_only.describe_box(fb, ground)
+    assert np.linalg.norm(cat) == pytest.approx(1.0, abs=1e-4)
+    assert float(cat @ query) > max(float(cup @ query), float(on_ground @ query)) + 0.1
+    match = {n: dino_only.match_in_box(fb, query, b) for n, b in (("cat", bb["cat"]), ("ground", ground))}
+    assert match["cat"] > match["ground"] + 0.1
+    assert dino_only.peak_elsewhere(fb, query, ground)
+    assert not dino_only.peak_elsewhere(fb, query, bb["cat"])
+    with pytest.raises(QueryError):
+        dino_only.describe_box(fb, Box(700, 10, 720, 30))

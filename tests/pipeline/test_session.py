@@ -34,6 +34,7 @@ class FakeDetector:
     offset: tuple[float, float] = (0.0, 0.0)  # encode's box is the truth shifted by this (a wrong lock)
     fail: str | None = None  # "encode" | "describe" | "detect": raise there
     calls: list[str] = field(default_factory=list)
+    encoded_on: int = -1  # the frame of the last encode
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def _enter(self, name: str) -> None:
@@ -53,6 +54,7 @@ class FakeDetector:
         if self.gate is not None:
             assert self.gate.wait(30.0)
         truth = self.truth.get(frame.index)
+        self.encoded_on = frame.index
         if isinstance(query, Click):
             query.validate(frame.width, frame.height)
             if truth is None or iou(Box(query.x - 1, query.y - 1, query.x + 1, query.y + 1), truth) == 0:
@@ -68,6 +70,22 @@ class FakeDetector:
         self._enter("describe")
         on_target = not self.blind and iou(box, self.truth.get(frame.index)) > 0.3
         return QueryEncoding(TARGET if on_target else OTHER, self._mask(frame, box), box, 0.9)
+
+    def describe_box(self, frame: Frame, box: Box) -> np.ndarray:
+        own = frame.index == self.encoded_on  # the acquisition's own frame: part of encoding, not a check
+        if not own:
+            self._enter("describe")
+        return self._seen(frame, box, own)
+
+    def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box) -> float:
+        return float(self._seen(frame, box, frame.index == self.encoded_on) @ descriptor)
+
+    def _seen(self, frame: Frame, box: Box, own: bool) -> np.ndarray:
+        on_target = (own or not self.blind) and iou(box, self.truth.get(frame.index)) > 0.3
+        return TARGET if on_target else OTHER
+
+    def peak_elsewhere(self, frame: Frame, descriptor: np.ndarray, box: Box) -> bool:
+        return True  # let every drift check detect (the real one skips it when the map peaks in the box)
 
     def detect(self, frame: Frame, descriptors: np.ndarray) -> list[Detection]:
         self._enter("detect")

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from server.pipeline.detect import Detector
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Frame
-from server.pipeline.worker import FrameBuffer, catch_up
+from server.pipeline.worker import FrameBuffer, Job, catch_up, run_job
 from tests.pipeline import scenes
 
 MOTION = scenes.linear_motion((200, 240), (400, 240), (1.0, 1.0))
@@ -54,3 +56,28 @@ def test_catch_up_follows_continuous_frames_and_refuses_a_gap() -> None:
     tracker, done = catch_up(BoxTracker("csrt"), frames[0], truth[0], buf, steps=6)
     assert tracker is None  # it never steps across the break
     assert done == 0
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_a_check_job_is_dino_only_unless_the_map_peaks_elsewhere(segmenter, describer) -> None:
+    frames, truth = _scene(12)
+    buf = FrameBuffer(90)
+    for f in frames:
+        buf.append(f)
+    query = Detector(None, describer).describe_box(frames[0], truth[0])
+    on = Job("check", 0, frames[10], box=truth[10], query_vec=query, accept=0.6, drift=True)
+    result = run_job(on, Detector(None, describer), buf, lambda: BoxTracker("csrt"), 6)  # no SAM at all
+    assert result.descriptor is not None
+    assert result.tracker is None
+    assert float(result.descriptor @ query) > 0.8
+    assert result.score is not None
+    assert result.score > 0.8
+    t = truth[10]
+    ground = Box(t.x0, t.y1 + 60, t.x1, t.y1 + 60 + (t.y1 - t.y0))  # the tracker slid onto the ground
+    off = Job("check", 0, frames[10], box=ground, query_vec=query, accept=0.6, drift=True)
+    result = run_job(off, Detector(segmenter, describer), buf, lambda: BoxTracker("csrt"), 6)
+    assert result.descriptor is not None
+    assert float(result.descriptor @ query) < 0.5  # ground, not the object
+    assert result.tracker is not None  # re-centred on the object:
+    assert iou(result.box, truth[10]) > 0.5
