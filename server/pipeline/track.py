@@ -4,6 +4,14 @@ CSRT's and KCF's cost grows with the target's size in pixels, so the frame is sc
 target's longer side is at most `max_side_px`; the scale is chosen at `init` and re-chosen (by a cheap
 re-init from the current box) when the target has grown or shrunk by more than 2x since. Boxes in and out
 are XYXY pixels of the full frame.
+
+CSRT is tuned for the fast path (measured on simulator renders and photo scenes at 640x480, see
+benchmarks/bench_track.py): no colour segmentation (it roughly doubles the cost for no gain), colour-names
+features only on colour frames (on grey frames they add channels and let the box drift on a rotating
+target), padding 2 target sides instead of 3 (tighter, less inflated boxes) and a PSR threshold that fires
+when the target is covered. Its filters live on a square grid of (padded side / cell) cells, and OpenCV's
+DFT is several times slower on sizes with a large prime factor (a 37-cell grid costs twice a 36-cell one),
+so `init` lowers the scale by up to 15% until the grid side is a product of 2, 3 and 5.
 """
 
 from __future__ import annotations
@@ -17,22 +25,70 @@ import numpy as np
 from server.pipeline.errors import PipelineError
 from server.pipeline.types import Box
 
-# opencv-contrib 5.x: CSRT and KCF live in the main namespace, MedianFlow and MOSSE only in cv2.legacy.
-_FACTORIES: dict[str, Callable[[], object]] = {
-    "csrt": lambda: cv2.TrackerCSRT.create(_csrt_params()),
-    "kcf": lambda: cv2.TrackerKCF.create(),
-    "medianflow": lambda: cv2.legacy.TrackerMedianFlow_create(),
-    "mosse": lambda: cv2.legacy.TrackerMOSSE_create(),
-}
-TRACKER_KINDS = tuple(_FACTORIES)
+CSRT_PADDING = 2.0
+"""CSRT's context around the target, in target sides (OpenCV's default is 3)."""
+
+CSRT_PSR_THRESHOLD = 0.08
+"""CSRT reports failure when its correlation peak falls under this. OpenCV's default 0.035 never fires with
+the tighter padding; on the simulator's scenes 0.07-0.09 fires within a few frames of the target being
+covered and never on a visible, rotating one (0.12 does)."""
+
+_CSRT_TEMPLATE_PX = 200.0  # OpenCV's default; the padded patch is scaled down to this side
+_MAX_SHRINK = 0.15  # the most `init` lowers the scale to reach an FFT-friendly CSRT grid
 
 
-def _csrt_params() -> object:
-    # The colour-segmentation step roughly doubles CSRT's cost on a small patch for no gain in IoU on
-    # our scenes (measured at 640x480); channel weights and HOG stay on.
+def _csrt_params(colour: bool) -> object:
     params = cv2.TrackerCSRT_Params()
     params.use_segmentation = False
+    params.use_color_names = colour
+    params.padding = CSRT_PADDING
+    params.template_size = _CSRT_TEMPLATE_PX
+    params.psr_threshold = CSRT_PSR_THRESHOLD
     return params
+
+
+# opencv-contrib 5.x: CSRT and KCF live in the main namespace, MedianFlow and MOSSE only in cv2.legacy.
+# A factory takes whether the frame has colour.
+_FACTORIES: dict[str, Callable[[bool], object]] = {
+    "csrt": lambda colour: cv2.TrackerCSRT.create(_csrt_params(colour)),
+    "kcf": lambda colour: cv2.TrackerKCF.create(),
+    "medianflow": lambda colour: cv2.legacy.TrackerMedianFlow_create(),
+    "mosse": lambda colour: cv2.legacy.TrackerMOSSE_create(),
+}
+TRACKER_KINDS = tuple(_FACTORIES)
+DEFAULT_MAX_SIDE_PX = {"csrt": 64, "kcf": 96, "medianflow": 96, "mosse": 96}
+"""Per-kind target size bound (px): KCF loses a scaling target when it sees it at under 80 px."""
+
+
+def csrt_grid_side(width_px: int, height_px: int, padding: float = CSRT_PADDING) -> int:
+    """Side, in cells, of the square grid CSRT's filters use for a width x height px init box.
+
+    Mirrors the arithmetic of OpenCV's TrackerCSRT init (cell 1-4 px by box area, padded square side,
+    scaled down to the template size). Only the speed depends on it: a wrong guess costs time, not accuracy.
+    """
+    cell = min(4, max(1, math.ceil(width_px * height_px / 400.0)))
+    pad = padding * math.sqrt(width_px * height_px)
+    side = (math.floor(width_px + pad) + math.floor(height_px + pad)) / 2.0
+    side = math.floor(side * min(1.0, _CSRT_TEMPLATE_PX / side))
+    return side // cell
+
+
+def has_colour(image: np.ndarray) -> bool:
+    """False for a grey frame stored as RGB (equal channels, checked on every 8th pixel)."""
+    if image.ndim < 3 or image.shape[2] < 3:
+        return False
+    sub = image[::8, ::8]
+    return not (np.array_equal(sub[..., 0], sub[..., 1]) and np.array_equal(sub[..., 0], sub[..., 2]))
+
+
+def is_fft_friendly(n: int) -> bool:
+    """True when n > 0 has no prime factor above 5 (OpenCV's DFT is fast on such sizes)."""
+    if n <= 0:
+        return False
+    for p in (2, 3, 5):
+        while n % p == 0:
+            n //= p
+    return n == 1
 
 
 class TrackerError(PipelineError):
@@ -42,30 +98,33 @@ class TrackerError(PipelineError):
 class BoxTracker:
     """One target's box tracker (CSRT, KCF, MedianFlow or MOSSE) with per-target downscaling.
 
-    Failure is reported when the tracker itself says so, when the box leaves the frame (less than
-    `min_visible` of it inside), or when it degenerates (a side under `min_side_px`, non-finite values,
-    or an aspect ratio beyond `max_aspect`). After a failure the tracker keeps its state; `update` may be
-    called again (it may recover) or it may be re-initialised.
+    Failure is reported when the tracker itself says so (CSRT: its correlation peak falls under its PSR
+    threshold, e.g. when the target is covered), when the box leaves the frame (less than `min_visible` of
+    it inside), or when it degenerates (a side under `min_side_px`, non-finite values, or an aspect ratio
+    beyond `max_aspect`). After a failure the tracker keeps its state; `update` may be called again (it may
+    recover) or it may be re-initialised.
     """
 
     def __init__(
         self,
         kind: str = "csrt",
         *,
-        max_side_px: int = 96,
+        max_side_px: int | None = None,
         min_side_px: float = 4.0,
         min_visible: float = 0.5,
         max_aspect: float = 8.0,
     ) -> None:
         """Args:
         kind: one of TRACKER_KINDS.
-        max_side_px: the target's longer side, px, in the frame the tracker sees (>= 16).
+        max_side_px: the target's longer side, px, in the frame the tracker sees (>= 16); None: the
+            kind's DEFAULT_MAX_SIDE_PX.
         min_side_px: a box side under this (full-frame px) is a failure.
         min_visible: fraction of the box that must lie inside the frame.
         max_aspect: largest allowed width/height (or height/width) ratio.
         """
         if kind not in _FACTORIES:
             raise TrackerError(f"unknown tracker {kind!r}; choose one of {', '.join(TRACKER_KINDS)}")
+        max_side_px = DEFAULT_MAX_SIDE_PX[kind] if max_side_px is None else max_side_px
         if max_side_px < 16:
             raise TrackerError(f"max_side_px must be >= 16 (got {max_side_px})")
         self.kind = kind
@@ -75,6 +134,8 @@ class BoxTracker:
         self.max_aspect = float(max_aspect)
         self._tracker: object | None = None
         self._scale = 1.0
+        self._size = (0, 0)  # (w, h) px of the frame the tracker sees
+        self._sx = self._sy = 1.0  # exact per-axis factors of that frame (rounded sizes)
         self._box: Box | None = None
 
     @property
@@ -105,9 +166,8 @@ class BoxTracker:
         b = box.clipped(w, h)
         if b.x1 - b.x0 < 2 or b.y1 - b.y0 < 2:
             raise TrackerError(f"cannot track an empty box {box.as_list()} in a {w}x{h} frame")
-        side = max(b.x1 - b.x0, b.y1 - b.y0)
-        self._scale = min(1.0, self.max_side_px / side)
-        tracker = _FACTORIES[self.kind]()
+        self._set_scale(w, h, b)
+        tracker = _FACTORIES[self.kind](has_colour(image))
         tracker.init(self._view(image), self._to_rect(b))
         self._tracker = tracker
         self._box = b
@@ -144,6 +204,22 @@ class BoxTracker:
         self._box = None
         self._scale = 1.0
 
+    def _set_scale(self, w: int, h: int, b: Box) -> None:
+        """Choose the frame scale for box b in a w x h frame (CSRT: nudged to an FFT-friendly grid)."""
+        s0 = min(1.0, self.max_side_px / max(b.x1 - b.x0, b.y1 - b.y0))
+        steps = 16 if self.kind == "csrt" else 1
+        for k in range(steps):
+            self._apply_scale(w, h, s0 * (1.0 - _MAX_SHRINK * k / max(1, steps - 1)))
+            _, _, rw, rh = self._to_rect(b)
+            if steps == 1 or is_fft_friendly(csrt_grid_side(rw, rh)):
+                return
+        self._apply_scale(w, h, s0)
+
+    def _apply_scale(self, w: int, h: int, s: float) -> None:
+        self._scale = s
+        self._size = (max(8, round(w * s)), max(8, round(h * s))) if s < 1.0 else (w, h)
+        self._sx, self._sy = self._size[0] / w, self._size[1] / h
+
     def _plausible(self, raw: Box, clipped: Box) -> bool:
         bw, bh = raw.x1 - raw.x0, raw.y1 - raw.y0
         if bw < self.min_side_px or bh < self.min_side_px:
@@ -160,19 +236,18 @@ class BoxTracker:
     def _view(self, image: np.ndarray) -> np.ndarray:
         if self._scale >= 1.0:
             return image
-        h, w = image.shape[:2]
-        size = (max(8, round(w * self._scale)), max(8, round(h * self._scale)))
-        return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        # INTER_AREA is slow at factors between 1/2 and 1 and gains nothing there over bilinear.
+        interp = cv2.INTER_LINEAR if self._scale > 0.5 else cv2.INTER_AREA
+        return cv2.resize(image, self._size, interpolation=interp)
 
     def _to_rect(self, b: Box) -> tuple[int, int, int, int]:
-        s = self._scale
-        x, y = round(b.x0 * s), round(b.y0 * s)
-        return x, y, max(2, round((b.x1 - b.x0) * s)), max(2, round((b.y1 - b.y0) * s))
+        x0, y0 = round(b.x0 * self._sx), round(b.y0 * self._sy)
+        x1, y1 = round(b.x1 * self._sx), round(b.y1 * self._sy)
+        return x0, y0, max(2, x1 - x0), max(2, y1 - y0)
 
     def _from_rect(self, rect: tuple[float, float, float, float]) -> Box:
-        s = self._scale
-        x, y, w, h = (float(v) / s for v in rect)
-        return Box(x, y, x + w, y + h)
+        x, y, w, h = (float(v) for v in rect)
+        return Box(x / self._sx, y / self._sy, (x + w) / self._sx, (y + h) / self._sy)
 
 
 def iou(a: Box | None, b: Box | None) -> float:
