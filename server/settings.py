@@ -45,7 +45,7 @@ class VisionSettings(Section):
     memory_size: int = Field(32, ge=1, le=1024)
     similarity_threshold: float = Field(0.6, ge=-1.0, le=1.0)
     margin: float = Field(0.02, ge=0.0, le=1.0)
-    tracker_max_side_px: int = Field(96, ge=16, le=4096)
+    tracker_max_side_px: int = Field(64, ge=16, le=4096)
     loss_threshold: float = Field(0.75, ge=-1.0, le=1.0)
     redetect_threshold: float = Field(0.8, ge=-1.0, le=1.0)
     loss_checks: int = Field(2, ge=1, le=100)
