@@ -1,13 +1,15 @@
-"""Fast path and end-to-end tracking costs at 640x480 on real-photo scenes.
+"""Fast path and end-to-end tracking costs at 640x480 on real-photo scenes and simulator renders.
 
-- fast path ms/frame (median, p95) per tracker kind: BoxTracker.update on a moving, scaling target;
+- fast path ms/frame (median, p95) and mean IoU / median centre error against the truth, per tracker kind
+  (csrt is the default), on a moving, scaling photo target and on simulator renders seen by a following
+  drone (grey AprilTag and grey photographed cup on grass, colour cup among look-alikes);
 - acquisition latency: set_queries (a click) -> first TrackState in state tracking, with the real models,
   frames fed at 30 fps;
 - process RSS after the models ran;
 - `tar-gcs track --fast` on a 640x480 30 fps clip, wall time including start-up (a real process):
   real-time factor = clip duration / wall time (goal >= 1.5x).
 
-Prints a markdown table. Usage: python benchmarks/bench_track.py [--frames N] [--runs N]
+Prints a markdown table. Usage: python benchmarks/bench_track.py [--frames N] [--runs N] [--fast-path-only]
 """
 
 from __future__ import annotations
@@ -25,25 +27,50 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.pipeline.track import TRACKER_KINDS, BoxTracker
+from server.pipeline.track import TRACKER_KINDS, BoxTracker, iou
 from server.pipeline.types import Click, Frame, TrackStatus
 from tests.pipeline import scenes
+from tests.pipeline.sim_scenes import sim_sequence
+
+SIM_SCENES = ("apriltag_sine", "turtle_sine", "distractors")
 
 
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
-def fast_path(frames: list, kind: str) -> tuple[float, float]:
-    """Median and p95 ms of BoxTracker.update over the sequence."""
+def fast_path(frames: list, kind: str) -> tuple[float, float, float, float, int]:
+    """BoxTracker.update over the sequence, initialised on the first truth box.
+
+    Returns:
+        (median ms, p95 ms, mean IoU, median centre error px, failures reported on visible frames).
+    """
     tracker = BoxTracker(kind)
     tracker.init(frames[0][0], frames[0][1])
-    ms = []
-    for image, _ in frames[1:]:
+    ms, ious, centre_px, fails = [], [], [], 0
+    for image, truth in frames[1:]:
         t0 = time.perf_counter()
-        tracker.update(image)
+        ok, box = tracker.update(image)
         ms.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(ms), _pct(ms, 95)
+        if truth is not None:
+            fails += not ok
+            ious.append(iou(box, truth))
+            if box is not None:
+                centre_px.append(float(np.hypot(*np.subtract(box.center, truth.center))))
+    centre = statistics.median(centre_px) if centre_px else float("nan")
+    return statistics.median(ms), _pct(ms, 95), float(np.mean(ious)), centre, fails
+
+
+def fast_path_rows(sequences: dict[str, list]) -> list[tuple[str, str, str, str]]:
+    """One table row per tracker kind and sequence."""
+    rows = []
+    for kind in TRACKER_KINDS:
+        for name, frames in sequences.items():
+            med, p95, mean_iou, centre, fails = fast_path(frames, kind)
+            label = f"fast path {kind}{' (default)' if kind == 'csrt' else ''}, {name}"
+            detail = f"p95 {p95:.1f} ms, IoU {mean_iou:.2f}, centre {centre:.1f} px, {fails} fails"
+            rows.append((label, f"{med:.1f} ms", detail, "<= 16 ms median"))
+    return rows
 
 
 def acquisition(frames: list, runs: int) -> list[float]:
@@ -86,12 +113,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=150, help="frames per sequence")
     parser.add_argument("--runs", type=int, default=3, help="acquisition runs")
+    parser.add_argument("--fast-path-only", action="store_true", help="only the per-tracker rows")
     args = parser.parse_args()
     frames = list(scenes.sequence(args.frames))
-    rows = []
-    for kind in TRACKER_KINDS:
-        med, p95 = fast_path(frames, kind)
-        rows.append((f"fast path {kind}", f"{med:.1f} ms", f"{p95:.1f} ms", "<= 16 ms median"))
+    sequences = {"photo": frames}
+    sequences |= {name: list(sim_sequence(name, args.frames)) for name in SIM_SCENES}
+    rows = fast_path_rows(sequences)
+    if args.fast_path_only:
+        _print(rows)
+        return
     acq = acquisition(frames, args.runs)
     if acq:
         rows.append(
@@ -113,6 +143,10 @@ def main() -> None:
             ">= 1.5x",
         )
     )
+    _print(rows)
+
+
+def _print(rows: list[tuple[str, str, str, str]]) -> None:
     print("| measure | median | p95 / detail | goal |")
     print("|---|---|---|---|")
     for row in rows:
