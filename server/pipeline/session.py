@@ -85,7 +85,7 @@ class TrackSession:
         hard_drop: float = 0.2,
         loss_checks: int = 2,
         memory_size: int = 32,
-        max_side_px: int = 96,
+        max_side_px: int | None = None,
         reinit_frames: int = 30,
         buffer_frames: int = 90,
         catchup_steps: int = 6,
@@ -106,7 +106,7 @@ class TrackSession:
             and grass 0.38-0.70).
         loss_checks: this many failed checks in a row declare loss (operator and auto levels).
         memory_size: descriptors kept in the memory.
-        max_side_px: BoxTracker's target size bound, px.
+        max_side_px: BoxTracker's target size bound, px (None: the tracker kind's default).
         reinit_frames: tracker level: lost frames before re-initialising from the last good box.
         buffer_frames: recent frames kept for the worker's catch-up.
         catchup_steps: most tracker steps the worker spends catching up on buffered frames per round.
@@ -114,7 +114,7 @@ class TrackSession:
         self.detector = detector
         self.level = RedetectLevel(redetect)
         self.tracker_kind = tracker
-        self.max_side_px = int(max_side_px)
+        self.max_side_px = None if max_side_px is None else int(max_side_px)
         self.loss_threshold = float(loss_threshold)
         self.redetect_threshold = float(redetect_threshold)
         self.slack = float(slack)
