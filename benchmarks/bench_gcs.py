@@ -70,7 +70,20 @@ class Bench:
             lambda s: s["track"]["models_ready"] and (s["truth"] or {}).get("visible"), 120, "models"
         )
         self.http.post("/api/target/box", json={"box": s["truth"]["target_box"]}).raise_for_status()
-        self.wait(lambda s: s["track"]["state"] == "tracking", 120, "tracking")
+        self.wait_steady_tracking()
+
+    def wait_steady_tracking(self, hold_s: float = 1.0, timeout_s: float = 120.0) -> None:
+        """Wait until the target has been tracked without a break for hold_s (as before an engage)."""
+        since: list[float] = []
+
+        def steady(s: dict[str, Any]) -> bool:
+            if s["track"]["state"] != "tracking":
+                since.clear()
+                return False
+            since.append(time.monotonic())
+            return since[-1] - since[0] >= hold_s
+
+        self.wait(steady, timeout_s, f"tracking held for {hold_s:g} s")
 
 
 def _ws_collect(url: str, seconds: float, out: list[tuple[float, Any]]) -> None:
@@ -83,6 +96,7 @@ def _ws_collect(url: str, seconds: float, out: list[tuple[float, Any]]) -> None:
 
 def follow_window(b: Bench, sim: SimProcess, seconds: float) -> dict[str, Any]:
     """Engage, then sample CPU and both WebSockets for `seconds`."""
+    b.wait_steady_tracking()
     b.act("engage")
     b.wait(lambda s: s["offboard"]["engaged"], 5, "engaged")
     states: list[tuple[float, Any]] = []
@@ -156,6 +170,7 @@ def main() -> int:
             w = follow_window(b, sim, args.follow_s)
             stops = [stop_to_hold(b)]
             for _ in range(args.stops - 1):
+                b.wait_steady_tracking()
                 b.act("engage")
                 time.sleep(2.0)
                 stops.append(stop_to_hold(b))
