@@ -57,9 +57,9 @@ class Scene3D:
         self.port = self.server.get_port()
         self.host = host
         self.server.gui.configure_theme(
-            control_layout="collapsible", control_width="small", dark_mode=True, show_logo=False,
-            show_share_button=False,
-        )  # fmt: skip
+            control_width="small", dark_mode=True, show_logo=False, show_share_button=False
+        )
+        self.server.gui.main_panel.minimize()  # the embedded view is small: keep the scene uncovered
         scene = self.server.scene
         scene.set_up_direction("+z")
         scene.add_grid("/ground", width=60.0, height=60.0, cell_size=1.0, section_size=5.0, plane="xy")

@@ -230,7 +230,8 @@ async def follow(mission: Any, duration_s: float, progress: Progress, every_s: f
         EvalError: tracking never held steady before engaging.
         FollowEndedError: the follow ended early (watchdog, geofence, link loss, takeover): Hold.
     """
-    await wait_steady_tracking(mission)
+    if getattr(mission, "perception", "pipeline") == "pipeline":  # the oracle servo needs no track
+        await wait_steady_tracking(mission)
     await mission.flight("engage")
     rec = mission.run.recorder
     folder = Path(rec.folder) if rec is not None else mission.runs_dir / "unknown"
