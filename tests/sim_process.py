@@ -27,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from server.evaluation.runner import end_process
 from server.settings import Settings
 from sim.link import free_udp_port
 from sim.scenario import load_scenario
@@ -155,14 +156,7 @@ class SimProcess:
         proc, self.proc = self.proc, None
         if proc is None:
             return None
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-        return proc.returncode
+        return end_process(proc, signal.SIGTERM, timeout_s)
 
     def kill(self) -> None:
         """SIGKILL: the abrupt loss of video, link and truth at once."""
@@ -257,14 +251,7 @@ class GcsProcess:
         proc, self.proc = self.proc, None
         if proc is None:
             return None
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-        return proc.returncode
+        return end_process(proc, signal.SIGINT, timeout_s)
 
     def __enter__(self) -> GcsProcess:
         return self.start()

@@ -51,6 +51,18 @@ class FollowEndedError(EvalError):
         self.folder = folder
 
 
+def end_process(proc: subprocess.Popen, sig: int, timeout_s: float) -> int | None:
+    """Send `sig` to a running child, wait up to timeout_s, then SIGKILL; returns its exit code."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+    return proc.returncode
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -131,13 +143,7 @@ class SimProcess:
         proc = self.proc
         if proc is None:
             return None
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
+        end_process(proc, signal.SIGTERM, timeout_s)
         if self._reader is not None:
             self._reader.join(2.0)
         if self._log is not None:
