@@ -1,4 +1,5 @@
-"""Model stages on a 640x480 frame: SAM embed, one prompt, everything(), DINO features at 3 input sizes.
+"""Model stages on a 640x480 frame: SAM embed, one prompt, everything(), DINO features at 3 input sizes,
+for the float32 and the int8 encoders (speed-up as a ratio measured in the same run).
 
 Prints a markdown table of ms (median, p95) per stage and the process's peak RSS. The frame is a real
 photo (skimage's chelsea) resized to 640x480. Usage:
@@ -50,29 +51,38 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=None)
     args = ap.parse_args(argv)
     settings = load_settings(args.config).models
-    try:
-        seg, des = load_segmenter(settings), load_describer(settings)
-    except ModelError as exc:
-        print(f"bench_models: {exc}", file=sys.stderr)
-        return 2
     frame = np.ascontiguousarray(cv2.resize(skimage.data.chelsea(), (640, 480), interpolation=cv2.INTER_AREA))
     n = args.repeats
-    emb = seg.embed(frame)
-    rows: list[tuple[str, list[float]]] = [
-        ("SAM embed (encoder)", timed(lambda: seg.embed(frame), n)),
+    rows: list[tuple[str, list[float]]] = []
+    medians: dict[tuple[str, str], float] = {}
+    for precision in ("fp32", "int8"):
+        try:
+            chosen = settings.model_copy(update={"precision": precision})
+            seg, des = load_segmenter(chosen), load_describer(chosen)
+        except ModelError as exc:
+            print(f"bench_models: {exc}", file=sys.stderr)
+            return 2
+        emb = seg.embed(frame)
+        rows.append((f"SAM embed (encoder) [{precision}]", timed(lambda seg=seg: seg.embed(frame), n)))
+        medians[precision, "sam"] = statistics.median(rows[-1][1])
+        for hw in DINO_SIZES:
+            default = hw == des.input_size(frame.shape[:2])
+            label = f"DINO features {hw[0]}x{hw[1]}{' (default)' if default else ''} [{precision}]"
+            rows.append((label, timed(lambda hw=hw, des=des: des.features(frame, hw), n)))
+            if default:
+                medians[precision, "dino"] = statistics.median(rows[-1][1])
+    rows += [
         ("SAM one point prompt (decoder)", timed(lambda: seg.point(emb, 280, 260), n * 3)),
         ("SAM everything() 8x6 grid + NMS", timed(lambda: seg.everything(emb), max(2, n // 3))),
     ]
-    for hw in DINO_SIZES:
-        default = " (default)" if hw == des.input_size(frame.shape[:2]) else ""
-        rows.append(
-            (f"DINO features {hw[0]}x{hw[1]}{default}", timed(lambda hw=hw: des.features(frame, hw), n))
-        )
     print(f"## Model stages, 640x480 frame, {settings.threads} onnxruntime threads\n")
     print("| stage | median ms | p95 ms | runs |")
     print("|---|---:|---:|---:|")
     for name, ts in rows:
         print(f"| {name} | {statistics.median(ts):.1f} | {p95(ts):.1f} | {len(ts)} |")
+    speedup = {k: medians["fp32", k] / medians["int8", k] for k in ("sam", "dino")}
+    sam, dino = speedup["sam"], speedup["dino"]
+    print(f"\nint8 speed-up (fp32/int8 median): SAM encoder {sam:.2f}x, DINO {dino:.2f}x")
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
     print(f"\npeak RSS: {rss_mb:.0f} MB; everything() kept {len(seg.everything(emb))} masks")
     return 0

@@ -7,7 +7,7 @@ Loaded by `load_settings(path)`: defaults < configs/default.yaml (or the given Y
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
@@ -25,6 +25,8 @@ class ModelSettings(Section):
 
     cache_dir: None -> env TAR_GCS_MODELS_DIR, else the user cache dir / tar-gcs / models.
     dino_short_side_px: DINO input short side (multiple of 14; 336 -> 448x336 for 640x480, 32x24 patches).
+    precision: "int8" (default) runs the installed int8 copies of the DINO and SAM image encoders, "fp32"
+        the float32 originals; user files (the *_path settings) run as they are.
     """
 
     cache_dir: Path | None = None
@@ -33,6 +35,7 @@ class ModelSettings(Section):
     sam_decoder_path: Path | None = None
     threads: int = Field(2, ge=1, le=64)
     dino_short_side_px: int = Field(336, ge=112, le=1008, multiple_of=14)
+    precision: Literal["int8", "fp32"] = "int8"
 
 
 class VisionSettings(Section):
@@ -43,10 +46,14 @@ class VisionSettings(Section):
     proposals: str = "guided"
     tau_frames: int = Field(10, ge=1, le=10_000)
     memory_size: int = Field(32, ge=1, le=1024)
-    similarity_threshold: float = Field(0.6, ge=-1.0, le=1.0)
+    # Detection's least similarity (acquisition from a template, `tar-gcs detect`). Block-9 DINO features
+    # (pipeline/models.py): a picture of the object ~0.6 to it in a frame, other objects <= 0.4.
+    similarity_threshold: float = Field(0.5, ge=-1.0, le=1.0)
     margin: float = Field(0.02, ge=0.0, le=1.0)
     tracker_max_side_px: int = Field(64, ge=16, le=4096)
-    loss_threshold: float = Field(0.75, ge=-1.0, le=1.0)
+    # Block-9 DINO features on the simulator's scenes: a tracked target's check scores 0.77-0.96 (median
+    # 0.85-0.89), the box slid onto grass beside it <= 0.46.
+    loss_threshold: float = Field(0.6, ge=-1.0, le=1.0)
     redetect_threshold: float = Field(0.8, ge=-1.0, le=1.0)
     loss_checks: int = Field(2, ge=1, le=100)
 

@@ -269,7 +269,7 @@ def test_nan_in_a_json_body_is_a_422(gcs: GcsProcess) -> None:
 
 def test_a_huge_malformed_body_cannot_stall_the_setpoints(gcs: GcsProcess) -> None:
     r = act(gcs, "engage")
-    assert r.status_code == 200, r.text
+    assert r.status_code == 200, f"{r.text}; server log: {' | '.join(gcs.output[-8:])}"
     s = wait_status(gcs, lambda s: s["offboard"]["engaged"] and s["run"]["id"], 5, "engaged")
     try:
         t0 = time.time()

@@ -13,9 +13,10 @@ from pathlib import Path
 
 from server.pipeline.errors import ModelError
 from server.pipeline.models import (
-    FILES,
+    INT8_FILES,
     ROLES,
     SOURCES,
+    default_file,
     install_models,
     models_dir,
     resolve_model_paths,
@@ -71,6 +72,8 @@ def _list(settings: ModelSettings) -> int:
         state = "present" if path.is_file() else "missing"
         size = f"{path.stat().st_size / 1e6:7.1f}" if path.is_file() else f"{'-':>7}"
         source = "user file (models.*_path)" if user[role] else SOURCES[role].label()
+        if not user[role] and settings.precision == "int8" and role in INT8_FILES:
+            source = f"int8 copy of {source}"
         print(f"{role:<12} {state:<10} {size}  {path!s:<60} {source}")
     return 0
 
@@ -79,7 +82,8 @@ def _verify(settings: ModelSettings) -> int:
     failed = 0
     for st in verify_models(settings):
         if st.ok:
-            kind = "user file" if st.user_file else f"default {FILES[st.role]}, sha256 ok"
+            name = default_file(st.role, settings.precision)
+            kind = "user file" if st.user_file else f"default {name}, sha256 ok"
             print(f"ok    {st.role:<12} {st.path} ({kind})")
         else:
             failed += 1

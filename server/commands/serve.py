@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import sys
 
 
@@ -27,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"tar-gcs serve: {exc}", file=sys.stderr)
         return 2
+    _log_events()
     token = operator_token(settings)
     app = create_app(settings, token=token)
     host = settings.server.host
@@ -36,3 +39,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: listening on {host}: anyone who can reach it and has the token can fly", flush=True)
     uvicorn.run(app, host=host, port=settings.server.port, log_level="warning")
     return 0
+
+
+def _log_events() -> None:
+    """The GCS's own log lines (track lost, re-detected, link changes...) on stderr, INFO unless
+    $TAR_GCS_LOG_LEVEL says otherwise (DEBUG adds every memory check)."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s", "%H:%M:%S"))
+    log = logging.getLogger("server")
+    log.setLevel(os.environ.get("TAR_GCS_LOG_LEVEL", "INFO").upper())
+    log.addHandler(handler)
+    log.propagate = False

@@ -33,8 +33,9 @@ PROPOSAL_MODES = ("guided", "everything")
 DESCRIPTOR_DIM = 384
 # Long sides (px) at which a template is described. In a 640x480 frame at the describer's default input
 # (448x336) a 100-250 px object spans 5-12 patches; a template upscaled to 448 px would span 32, and DINO
-# patch features are not scale-free (a cat template: cosine 0.80 to the cat in a frame when described at
-# 448 px, 0.90 at 140-182 px, while distractors stayed <= 0.6). Two sizes average out the unknown scale.
+# patch features are not scale-free (final-layer features, a cat template: cosine 0.80 to the cat in a frame
+# when described at 448 px, 0.90 at 140-182 px; block-9 features vary less, 0.58-0.60 from 112 to 336 px).
+# Two sizes average out the unknown scale.
 TEMPLATE_SIDES_PX = (140, 182)
 PATCH_PX = 14
 # describe_box trims this fraction of a tracked box from each side: the tracker's box hugs the object
@@ -102,7 +103,7 @@ class Detector:
         describer: Any,
         *,
         proposals: str = "guided",
-        threshold: float = 0.6,
+        threshold: float = 0.5,
         margin: float = 0.02,
         max_prompts: int = 8,
         peak_floor: float = 0.45,

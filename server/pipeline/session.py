@@ -79,9 +79,9 @@ class TrackSession:
         redetect: RedetectLevel | str = RedetectLevel.AUTO,
         tracker: str = "csrt",
         tau_frames: int = 10,
-        loss_threshold: float = 0.75,
+        loss_threshold: float = 0.6,
         redetect_threshold: float = 0.8,
-        slack: float = 0.08,
+        slack: float = 0.15,
         hard_drop: float = 0.2,
         loss_checks: int = 2,
         memory_size: int = 32,
@@ -98,12 +98,14 @@ class TrackSession:
         tau_frames: frames between memory checks.
         loss_threshold: a memory check below this cosine similarity fails verification.
         redetect_threshold: least similarity of a search's detection to the memory (stricter than the
-            detector's own threshold: look-alikes score 0.55-0.86 on our scenes, the object 0.95+).
+            detector's own threshold: with block-9 DINO features the object scores 0.82-0.97 on the
+            simulator's scenes, other things 0.4-0.76, identical-looking cups 0.84-0.85).
         slack: both thresholds also rise to (median similarity of the passed checks) - slack: an object
-            that matched its memory at 0.98 must come back above 0.90, and drops below it count as drift.
+            whose checks ran at a median 0.87 must stay above 0.72 (its checks: 0.77-0.96), and drops
+            below it count as drift.
         hard_drop: a check this far below the (adaptive) loss threshold declares loss at once: it is not
-            the object (sim measurements: the target 0.90-1.0, fully or half visible; the occluding panel
-            and grass 0.38-0.70).
+            the object (sim measurements, block-9 features: the target 0.77-0.96; a box of grass beside
+            it <= 0.46).
         loss_checks: this many failed checks in a row declare loss (operator and auto levels).
         memory_size: descriptors kept in the memory.
         max_side_px: BoxTracker's target size bound, px (None: the tracker kind's default).

@@ -14,6 +14,7 @@ import pytest
 import skimage.data
 
 from server.pipeline.types import Box
+from server.settings import VisionSettings
 from tests.pipeline import scenes
 
 # name -> (height px, left x, top y)
@@ -83,7 +84,7 @@ def test_detect_prints_the_object(files: dict, query: str) -> None:
     out = json.loads(lines[0])
     assert set(out) == {"box", "score", "mask_area"}
     assert _iou(cat, out["box"]) >= 0.5
-    assert 0.6 <= out["score"] <= 1.0
+    assert VisionSettings().similarity_threshold <= out["score"] <= 1.0
     assert 0.5 * cat.area <= out["mask_area"] <= 1.2 * cat.area
 
 

@@ -85,7 +85,8 @@ def test_similarity_map_finds_the_object_after_the_scene_reshuffles(describer: D
     assert sim.shape == f.grid_hw
     assert sim.dtype == np.float32
     pooled = [float(f.pool_box(b) @ query) for b in boxes]
-    assert pooled[0] > max(pooled[1:]) + 0.2
+    # Block-9 features (models.py): the cat ~0.2 above the best other object here (final layer: ~0.5).
+    assert pooled[0] > max(pooled[1:]) + 0.12
     up = f.similarity_image(query)
     assert up.shape == later.shape[:2]
     y, x = np.unravel_index(np.argmax(up), up.shape)

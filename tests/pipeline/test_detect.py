@@ -10,6 +10,7 @@ from server.pipeline import proposals as prop
 from server.pipeline.detect import Detector
 from server.pipeline.errors import QueryError, UnsupportedQueryError
 from server.pipeline.types import Box, Click, Frame, Mask, Template, Text
+from server.settings import VisionSettings
 
 # ---- pure helpers -----------------------------------------------------------------------------------
 
@@ -274,9 +275,10 @@ def _frame(index: int, layout: dict[str, tuple[int, float, float]], texture: str
 
 @pytest.fixture(scope="module")
 def detector(segmenter, describer) -> Detector:
-    # Threshold 0.8, not the settings' 0.6: with these features a hidden cat's query still scores 0.78 on
-    # the astronaut (the most salient object left), while the true objects score 0.88-0.99.
-    return Detector(segmenter, describer, threshold=0.8)
+    # The settings' default threshold: the objects score 0.8-0.99 against their click queries, the best
+    # other object ~0.2 lower, a picture of the cat ~0.6 and the other objects <= 0.4 against it
+    # (block-9 DINO features; see server/pipeline/models.py).
+    return Detector(segmenter, describer, threshold=VisionSettings().similarity_threshold)
 
 
 @pytest.fixture(scope="module")
