@@ -2,9 +2,11 @@
 
 A scenes.sequence (real photos, 640x480): the target (a cat) moves among distractors and is hidden by an
 occluder for a while. The query is a click on the target in frame 0. Each frame after the occlusion is a
-re-detection attempt on a cold frame cache (both encoders run, as on a fresh live frame); a hit is a first
-detection with IoU >= 0.5 against the target's true box. "first hit" simulates the worker loop: from the
-reappearance, the worker takes the latest 30 fps frame, detects, and repeats until a hit.
+re-detection attempt on a cold frame cache (both encoders run, as on a fresh live frame); a detection
+counts when its similarity reaches vision.redetect_threshold (what TrackSession's search accepts), and a
+hit is a first such detection with IoU >= 0.5 against the target's true box. "first hit" simulates the
+worker loop: from the reappearance, the worker takes the latest 30 fps frame, detects, and repeats until
+a hit.
 Frames while hidden measure the cost of a miss, how often guided mode still ran SAM (a similarity peak
 above its floor) and false detections.
 
@@ -40,11 +42,13 @@ def iou(a: Box, b: Box) -> float:
     return inter / union if union > 0 else 0.0
 
 
-def attempt(det: Detector, frame: Frame, q: np.ndarray, truth: Box | None) -> tuple[float, bool, bool]:
-    """One cold re-detection. Returns (seconds, hit, false detection)."""
+def attempt(
+    det: Detector, frame: Frame, q: np.ndarray, truth: Box | None, accept: float
+) -> tuple[float, bool, bool]:
+    """One cold re-detection, detections below `accept` dropped. Returns (seconds, hit, false detection)."""
     det.reset()
     t0 = time.perf_counter()
-    found = det.detect(frame, q)
+    found = [d for d in det.detect(frame, q) if d.score >= accept]
     dt = time.perf_counter() - t0
     hit = bool(found) and truth is not None and iou(found[0].box, truth) >= 0.5
     return dt, hit, bool(found) and not hit
@@ -78,6 +82,7 @@ def main() -> int:
     seq = list(scenes.sequence(n, target="cat", occlusion=occl, target_height_px=150, seed=1))
     settings = load_settings(args.config)
     det = build_detector(settings)
+    accept = settings.vision.redetect_threshold
     img0, box0 = seq[0]
     cx, cy = box0.center
     q = det.encode(Frame(img0, 0, 0.0), Click(cx, cy)).descriptor[None, :]
@@ -89,13 +94,13 @@ def main() -> int:
         times, hits = [], []
         for i in range(occl[1], n):
             img, truth = seq[i]
-            dt, hit, _ = attempt(det, Frame(img, i, i / FPS), q, truth)
+            dt, hit, _ = attempt(det, Frame(img, i, i / FPS), q, truth, accept)
             times.append(dt)
             hits.append(hit)
         hidden_t, false_hits, sam_runs = [], 0, 0
         for i in range(occl[0] + 10, occl[0] + 10 + args.hidden):
             img, _ = seq[i]
-            dt, _, false = attempt(det, Frame(img, i, i / FPS), q, None)
+            dt, _, false = attempt(det, Frame(img, i, i / FPS), q, None, accept)
             hidden_t.append(dt)
             false_hits += false
             sam_runs += "embed" in det.last_timings_ms
@@ -109,7 +114,7 @@ def main() -> int:
             f"{false_hits}/{len(hidden_t)} |"
         )
 
-    print("## Re-detection after reappearance (640x480, cold frame cache per attempt)\n")
+    print(f"## Re-detection after reappearance (640x480, cold frame cache, accept >= {accept:.2f})\n")
     print(
         "| proposals | frames | median ms | p95 ms | hit rate (IoU>=0.5) | first hit ms | "
         "hidden median ms | hidden SAM runs | false detections |"

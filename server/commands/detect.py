@@ -80,11 +80,11 @@ def _detect(args: argparse.Namespace) -> dict:
         enc = detector.encode(frame, query)
         area = enc.mask.area if enc.mask is not None else 0
         return _result(enc.box, enc.score, area)
-    descriptor = detector.encode(frame, query).descriptor
-    found = detector.detect(frame, descriptor)
+    queries = detector.encode(frame, query).queries()  # one row per template scale
+    found = detector.detect(frame, queries)
     if found:
         return _result(found[0].box, found[0].score, found[0].mask.area)
-    cands = detector.candidates(frame, descriptor)
+    cands = detector.candidates(frame, queries)
     return _result(None, cands[0].score if cands else 0.0, 0)
 
 

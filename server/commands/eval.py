@@ -4,7 +4,7 @@
 
 One run: starts tar-sim and the mission engine (real RTSP, real MAVSDK, truth over UDP), takes off, gives
 the query, engages, follows for --duration seconds, lands, and writes DIR/summary.json, trajectory.png,
-dtw.png, the run folder (DIR/runs/<id>/) and sim.log (see server.evaluation.suite and .report).
+dtw.png, the run folder (DIR/runs/<id>/), sim.log and gcs.log (see server.evaluation.suite and .report).
 The suite runs the paper's cases into DIR/<case>/, prints a markdown table beside the paper's real-flight
 numbers and writes it to --results (default docs/results.md).
 

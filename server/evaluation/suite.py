@@ -16,8 +16,11 @@ follow, STOP, land; then summary.json + figures from the run folder (server.eval
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import logging
 import platform
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -95,6 +98,23 @@ def read_scenario(name_or_path: str) -> dict[str, Any]:
     except (OSError, yaml.YAMLError) as exc:
         raise ValueError(f"cannot read scenario {name_or_path!r}: {exc}") from None
     return data if isinstance(data, dict) else {}
+
+
+@contextlib.contextmanager
+def _gcs_log(path: Path) -> Iterator[None]:
+    """Copy the `server` loggers' INFO lines into `path` while the block runs."""
+    handler = logging.FileHandler(path, encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    log = logging.getLogger("server")
+    level = log.level
+    log.setLevel(min(level or logging.INFO, logging.INFO))
+    log.addHandler(handler)
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+        handler.close()
 
 
 def template_image(scenario: dict[str, Any], angle_deg: float = 20.0, side_px: int = 160) -> np.ndarray:
@@ -180,7 +200,8 @@ async def run_case(
     scenario: str, modality: str, perception: str, duration_s: float, out_dir: Path, *,
     config: str | None = None, progress: runner.Progress = print, name: str | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """One evaluation run into out_dir (summary.json, trajectory.png, dtw.png, runs/, sim.log).
+    """One evaluation run into out_dir (summary.json, trajectory.png, dtw.png, runs/, sim.log, and gcs.log:
+    the GCS's own log lines, e.g. every loss, re-detection and re-centring of the tracker, with reasons).
 
     Raises:
         runner.EvalError / FlightError / PipelineError: a step failed (the vehicle was landed first).
@@ -191,7 +212,7 @@ async def run_case(
     template = Template(template_image(sc)) if modality == "template" and perception == "pipeline" else None
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
     t0 = time.time()
-    with runner.SimProcess(scenario, log_path=out_dir / "sim.log") as sim:
+    with runner.SimProcess(scenario, log_path=out_dir / "sim.log") as sim, _gcs_log(out_dir / "gcs.log"):
         ep = sim.start()
         progress(f"tar-sim up: {ep.video_url}, {ep.mavlink_url}, truth {ep.truth_url}")
         settings = eval_settings(ep, sc, out_dir / "runs", config)

@@ -33,10 +33,13 @@ PROPOSAL_MODES = ("guided", "everything")
 DESCRIPTOR_DIM = 384
 # Long sides (px) at which a template is described. In a 640x480 frame at the describer's default input
 # (448x336) a 100-250 px object spans 5-12 patches; a template upscaled to 448 px would span 32, and DINO
-# patch features are not scale-free (final-layer features, a cat template: cosine 0.80 to the cat in a frame
-# when described at 448 px, 0.90 at 140-182 px; block-9 features vary less, 0.58-0.60 from 112 to 336 px).
-# Two sizes average out the unknown scale.
-TEMPLATE_SIDES_PX = (140, 182)
+# patch features are not scale-free: a template matches the object best when described at about the size
+# the object has in the frame (block-9 features; the sim's 40-60 px AprilTag 0.67-0.69 at 56 px, 0.51-0.52
+# at 140-182 px, the sim's cup 0.60 at 42 px and nothing above 0.45 from 84 px on; a 250 px cat 0.60 at
+# 140-182 px, nothing at 42-56 px). The object's size in the frame is unknown: the template is described
+# at each of these sides and each becomes a query of its own (the paper's rule: a region takes its most
+# similar query).
+TEMPLATE_SIDES_PX = (42, 56, 84, 112, 140, 182)
 PATCH_PX = 14
 # describe_box trims this fraction of a tracked box from each side: the tracker's box hugs the object
 # loosely, and the trimmed core holds mostly the object's patches.
@@ -51,17 +54,25 @@ class QueryEncoding:
     """What a query or a region becomes.
 
     Attributes:
-        descriptor: (384,) float32, unit L2 norm (mask-pooled DINO features).
+        descriptor: (384,) float32, unit L2 norm (mask-pooled DINO features; templates: the mean of
+            `scales`).
         mask: frame-size mask for click/box/region encodings, None for templates.
         box: tight XYXY pixel box of `mask`, None for templates.
         score: SAM's predicted IoU of the mask (1.0 for templates; 0.0 when a box had to stand in for an
             empty mask).
+        scales: templates: (S, 384) unit rows, the picture described at each of the template sides;
+            None otherwise.
     """
 
     descriptor: np.ndarray
     mask: Mask | None
     box: Box | None
     score: float
+    scales: np.ndarray | None = None
+
+    def queries(self) -> np.ndarray:
+        """(K, 384) unit rows to detect with: a template's scales, else the descriptor alone."""
+        return self.scales if self.scales is not None else self.descriptor[None, :]
 
 
 @dataclass(frozen=True)
@@ -268,7 +279,7 @@ class Detector:
         Candidates: a point prompt at the picture's centre and a box prompt over the picture inset by 5 %;
         the one with the best predicted IoU wins among masks with score >= min_mask_score that cover
         2-98 % of the picture. Without such a mask the whole picture is pooled. The picture is described at
-        the `template_sides_px` long sides and the descriptors averaged (see TEMPLATE_SIDES_PX).
+        each of the `template_sides_px` long sides (see TEMPLATE_SIDES_PX): `scales`, one row per side.
 
         Raises:
             QueryError: the template is not an HxWx3 uint8 image of at least 8x8.
@@ -289,7 +300,8 @@ class Detector:
             s = side / float(max(h, w))
             feats = self.describer.features(img, input_hw=(_round14(h * s), _round14(w * s)))
             descs.append(_unit(feats.pool(chosen)))
-        return QueryEncoding(_unit(np.mean(descs, axis=0)), None, None, 1.0)
+        scales = np.stack(descs).astype(np.float32)
+        return QueryEncoding(_unit(scales.mean(axis=0)), None, None, 1.0, scales)
 
     # ---- detection ----------------------------------------------------------------------------------
 

@@ -270,12 +270,13 @@ def _acquire(
         chosen, enc = located[0]
         box, mask, score, original, region = enc.box, enc.mask, 1.0, enc.descriptor, None
     else:
-        found = detector.detect(job.frame, np.stack([e.descriptor for e in encodings]))
+        # every query row (a template has one per scale) with the encoding it came from
+        rows = [(i, q) for i, e in enumerate(encodings) for q in e.queries()]
+        found = detector.detect(job.frame, np.stack([q for _, q in rows]))
         if not found:
             return Result("acquire", job.generation, job.frame.index, 0.0)
         best = found[0]
-        chosen, box, mask, score = best.query_index, best.box, best.mask, best.score
-        original = encodings[chosen].descriptor
+        (chosen, original), box, mask, score = rows[best.query_index], best.box, best.mask, best.score
         region = detector.describe_region(job.frame, best.box).descriptor
     extras = [e.descriptor for i, e in enumerate(encodings) if i != chosen]
     box_desc = detector.describe_box(job.frame, box)  # the frame's DINO features are cached by now

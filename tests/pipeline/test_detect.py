@@ -241,6 +241,7 @@ def test_template_and_bad_queries(fake: Detector) -> None:
     assert enc.mask is None
     assert enc.score == 1.0
     assert float(enc.descriptor @ _colour_desc(np.array(RED, np.uint8))) > 0.99  # object, not background
+    assert enc.queries().shape == (len(fake.template_sides_px), enc.descriptor.shape[0])  # one per scale
     f = Frame(tpl, 0, 0.0)
     with pytest.raises(UnsupportedQueryError, match="no text backend installed"):
         fake.encode(f, Text("a red square"))
@@ -317,7 +318,7 @@ def test_click_and_box_segment_the_object(detector: Detector, frames: dict) -> N
 def test_template_finds_the_object_among_distractors(detector: Detector, frames: dict, chelsea) -> None:
     frame, boxes = frames["B"]
     q = detector.encode(frame, Template(_cat_template(chelsea)))
-    found = detector.detect(frame, q.descriptor)
+    found = detector.detect(frame, q.queries())
     assert found, "the cat was not found"
     assert _iou(found[0].box, boxes["cat"]) >= 0.5
     assert found[0].score >= detector.threshold
@@ -376,3 +377,23 @@ def test_box_check_is_dino_only_and_tells_the_object_from_the_ground(describer, 
     assert not dino_only.peak_elsewhere(fb, query, bb["cat"])
     with pytest.raises(QueryError):
         dino_only.describe_box(fb, Box(700, 10, 720, 30))
+
+
+@pytest.mark.slow
+@pytest.mark.models
+@pytest.mark.parametrize("scene", ["apriltag_sine", "turtle_sine"])
+def test_template_finds_a_small_simulated_target(detector: Detector, scene: str) -> None:
+    """The simulator's 40-60 px targets from a picture of their texture (not a frame crop): only the
+    template's small scales match them (TEMPLATE_SIDES_PX)."""
+    from server.evaluation.suite import read_scenario, template_image
+    from tests.pipeline.sim_scenes import sim_sequence
+
+    image, truth = next(iter(sim_sequence(scene, 1)))
+    frame = Frame(image, 0, 0.0)
+    query = detector.encode(frame, Template(template_image(read_scenario(scene))))
+    found = detector.detect(frame, query.queries())
+    assert found, f"the {scene} target was not found"
+    cx, cy = found[0].box.center
+    # the cup's truth box is its photo's square, larger than the cup itself: test the centre, not IoU
+    assert truth.x0 <= cx <= truth.x1
+    assert truth.y0 <= cy <= truth.y1
