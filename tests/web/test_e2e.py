@@ -185,12 +185,6 @@ def check_follow(rows: list[Sample], timeline: str) -> None:
     print(f"follow: {summary.split(';')[0]}")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the live follow is not reliable yet on 2 shared cores: the track is sometimes lost a few seconds "
-    "into the follow and re-detection does not recover within the window (issue 2); passes in about half "
-    "the CI runs, every assertion kept",
-)
 def test_box_on_live_video_tracks_follows_and_stops(page: Any, sampler: StatusSampler) -> None:
     take_off(page, sampler)
     select_target(page, sampler)
