@@ -50,6 +50,7 @@ def build_servo(settings: Settings, fs_hz: float = 30.0) -> Servo:
         filter_preset=f.servo_filter,
         fs_hz=fs_hz,
         camera_tilt_deg=f.camera_tilt_deg,
+        camera_hfov_deg=f.camera_hfov_deg,
         max_horizontal_m_s=f.max_horizontal_m_s,
         max_vertical_m_s=f.max_vertical_m_s,
         max_yawspeed_deg_s=f.max_yawspeed_deg_s,

@@ -173,8 +173,10 @@ class Mission:
         box = self._servo_box(out)
         size = (out.frame.width, out.frame.height)
         if box is not None:
-            alt = self.vehicle.telemetry().relative_alt_m
-            cmd = self.servo.update(tuple(box.as_list()), size, out.frame.received_monotonic, alt)
+            tel = self.vehicle.telemetry()
+            attitude = (tel.roll_deg, tel.pitch_deg) if self.settings.flight.attitude_compensation else None
+            cmd = self.servo.update(tuple(box.as_list()), size, out.frame.received_monotonic,
+                                    tel.relative_alt_m, attitude)  # fmt: skip
             self._call_soon(self._submit, cmd, out.frame.received_monotonic)
         else:
             self.servo.reset()

@@ -84,6 +84,10 @@ class FlightSettings(Section):
     servo_deadband: float = Field(0.01, ge=0.0, le=0.2)
     servo_filter: str = Field("default", pattern="^(default|paper|none)$")
     camera_tilt_deg: float = Field(0.0, ge=0.0, le=90.0)
+    camera_hfov_deg: float = Field(70.0, gt=5.0, lt=170.0)
+    # Level the target's image position by the vehicle's roll and pitch before the servo (a body-fixed
+    # camera; turn off for a stabilised gimbal): see server/flight/attitude.py.
+    attitude_compensation: bool = True
 
     def model_post_init(self, context: Any, /) -> None:
         """Refuse an empty altitude band and a takeoff altitude outside it."""

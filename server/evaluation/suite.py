@@ -167,7 +167,11 @@ def eval_settings(ep: runner.SimEndpoints, scenario: dict[str, Any], runs_dir: P
     return load_settings(
         config,
         connection={"video_url": ep.video_url, "mavlink_url": ep.mavlink_url, "truth_url": ep.truth_url},
-        flight={**EVAL_FLIGHT, "camera_tilt_deg": min(90.0, max(0.0, 90.0 + tilt))},
+        flight={
+            **EVAL_FLIGHT,
+            "camera_tilt_deg": min(90.0, max(0.0, 90.0 + tilt)),
+            "camera_hfov_deg": float(scenario.get("camera", {}).get("hfov_deg", 70.0)),
+        },
         server={"runs_dir": str(runs_dir)},
     )
 

@@ -30,6 +30,7 @@ from typing import Literal
 
 import numpy as np
 
+from server.flight.attitude import level_pixel
 from server.flight.filters import IirFilter, make_filter
 from server.flight.types import ZERO_VELOCITY, FlightError, VelocityCommand
 
@@ -88,6 +89,7 @@ class Servo:
         coefficients: explicit (b, a) for the error filter.
         fs_hz: the rate update() is called at (camera frame rate), for the filter design.
         camera_tilt_deg: camera pitch from straight down towards forward.
+        camera_hfov_deg: the camera's horizontal field of view (for attitude compensation).
         target_alt_m: keep this altitude (needs altitude_m in update()).
         target_size_frac: keep this apparent size sqrt(box area / frame area).
         motion_window_s: how far back the image motion for theta reaches.
@@ -111,6 +113,7 @@ class Servo:
         coefficients: tuple[list[float], list[float]] | None = None,
         fs_hz: float = 30.0,
         camera_tilt_deg: float = 0.0,
+        camera_hfov_deg: float = 70.0,
         target_alt_m: float | None = None,
         target_size_frac: float | None = None,
         motion_window_s: float = 0.5,
@@ -129,6 +132,7 @@ class Servo:
         self.integral_limit = integral_limit
         self.deadband = deadband
         self.camera_tilt_deg = camera_tilt_deg
+        self.camera_hfov_deg = camera_hfov_deg
         self.target_alt_m = target_alt_m
         self.target_size_frac = target_size_frac
         self.motion_window_s = motion_window_s
@@ -151,7 +155,12 @@ class Servo:
         self.last_direction = np.zeros(4)
 
     def update(
-        self, box: Box | None, frame_size: tuple[int, int], t: float, altitude_m: float | None = None
+        self,
+        box: Box | None,
+        frame_size: tuple[int, int],
+        t: float,
+        altitude_m: float | None = None,
+        attitude_deg: tuple[float, float] | None = None,
     ) -> VelocityCommand:
         """One control step.
 
@@ -160,6 +169,9 @@ class Servo:
             frame_size: (W, H) pixels.
             t: the frame's time, seconds (monotonic clock).
             altitude_m: the vehicle's height above home, m (for altitude keeping).
+            attitude_deg: (roll, pitch) of the vehicle when the frame was taken, degrees (FRD): the box
+                centre is first moved to where a level camera would see it (server.flight.attitude), so
+                the vehicle's own tilt does not feed back into its commands. None: no compensation.
 
         Returns:
             The body-frame command (zero, and the servo reset, when box is None).
@@ -170,7 +182,7 @@ class Servo:
         if box is None:
             self.reset()
             return ZERO_VELOCITY
-        error = self._direction(box, frame_size, t, altitude_m)
+        error = self._direction(box, frame_size, t, altitude_m, attitude_deg)
         error = np.where(np.abs(error) < self.deadband, 0.0, error)
         filtered = self.filter(error)
         self.last_direction = filtered
@@ -184,14 +196,23 @@ class Servo:
         return _limit(VelocityCommand(forward, right, down, yaw), self.limits[0], self.limits[2])
 
     def _direction(
-        self, box: Box, frame_size: tuple[int, int], t: float, altitude_m: float | None
+        self,
+        box: Box,
+        frame_size: tuple[int, int],
+        t: float,
+        altitude_m: float | None,
+        attitude_deg: tuple[float, float] | None = None,
     ) -> np.ndarray:
-        """Error vector [d_x, d_y, d_z, theta_deg] from a box."""
+        """Error vector [d_x, d_y, d_z, theta_deg] from a box (its centre levelled when attitude_deg)."""
         w, h = float(frame_size[0]), float(frame_size[1])
         x0, y0, x1, y1 = (float(v) for v in box)
         if not all(math.isfinite(v) for v in (x0, y0, x1, y1, w, h, t)) or w <= 0 or h <= 0:
             raise FlightError(f"servo got a non-finite box {box} or frame size {frame_size}")
         cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
+        if attitude_deg is not None and all(math.isfinite(a) for a in attitude_deg):
+            size = (int(w), int(h))
+            levelled = level_pixel(cx, cy, size, self.camera_hfov_deg, self.camera_tilt_deg, *attitude_deg)
+            cx, cy = levelled if levelled is not None else (cx, cy)
         d_x, d_y = cx / w - 0.5, -(cy / h - 0.5)
         self._history.append((t, cx, cy))
         while len(self._history) > 1 and t - self._history[0][0] > self.motion_window_s:

@@ -26,6 +26,10 @@ from server.pipeline.types import Box, Frame, Mask, Query
 
 log = logging.getLogger(__name__)
 
+DRIFT_MARGIN = 0.1
+"""A drift check re-centres the tracker only on a detection whose similarity beats the tracked box's
+Detector.match_in_box by this much (both are pooled against the same descriptor)."""
+
 
 @dataclass
 class Job:
@@ -295,9 +299,11 @@ def _check(
 
     The check costs one DINO pass. With `job.drift` (auto level), when the similarity map to it peaks
     away from the tracked box (Detector.peak_elsewhere), a detection runs on the same frame; when its best
-    detection (similarity >= job.accept) lies elsewhere than the tracked box (IoU < 0.5),
-    the result carries it with a caught-up tracker: the tracker drifted (onto the ground beside a small
-    target, typically) and the session re-centres it there.
+    detection (similarity >= job.accept) lies elsewhere than the tracked box (IoU < 0.5) and matches
+    clearly better than the tracked box does (by DRIFT_MARGIN), the result carries it with a caught-up
+    tracker: the tracker drifted (onto the ground beside a small target, typically) and the session
+    re-centres it there. Without the margin a look-alike patch of ground (0.90-0.93 against a 40 px cup
+    that itself scores 0.85-0.93) pulled a tracker that was on the target away from it.
     """
     assert job.box is not None
     desc = detector.describe_box(job.frame, job.box)
@@ -308,7 +314,7 @@ def _check(
     if not job.drift or not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
         return result
     found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
-    if found and iou(found[0].box, job.box) < 0.5:
+    if found and iou(found[0].box, job.box) < 0.5 and found[0].score >= result.score + DRIFT_MARGIN:
         best = found[0]
         tracker, done = catch_up(new_tracker(), job.frame, best.box, frames, steps)
         result.box, result.mask, result.score = best.box, best.mask, best.score

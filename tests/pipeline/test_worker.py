@@ -81,3 +81,40 @@ def test_a_check_job_is_dino_only_unless_the_map_peaks_elsewhere(segmenter, desc
     assert float(result.descriptor @ query) < 0.5  # ground, not the object
     assert result.tracker is not None  # re-centred on the object:
     assert iou(result.box, truth[10]) > 0.5
+
+
+class _DriftDetector:
+    """A detector whose map always peaks elsewhere, with a look-alike detection at (300, 200)."""
+
+    def __init__(self, tracked_match: float, found_score: float) -> None:
+        self.tracked_match, self.found_score = tracked_match, found_score
+
+    def describe_box(self, frame: Frame, box: Box) -> np.ndarray:
+        return np.ones(4, np.float32) / 2.0
+
+    def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box) -> float:
+        return self.tracked_match
+
+    def peak_elsewhere(self, frame: Frame, descriptor: np.ndarray, box: Box) -> bool:
+        return True
+
+    def detect(self, frame: Frame, descriptors: np.ndarray) -> list:
+        from server.pipeline.detect import Detection
+        from server.pipeline.types import Mask
+
+        mask = np.zeros((frame.height, frame.width), bool)
+        mask[200:230, 300:330] = True
+        return [Detection(Box(300, 200, 330, 230), Mask(mask, 0.9), self.found_score, 0, None)]
+
+
+@pytest.mark.parametrize(("tracked", "recentred"), [(0.85, False), (0.4, True)])
+def test_a_drift_check_recentres_only_on_a_clearly_better_match(tracked: float, recentred: bool) -> None:
+    frames, _ = _scene(4)
+    buf = FrameBuffer(90)
+    for f in frames:
+        buf.append(f)
+    job = Job("check", 0, frames[1], box=Box(100, 100, 130, 130), query_vec=np.ones(4, np.float32) / 2.0,
+              accept=0.8, drift=True)  # fmt: skip
+    result = run_job(job, _DriftDetector(tracked, 0.92), buf, lambda: BoxTracker("csrt"), 6)
+    assert (result.box is not None) == recentred  # a 0.92 look-alike is no reason to leave a 0.85 match
+    assert result.score == pytest.approx(0.92 if recentred else tracked)
