@@ -309,7 +309,7 @@ class TrackSession:
             if self._lost_frames % self.reinit_frames == 0 and self._last_good is not None:
                 self._tracker.init(frame.image, self._last_good)
             return
-        log.info("the %s tracker lost the target at frame %d", self.tracker_kind, frame.index)
+        log.info("tracker lost the target at frame %d: %s", frame.index, self._tracker.failure)
         self._declare_lost()
 
     def _schedule(self, frame: Frame) -> None:

@@ -137,6 +137,7 @@ class BoxTracker:
         self._size = (0, 0)  # (w, h) px of the frame the tracker sees
         self._sx = self._sy = 1.0  # exact per-axis factors of that frame (rounded sizes)
         self._box: Box | None = None
+        self.failure: str | None = None  # why the last update failed (one line), None when it did not
 
     @property
     def scale(self) -> float:
@@ -188,10 +189,13 @@ class BoxTracker:
         h, w = image.shape[:2]
         raw = self._from_rect(rect) if found else None
         if raw is None or not all(math.isfinite(v) for v in raw.as_list()):
+            self.failure = f"{self.kind} reported failure" if raw is None else "non-finite box"
             return False, None
         clipped = raw.clipped(w, h)
-        ok = self._plausible(raw, clipped)
+        self.failure = self._implausible(raw, clipped)
+        ok = self.failure is None
         if clipped.x1 - clipped.x0 < 1 or clipped.y1 - clipped.y0 < 1:
+            self.failure = "box left the frame"
             return False, None
         self._box = clipped
         if ok:
@@ -220,13 +224,16 @@ class BoxTracker:
         self._size = (max(8, round(w * s)), max(8, round(h * s))) if s < 1.0 else (w, h)
         self._sx, self._sy = self._size[0] / w, self._size[1] / h
 
-    def _plausible(self, raw: Box, clipped: Box) -> bool:
+    def _implausible(self, raw: Box, clipped: Box) -> str | None:
+        """Why a box is not a track (one line), None when it is plausible."""
         bw, bh = raw.x1 - raw.x0, raw.y1 - raw.y0
         if bw < self.min_side_px or bh < self.min_side_px:
-            return False
+            return f"box side under {self.min_side_px:g} px"
         if max(bw / bh, bh / bw) > self.max_aspect:
-            return False
-        return clipped.area >= self.min_visible * raw.area
+            return f"box aspect beyond {self.max_aspect:g}"
+        if clipped.area < self.min_visible * raw.area:
+            return f"less than {self.min_visible:.0%} of the box inside the frame"
+        return None
 
     def _maybe_rescale(self, image: np.ndarray, box: Box) -> None:
         side = max(box.x1 - box.x0, box.y1 - box.y0) * self._scale
