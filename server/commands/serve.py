@@ -47,6 +47,10 @@ def _log_events() -> None:
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s", "%H:%M:%S"))
     log = logging.getLogger("server")
-    log.setLevel(os.environ.get("TAR_GCS_LOG_LEVEL", "INFO").upper())
+    wanted = os.environ.get("TAR_GCS_LOG_LEVEL", "INFO").strip().upper()
+    level = logging.getLevelName(wanted)
+    log.setLevel(level if isinstance(level, int) else logging.INFO)
     log.addHandler(handler)
     log.propagate = False
+    if not isinstance(level, int):
+        log.warning("TAR_GCS_LOG_LEVEL=%s is not DEBUG, INFO, WARNING or ERROR: using INFO", wanted)

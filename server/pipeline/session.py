@@ -309,7 +309,8 @@ class TrackSession:
             if self._lost_frames % self.reinit_frames == 0 and self._last_good is not None:
                 self._tracker.init(frame.image, self._last_good)
             return
-        log.info("tracker lost the target at frame %d: %s", frame.index, self._tracker.failure)
+        why = getattr(self._tracker, "failure", None) or "no reason given"
+        log.info("tracker lost the target at frame %d: %s", frame.index, why)
         self._declare_lost()
 
     def _schedule(self, frame: Frame) -> None:
