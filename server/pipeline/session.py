@@ -81,7 +81,7 @@ class TrackSession:
         tau_frames: int = 10,
         loss_threshold: float = 0.6,
         redetect_threshold: float = 0.8,
-        slack: float = 0.15,
+        slack: float = 0.25,
         hard_drop: float = 0.2,
         loss_checks: int = 2,
         memory_size: int = 32,
@@ -101,8 +101,9 @@ class TrackSession:
             detector's own threshold: with block-9 DINO features the object scores 0.82-0.97 on the
             simulator's scenes, other things 0.4-0.76, identical-looking cups 0.84-0.85).
         slack: both thresholds also rise to (median similarity of the passed checks) - slack: an object
-            whose checks ran at a median 0.87 must stay above 0.72 (its checks: 0.77-0.96), and drops
-            below it count as drift.
+            whose checks ran at a median 0.87 must stay above 0.62, and drops below it count as drift
+            (offline its checks scored 0.77-0.96, live on the e2e test's AprilTag down to 0.70 while the
+            box still overlapped it by IoU 0.6-0.74; a box of grass scores <= 0.46).
         hard_drop: a check this far below the (adaptive) loss threshold declares loss at once: it is not
             the object (sim measurements, block-9 features: the target 0.77-0.96; a box of grass beside
             it <= 0.46).
