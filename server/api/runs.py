@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, status
@@ -20,16 +21,18 @@ async def list_runs(mission: MissionDep) -> dict[str, Any]:
 @router.get("/{run_id}")
 async def get_run(run_id: str, mission: MissionDep) -> dict[str, Any]:
     """One run's metadata, summary and trajectories; 404 when unknown."""
-    try:
-        return mission.get_run(run_id)
-    except KeyError as exc:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from exc
+    return _known(mission.get_run, run_id)
 
 
 @router.post("/{run_id}/replay")
 async def replay_run(run_id: str, mission: MissionDep) -> dict[str, Any]:
     """Show a recorded run's drone and target trajectories in the 3D view; 404 when unknown."""
+    return _known(mission.replay_run, run_id)
+
+
+def _known(action: Callable[[str], dict[str, Any]], run_id: str) -> dict[str, Any]:
+    """`action(run_id)`, with an unknown run (KeyError) answered 404."""
     try:
-        return mission.replay_run(run_id)
+        return action(run_id)
     except KeyError as exc:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from exc

@@ -44,13 +44,12 @@ def run(args: argparse.Namespace) -> int:
 def _log_events() -> None:
     """The GCS's own log lines (track lost, re-detected, link changes...) on stderr, INFO unless
     $TAR_GCS_LOG_LEVEL says otherwise (DEBUG adds every memory check)."""
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s", "%H:%M:%S"))
-    log = logging.getLogger("server")
+    from server.eventlog import add_handler
+
+    log = add_handler(logging.StreamHandler(sys.stderr), "%H:%M:%S")
     wanted = os.environ.get("TAR_GCS_LOG_LEVEL", "INFO").strip().upper()
     level = logging.getLevelName(wanted)
     log.setLevel(level if isinstance(level, int) else logging.INFO)
-    log.addHandler(handler)
     log.propagate = False
     if not isinstance(level, int):
         log.warning("TAR_GCS_LOG_LEVEL=%s is not DEBUG, INFO, WARNING or ERROR: using INFO", wanted)

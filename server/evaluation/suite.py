@@ -31,6 +31,7 @@ import yaml
 
 from server.evaluation import runner
 from server.evaluation.report import write_report
+from server.eventlog import add_handler
 from server.pipeline.types import Box, Click, Query, Template
 
 PAPER_MEAN_DTW_M: dict[str, float] = {
@@ -104,11 +105,9 @@ def read_scenario(name_or_path: str) -> dict[str, Any]:
 def _gcs_log(path: Path) -> Iterator[None]:
     """Copy the `server` loggers' INFO lines into `path` while the block runs."""
     handler = logging.FileHandler(path, encoding="utf-8")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    log = logging.getLogger("server")
+    log = add_handler(handler)
     level = log.level
     log.setLevel(min(level or logging.INFO, logging.INFO))
-    log.addHandler(handler)
     try:
         yield
     finally:

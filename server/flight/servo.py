@@ -30,7 +30,7 @@ from typing import Literal
 
 import numpy as np
 
-from server.flight.attitude import level_pixel
+from server.flight.attitude import body_from_camera, level_pixel
 from server.flight.filters import IirFilter, make_filter
 from server.flight.types import ZERO_VELOCITY, FlightError, VelocityCommand
 
@@ -66,10 +66,9 @@ def image_to_body(u_right: float, u_up: float, u_axis: float, tilt_deg: float) -
     Returns:
         (forward_m_s, right_m_s, down_m_s).
     """
-    a = math.radians(tilt_deg)
-    forward = u_up * math.cos(a) + u_axis * math.sin(a)
-    down = -u_up * math.sin(a) + u_axis * math.cos(a)
-    return forward, u_right, down
+    # the camera's axes: x = image right, y = image down (-up), z = the optical axis
+    forward, right, down = body_from_camera(tilt_deg) @ np.array([u_right, -u_up, u_axis])
+    return float(forward), float(right), float(down)
 
 
 class Servo:
@@ -210,8 +209,8 @@ class Servo:
             raise FlightError(f"servo got a non-finite box {box} or frame size {frame_size}")
         cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
         if attitude_deg is not None and all(math.isfinite(a) for a in attitude_deg):
-            size = (int(w), int(h))
-            levelled = level_pixel(cx, cy, size, self.camera_hfov_deg, self.camera_tilt_deg, *attitude_deg)
+            hfov, tilt = self.camera_hfov_deg, self.camera_tilt_deg
+            levelled = level_pixel(cx, cy, frame_size, hfov, tilt, *attitude_deg)
             cx, cy = levelled if levelled is not None else (cx, cy)
         d_x, d_y = cx / w - 0.5, -(cy / h - 0.5)
         self._history.append((t, cx, cy))
