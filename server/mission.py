@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections import deque
 from pathlib import Path
@@ -25,6 +26,7 @@ from server.factory import build_geofence, build_offboard, build_servo, build_so
 from server.flight.offboard import FlightEvent, SessionState
 from server.flight.types import FlightError, VelocityCommand
 from server.flight.vehicle import MavsdkVehicle, Vehicle
+from server.flight.view_keeping import ViewBounds, view_accel_bounds
 from server.hub import LatestHub
 from server.loop_thread import LoopThread
 from server.mission_state import RunTracker, snapshot
@@ -173,11 +175,16 @@ class Mission:
         box = self._servo_box(out)
         size = (out.frame.width, out.frame.height)
         if box is not None:
-            tel = self.vehicle.telemetry()
-            attitude = (tel.roll_deg, tel.pitch_deg) if self.settings.flight.attitude_compensation else None
-            cmd = self.servo.update(tuple(box.as_list()), size, out.frame.received_monotonic,
-                                    tel.relative_alt_m, attitude)  # fmt: skip
-            self._call_soon(self._submit, cmd, out.frame.received_monotonic)
+            f, tel = self.settings.flight, self.vehicle.telemetry()
+            xyxy = tuple(box.as_list())
+            attitude = (tel.roll_deg, tel.pitch_deg) if f.attitude_compensation else None
+            cmd = self.servo.update(xyxy, size, out.frame.received_monotonic, tel.relative_alt_m, attitude)
+            view = None
+            if f.keep_in_view and all(math.isfinite(a) for a in (tel.roll_deg, tel.pitch_deg)):
+                view = view_accel_bounds(
+                    xyxy, size, f.camera_hfov_deg, f.camera_tilt_deg, (tel.roll_deg, tel.pitch_deg)
+                )
+            self._call_soon(self._submit, cmd, out.frame.received_monotonic, view)
         else:
             self.servo.reset()
             self.command = VelocityCommand()  # no target: the snapshot must not show a stale command
@@ -215,11 +222,11 @@ class Mission:
     def _call_soon(self, fn: Any, *args: Any) -> None:
         self._flight.call_soon(fn, *args)
 
-    def _submit(self, cmd: VelocityCommand, stamp: float) -> None:
+    def _submit(self, cmd: VelocityCommand, stamp: float, view: ViewBounds | None = None) -> None:
         self.command = cmd
         if self.offboard.state is SessionState.ENGAGED:
             try:
-                self.offboard.submit(cmd, stamp)
+                self.offboard.submit(cmd, stamp, view)
             except FlightError as exc:
                 self._event("refused", str(exc))
 

@@ -88,6 +88,9 @@ class FlightSettings(Section):
     # Level the target's image position by the vehicle's roll and pitch before the servo (a body-fixed
     # camera; turn off for a stabilised gimbal): see server/flight/attitude.py.
     attitude_compensation: bool = True
+    # Cap the acceleration per direction so the tilt keeps the target's box inside a body-fixed camera's
+    # frame (server/flight/view_keeping.py); turn off for a stabilised gimbal.
+    keep_in_view: bool = True
 
     def model_post_init(self, context: Any, /) -> None:
         """Refuse an empty altitude band and a takeoff altitude outside it."""

@@ -8,7 +8,8 @@ pipeline: the session's watchdog commands zero velocity once the newest target d
 
 Each tick: (1) a flight mode other than OFFBOARD (a pilot or another GCS took over) disengages without
 touching the mode; (2) a lost link or a fence breach stops and holds; (3) the watchdog; (4) clamps on speed,
-then the geofence's braking cut, then the rate-of-change (acceleration) limits, then send. Watchdog and STOP
+then the geofence's braking cut, then the rate-of-change (acceleration) limits (tightened per direction by the
+view caps given with the command, server.flight.view_keeping), then send. Watchdog and STOP
 zeros skip the acceleration limits: stopping is never slowed down by the GCS (the vehicle brakes with its own
 limits). Every setpoint and state change is logged in a ring buffer and passed to an optional callback.
 """
@@ -29,6 +30,7 @@ from typing import TYPE_CHECKING
 from server.flight.geofence import Geofence, body_to_ned, ned_to_body
 from server.flight.types import ZERO_VELOCITY, FlightError, Telemetry, VelocityCommand
 from server.flight.vehicle import Vehicle
+from server.flight.view_keeping import ViewBounds
 
 if TYPE_CHECKING:
     from server.settings import FlightSettings
@@ -69,14 +71,24 @@ class Limits:
             _clip(c.yawspeed_deg_s, self.max_yawspeed_deg_s),
         )
 
-    def ramp(self, prev: VelocityCommand, want: VelocityCommand, dt: float) -> VelocityCommand:
-        """Move from prev towards want by at most the acceleration limits over dt seconds."""
+    def ramp(
+        self, prev: VelocityCommand, want: VelocityCommand, dt: float, view: ViewBounds | None = None
+    ) -> VelocityCommand:
+        """Move from prev towards want by at most the acceleration limits over dt seconds.
+
+        `view` (server.flight.view_keeping) caps the horizontal change further, per body direction, so the
+        tilt keeps the target in the camera's view.
+        """
         df, dr = want.forward_m_s - prev.forward_m_s, want.right_m_s - prev.right_m_s
         step = math.hypot(df, dr)
         k = min(1.0, self.max_horizontal_accel_m_s2 * dt / step) if step > 0 else 1.0
+        df, dr = df * k, dr * k
+        if view is not None:
+            df = min(max(df, -view.backward_m_s2 * dt), view.forward_m_s2 * dt)
+            dr = min(max(dr, -view.left_m_s2 * dt), view.right_m_s2 * dt)
         return VelocityCommand(
-            prev.forward_m_s + df * k,
-            prev.right_m_s + dr * k,
+            prev.forward_m_s + df,
+            prev.right_m_s + dr,
             prev.down_m_s + _clip(want.down_m_s - prev.down_m_s, self.max_vertical_accel_m_s2 * dt),
             prev.yawspeed_deg_s
             + _clip(want.yawspeed_deg_s - prev.yawspeed_deg_s, self.max_yaw_accel_deg_s2 * dt),
@@ -149,6 +161,7 @@ class OffboardSession:
         self._state = SessionState.IDLE
         self._task: asyncio.Task[None] | None = None
         self._command = ZERO_VELOCITY
+        self._view: ViewBounds | None = None
         self._stamp = -math.inf
         self._sent = ZERO_VELOCITY
         self._sent_t = -math.inf
@@ -214,8 +227,11 @@ class OffboardSession:
         self._set_state(SessionState.ENGAGED, "operator engaged")
         self._task = asyncio.create_task(self._run(), name="offboard-stream")
 
-    def submit(self, command: VelocityCommand, stamp: float | None = None) -> None:
-        """Set the newest command; stamp = time of the target data it came from (session clock).
+    def submit(
+        self, command: VelocityCommand, stamp: float | None = None, view: ViewBounds | None = None
+    ) -> None:
+        """Set the newest command; stamp = time of the target data it came from (session clock); view =
+        acceleration caps that keep the target in the camera's view (None: only the Limits).
 
         Raises:
             FlightError: the command or stamp is NaN/inf (refused, never sent).
@@ -223,7 +239,7 @@ class OffboardSession:
         if not command.is_finite() or (stamp is not None and not math.isfinite(stamp)):
             self._event("refused", f"refused non-finite command {command} (stamp {stamp})")
             raise FlightError(f"refusing non-finite velocity command {command}")
-        self._command = command
+        self._command, self._view = command, view
         self._stamp = self._clock() if stamp is None else stamp
 
     async def stop(self, reason: str = "operator STOP") -> None:
@@ -321,13 +337,14 @@ class OffboardSession:
         await self._send(self._shape(self._command, tel, now))
 
     def _shape(self, cmd: VelocityCommand, tel: Telemetry, now: float) -> VelocityCommand:
-        """Clamp, geofence cut, acceleration limits."""
-        want = self.limits.clamp(cmd)
+        """Clamp, geofence cut, acceleration limits (with the view caps unless the fence cut the command)."""
+        want, view = self.limits.clamp(cmd), self._view
         if self.geofence is not None:
             v = body_to_ned(want, tel.yaw_deg)
             cut = self.geofence.limit(tel.position_ned, v)
             if any(abs(a - b) > 1e-9 for a, b in zip(cut, v, strict=True)):
                 self._event("geofence", "outward command cut at the fence", want)
+                view = None  # braking at the fence must not wait for the camera's view
             want = ned_to_body(cut, tel.yaw_deg, want.yawspeed_deg_s)
         dt = min(max(now - self._sent_t, 0.0), 2.0 * self.period_s)
-        return self.limits.clamp(self.limits.ramp(self._sent, want, dt))
+        return self.limits.clamp(self.limits.ramp(self._sent, want, dt, view))
