@@ -257,6 +257,17 @@ class Detector:
             return float(np.max(patches @ d))
         return float(_unit((w[:, None] * patches).sum(axis=0)) @ d)
 
+    def peaks(self, frame: Frame, descriptor: np.ndarray, k: int) -> list[tuple[float, float, float]]:
+        """The k strongest peaks >= peak_floor of the DINO similarity map to `descriptor` (no SAM).
+
+        Returns:
+            [(x, y, similarity)], pixels of the peak cells' centres, strongest first.
+        """
+        sim = self._features(frame).similarity(descriptor)
+        found = prop.find_peaks(sim, k, self.peak_floor)
+        xy = prop.grid_to_pixels(found, sim.shape, (frame.width, frame.height))
+        return [(float(x), float(y), p.value) for (x, y), p in zip(xy, found, strict=True)]
+
     def peak_elsewhere(self, frame: Frame, descriptor: np.ndarray, box: Box) -> bool:
         """Whether the DINO similarity map to `descriptor` peaks away from `box` (cached features only).
 

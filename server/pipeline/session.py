@@ -19,7 +19,11 @@ Re-detection levels:
   the score, but a low similarity never declares loss.
 - operator: on loss (tracker failure or failed verification) the state is LOST until new queries arrive.
 - auto: on loss the state is LOST for that frame, then REDETECTING: searches run on fresh frames until the
-  object is found, then the tracker is re-initialised.
+  object is found, then the tracker is re-initialised. Once a check has passed, the search knows the
+  target's appearance (a grey crop of the verified box) and five of every six passes try only
+  server.pipeline.quickfind (DINO peaks + correlation, ~0.25 s); the sixth also runs SAM (~1 s, for a
+  target that changed its look): a pass of SAM while the target comes back would delay finding it. A search's
+  detection must be within 2.5x the area of the last good box (not a sliver beside an occluder).
 
 Carrying a result computed on frame k forward to a later frame j: the worker starts a tracker on frame k
 at the result's box and steps it through the frames buffered since k (a few strided steps); the fast path
@@ -63,6 +67,7 @@ from server.pipeline.types import Box, Frame, Mask, Query, RedetectLevel, TrackS
 from server.pipeline.worker import FrameBuffer, Job, Result, Worker, run_job
 
 log = logging.getLogger(__name__)
+FULL_SEARCH_EVERY = 6  # with a known appearance, every 6th search pass also runs SAM (quickfind)
 
 
 class TrackSession:
@@ -139,6 +144,8 @@ class TrackSession:
         self._state = TrackStatus.IDLE
         self._box: Box | None = None
         self._last_good: Box | None = None
+        self._appearance: np.ndarray | None = None  # grey crop of the last box a check passed
+        self._search_passes = 0
         self._score: float | None = None
         self._fails = self._lost_frames = self._redetections = 0
         self._searching = False  # ACQUIRING: the acquisition's box was stale; searching current frames
@@ -269,6 +276,7 @@ class TrackSession:
         self._fails = self._lost_frames = 0
         self._searching, self._unverified = False, None
         if state in (TrackStatus.IDLE, TrackStatus.ACQUIRING):
+            self._appearance = None
             self.memory.reset()
             self.box_memory.reset()
             self._history.clear()
@@ -332,7 +340,14 @@ class TrackSession:
             self._state == TrackStatus.ACQUIRING and self._searching
         ):
             accept = self._adaptive(self.redetect_threshold)
-            self._worker.submit(Job("search", gen, frame, query_vec=self.memory.query(), accept=accept))
+            ref = self._last_good
+            size = (ref.x1 - ref.x0, ref.y1 - ref.y0) if ref is not None else None
+            # with an appearance, five quick passes (~0.25 s) for each full one (SAM, ~1 s)
+            self._search_passes += 1
+            full = self._appearance is None or self._search_passes % FULL_SEARCH_EVERY == 0
+            job = Job("search", gen, frame, query_vec=self.memory.query(), accept=accept, size_ref=size,
+                      appearance=self._appearance, full=full)  # fmt: skip
+            self._worker.submit(job)
 
     def _adaptive(self, floor: float) -> float:
         """`floor`, raised to (median similarity of the passed checks - slack) once there are 3 of them."""
@@ -382,7 +397,7 @@ class TrackSession:
             log.info(
                 "acquisition result of frame %d is stale at frame %d: searching", r.frame_index, frame.index
             )
-            self._searching = True
+            self._searching, self._last_good = True, r.box  # the search's size reference
             return False
         return self._adopt(r, frame)
 
@@ -435,6 +450,7 @@ class TrackSession:
         log.debug("check of frame %d: similarity %.3f (threshold %.3f)", r.frame_index, score, threshold)
         if score >= threshold:
             self._fails = 0
+            self._appearance = r.crop if r.crop is not None else self._appearance
             self.box_memory.add(r.descriptor)
             self._history.append(score)
             return False

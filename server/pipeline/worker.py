@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from server.pipeline.quickfind import appearance_crop, quick_find
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Frame, Mask, Query
 
@@ -46,6 +47,12 @@ class Job:
         query_vec: search/check: (384,) float32 unit (mask-pooled) descriptor to look for.
         accept: search: least similarity of a detection; check: of a drift detection.
         drift: check: also look for the object away from the tracked box (auto level).
+        appearance: search: (h, w) uint8 grey crop of the target's last verified tracked box; with it the
+            search first tries server.pipeline.quickfind (no SAM).
+        full: search: when the quick try fails, run the detector (SAM) too; False: report nothing found.
+        size_ref: search: (w, h) pixels of the target's last good box; a detection whose area differs from
+            it by more than SIZE_RATIO_MAX either way is refused (a sliver of the target beside an occluder
+            is found at the target's similarity, and a tracker started on it loses the rest).
     """
 
     kind: str
@@ -56,6 +63,9 @@ class Job:
     query_vec: np.ndarray | None = None
     accept: float = -1.0
     drift: bool = False
+    size_ref: tuple[float, float] | None = None
+    appearance: np.ndarray | None = None
+    full: bool = True
 
 
 @dataclass
@@ -77,6 +87,8 @@ class Result:
         tracked_to: index of the last frame the tracker saw.
         gap: the catch-up could not bridge from the job's frame to the present (frames left the buffer,
             a stream break, or a failed tracker step): the box is stale.
+        crop: check: (h, w) uint8 grey crop of the checked box (the session keeps the last one that passed
+            as the search's `appearance`).
         error: one line when the job raised.
     """
 
@@ -94,6 +106,7 @@ class Result:
     tracker: BoxTracker | None = None
     tracked_to: int = -1
     gap: bool = False
+    crop: np.ndarray | None = None
     error: str | None = None
 
 
@@ -235,6 +248,20 @@ def catch_up(
 # ---- the jobs (run on the worker thread) ---------------------------------------------------------------
 
 
+SIZE_RATIO_MAX = 2.5  # area of a re-detection vs the last good box, either way
+
+
+def size_consistent(
+    box: Box, size_ref: tuple[float, float] | None, ratio_max: float = SIZE_RATIO_MAX
+) -> bool:
+    """Whether `box`'s area is within ratio_max (either way) of the reference (w, h); True without one."""
+    if size_ref is None:
+        return True
+    ref = max(size_ref[0], 1.0) * max(size_ref[1], 1.0)
+    area = max(box.x1 - box.x0, 1.0) * max(box.y1 - box.y0, 1.0)
+    return 1.0 / ratio_max <= area / ref <= ratio_max
+
+
 def run_job(
     job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
 ) -> Result:
@@ -253,14 +280,47 @@ def run_job(
     if job.kind == "acquire":
         return _acquire(job, detector, frames, new_tracker, steps)
     assert job.query_vec is not None
-    found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
+    t0 = time.perf_counter()
+    if job.appearance is not None:
+        hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept)
+        if hit is not None and size_consistent(hit.box, job.size_ref):
+            log.debug(
+                "search of frame %d: quick hit %.2f (ncc %.2f) at %s in %.0f ms", job.frame.index, hit.score,
+                hit.ncc, [round(v) for v in hit.box.as_list()], (time.perf_counter() - t0) * 1e3,
+            )  # fmt: skip
+            return _found("search", job, hit.box, None, hit.score, frames, new_tracker, steps)
+        if not job.full:
+            ms = (time.perf_counter() - t0) * 1e3
+            log.debug("search of frame %d: no quick hit in %.0f ms", job.frame.index, ms)
+            return Result("search", job.generation, job.frame.index, 0.0)
+    detected = detector.detect(job.frame, job.query_vec[None, :])
+    log.debug(
+        "search of frame %d: best %s (accept %.2f) in %.0f ms", job.frame.index,
+        f"{detected[0].score:.2f} at {[round(v) for v in detected[0].box.as_list()]}" if detected else "none",
+        job.accept, (time.perf_counter() - t0) * 1e3,
+    )  # fmt: skip
+    found = [d for d in detected if d.score >= job.accept and size_consistent(d.box, job.size_ref)]
     if not found:
         return Result("search", job.generation, job.frame.index, 0.0)
     best = found[0]
-    tracker, done = catch_up(new_tracker(), job.frame, best.box, frames, steps)
+    return _found("search", job, best.box, best.mask, best.score, frames, new_tracker, steps)
+
+
+def _found(
+    kind: str,
+    job: Job,
+    box: Box,
+    mask: Mask | None,
+    score: float,
+    frames: FrameBuffer,
+    new_tracker: Callable[[], BoxTracker],
+    steps: int,
+) -> Result:
+    """A result for an object found at `box` on the job's frame, with a tracker caught up from there."""
+    tracker, done = catch_up(new_tracker(), job.frame, box, frames, steps)
     return Result(
-        "search", job.generation, job.frame.index, 0.0, box=best.box, mask=best.mask, score=best.score,
-        tracker=tracker, tracked_to=done, gap=tracker is None,
+        kind, job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score, tracker=tracker,
+        tracked_to=done, gap=tracker is None,
     )  # fmt: skip
 
 
@@ -308,6 +368,7 @@ def _check(
     assert job.box is not None
     desc = detector.describe_box(job.frame, job.box)
     result = Result("check", job.generation, job.frame.index, 0.0, descriptor=desc)
+    result.crop = appearance_crop(job.frame.image, job.box)
     if job.query_vec is None:
         return result
     result.score = detector.match_in_box(job.frame, job.query_vec, job.box)

@@ -87,6 +87,12 @@ class FakeDetector:
     def peak_elsewhere(self, frame: Frame, descriptor: np.ndarray, box: Box) -> bool:
         return True  # let every drift check detect (the real one skips it when the map peaks in the box)
 
+    def peaks(self, frame: Frame, descriptor: np.ndarray, k: int) -> list[tuple[float, float, float]]:
+        truth = self.truth.get(frame.index)
+        if truth is None or self.blind or float(descriptor @ TARGET) < 0.6:
+            return []
+        return [((truth.x0 + truth.x1) / 2.0, (truth.y0 + truth.y1) / 2.0, 0.9)][:k]
+
     def detect(self, frame: Frame, descriptors: np.ndarray) -> list[Detection]:
         self._enter("detect")
         truth = self.truth.get(frame.index)

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from server.pipeline.detect import Detector
+from server.pipeline.quickfind import appearance_crop
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Frame
-from server.pipeline.worker import FrameBuffer, Job, catch_up, run_job
+from server.pipeline.worker import FrameBuffer, Job, catch_up, run_job, size_consistent
 from tests.pipeline import scenes
 
 MOTION = scenes.linear_motion((200, 240), (400, 240), (1.0, 1.0))
@@ -118,3 +119,50 @@ def test_a_drift_check_recentres_only_on_a_clearly_better_match(tracked: float, 
     result = run_job(job, _DriftDetector(tracked, 0.92), buf, lambda: BoxTracker("csrt"), 6)
     assert (result.box is not None) == recentred  # a 0.92 look-alike is no reason to leave a 0.85 match
     assert result.score == pytest.approx(0.92 if recentred else tracked)
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_a_search_with_a_known_appearance_finds_the_target_without_sam(describer) -> None:
+    """Real DINO, no segmenter at all: the box can only come from the quick path (quickfind)."""
+    frames, truth = _scene(30)
+    buf = FrameBuffer(90)
+    for f in frames:
+        buf.append(f)
+    det = Detector(None, describer)
+    query = det.describe_box(frames[0], truth[0])
+    appearance = appearance_crop(frames[0].image, truth[0])
+    job = Job("search", 0, frames[20], query_vec=query, accept=0.6, appearance=appearance, full=False,
+              size_ref=(truth[0].x1 - truth[0].x0, truth[0].y1 - truth[0].y0))  # fmt: skip
+    result = run_job(job, det, buf, lambda: BoxTracker("csrt"), 6)
+    assert result.box is not None
+    assert iou(result.box, truth[20]) > 0.6
+    assert result.tracker is not None
+    assert result.mask is None
+
+
+class _NoDetect:
+    """Peaks nowhere; detect must not be called by a quick-only pass."""
+
+    def peaks(self, frame: Frame, descriptor: np.ndarray, k: int) -> list:
+        return []
+
+    def detect(self, frame: Frame, descriptors: np.ndarray) -> list:
+        raise AssertionError("a quick-only search pass ran the detector")
+
+
+def test_a_quick_only_search_pass_never_runs_the_detector() -> None:
+    frames, _ = _scene(4)
+    buf = FrameBuffer(90)
+    job = Job("search", 0, frames[1], query_vec=np.ones(4, np.float32) / 2.0, accept=0.8, full=False,
+              appearance=np.full((30, 30), 128, np.uint8))  # fmt: skip
+    result = run_job(job, _NoDetect(), buf, lambda: BoxTracker("csrt"), 6)
+    assert result.box is None
+
+
+@pytest.mark.parametrize(
+    ("w", "h", "ok"), [(50, 50, True), (15, 54, False), (80, 80, True), (100, 100, False)]
+)
+def test_a_search_detection_must_have_about_the_last_good_size(w: float, h: float, ok: bool) -> None:
+    assert size_consistent(Box(0, 0, w, h), (53.0, 53.0)) is ok
+    assert size_consistent(Box(0, 0, w, h), None)

@@ -1,0 +1,136 @@
+"""Quick re-detection: find the lost target again without SAM, from DINO peaks and its last appearance.
+
+A search (server.pipeline.worker) costs one SAM embedding (~1 s live on 2 cores beside the simulator)
+whenever the DINO similarity map has a peak; the DINO map alone costs ~0.2 s. The target usually comes back
+looking as it did when it was lost (same altitude, same object), so before SAM the search tries this:
+around each of the strongest DINO peaks, normalised cross-correlation with the target's last verified
+appearance (a grey crop of its tracked box at a few rotations, since a walking target turns; at its own
+size, then 15 % smaller and larger) places a box. The box is accepted only when that correlation reaches
+`min_ncc` and the DINO match of the box (Detector.match_in_box, comparable with a detection's similarity)
+reaches the search's threshold. If no peak passes, the search goes on with SAM as before.
+
+Pixels: XYXY, x right, y down, on the search frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from server.pipeline.types import Box, Frame
+
+ANGLES_DEG = tuple(range(-90, 91, 15))  # a square target seen from above looks the same every 90 deg
+SCALES = (1.0, 0.85, 1.18)  # the appearance at its own size first, then a little smaller and larger
+MIN_NCC = 0.5
+MAX_PEAKS = 3
+MIN_SIDE_PX = 8
+
+
+@dataclass(frozen=True)
+class QuickHit:
+    """A quick re-detection: the box, its DINO match to the query, the correlation that placed it."""
+
+    box: Box
+    score: float
+    ncc: float
+
+
+def grey(image: np.ndarray) -> np.ndarray:
+    """HxW uint8 grey of an HxWx3 uint8 RGB (or already grey) image."""
+    return image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+
+def appearance_crop(image: np.ndarray, box: Box) -> np.ndarray | None:
+    """The grey crop (h, w) uint8 of `box` on an HxWx3 RGB image, None when it is too small or off-frame."""
+    h, w = image.shape[:2]
+    b = box.clipped(w, h)
+    x0, y0, x1, y1 = round(b.x0), round(b.y0), round(b.x1), round(b.y1)
+    if x1 - x0 < MIN_SIDE_PX or y1 - y0 < MIN_SIDE_PX:
+        return None
+    return np.ascontiguousarray(grey(image[y0:y1, x0:x1]))
+
+
+def _rotated(template: np.ndarray, angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The template rotated about its centre and the mask (uint8 0/255) of its inscribed disc."""
+    h, w = template.shape
+    rot = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), angle_deg, 1.0)
+    out = cv2.warpAffine(template, rot, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    mask = np.zeros((h, w), np.uint8)
+    cv2.circle(mask, (w // 2, h // 2), max(1, int(0.45 * min(w, h))), 255, -1)
+    return out, mask
+
+
+def _best_match(window: np.ndarray, template: np.ndarray) -> tuple[float, tuple[int, int]]:
+    """Best masked NCC of the template at any rotation in ANGLES_DEG over `window`: (ncc, (x, y) top-left)."""
+    best, where = -1.0, (0, 0)
+    for angle in ANGLES_DEG:
+        tpl, mask = _rotated(template, angle)
+        res = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED, mask=mask)
+        res = np.nan_to_num(res, nan=-1.0, posinf=-1.0, neginf=-1.0)
+        _, value, _, loc = cv2.minMaxLoc(res)
+        if value > best:
+            best, where = float(value), (int(loc[0]), int(loc[1]))
+    return best, where
+
+
+def quick_find(
+    detector: Any,
+    frame: Frame,
+    query: np.ndarray,
+    appearance: np.ndarray,
+    accept: float,
+    *,
+    min_ncc: float = MIN_NCC,
+    max_peaks: int = MAX_PEAKS,
+) -> QuickHit | None:
+    """The lost target near one of the DINO peaks, placed by its appearance, or None (then run SAM).
+
+    Args:
+        detector: a server.pipeline.detect.Detector (peaks, match_in_box).
+        frame: the search frame.
+        query: (384,) unit descriptor the search looks for.
+        appearance: (h, w) uint8 grey crop of the target's last verified tracked box.
+        accept: least DINO match of the placed box (the search's threshold).
+        min_ncc: least correlation of the appearance at the placed box.
+        max_peaks: how many peaks, strongest first, are tried.
+    """
+    img = grey(frame.image)
+    peaks = detector.peaks(frame, query, max_peaks)
+    for scale in SCALES if peaks else ():
+        tpl = appearance if scale == 1.0 else cv2.resize(appearance, None, fx=scale, fy=scale)
+        for x, y, _ in peaks:
+            hit = _at_peak(detector, frame, img, query, tpl, (x, y), accept, min_ncc)
+            if hit is not None:
+                return hit
+    return None
+
+
+def _at_peak(
+    detector: Any,
+    frame: Frame,
+    img: np.ndarray,
+    query: np.ndarray,
+    tpl: np.ndarray,
+    xy: tuple[float, float],
+    accept: float,
+    min_ncc: float,
+) -> QuickHit | None:
+    """Place `tpl` (h, w) near the peak at xy (pixels) on the grey frame `img`; verify it with DINO."""
+    th, tw = tpl.shape
+    height, width = img.shape
+    if min(th, tw) < MIN_SIDE_PX or th >= height or tw >= width:
+        return None
+    x, y = xy  # the peak cell lies somewhere on the target: look one target size around it
+    x0, y0 = int(max(0, x - 1.5 * tw)), int(max(0, y - 1.5 * th))
+    x1, y1 = int(min(width, x + 1.5 * tw)), int(min(height, y + 1.5 * th))
+    if x1 - x0 <= tw or y1 - y0 <= th:
+        return None
+    ncc, (dx, dy) = _best_match(img[y0:y1, x0:x1], tpl)
+    if ncc < min_ncc:
+        return None
+    box = Box(float(x0 + dx), float(y0 + dy), float(x0 + dx + tw), float(y0 + dy + th))
+    score = float(detector.match_in_box(frame, query, box))
+    return QuickHit(box, score, ncc) if score >= accept else None

@@ -1,0 +1,97 @@
+"""Quick re-detection (no SAM): the target's last appearance placed at a DINO peak, verified by DINO.
+
+The detector is faked (its peaks and match_in_box answer from the scene's truth); the correlation that
+places the box runs for real on real-photo scenes. The path through the real models is exercised by the
+session's re-detection tests and `tar-gcs eval` (gcs.log: "quick hit").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import pytest
+
+from server.pipeline.quickfind import appearance_crop, quick_find
+from server.pipeline.track import iou
+from server.pipeline.types import Box, Frame
+from tests.pipeline import scenes
+
+QUERY = np.eye(384, dtype=np.float32)[0]
+
+
+@dataclass
+class PeakDetector:
+    """Peaks at given pixels; match_in_box is 0.9 on boxes overlapping `truth` (IoU > 0.5), else 0.2."""
+
+    truth: Box
+    at: list[tuple[float, float]]
+    asked: list[Box] = field(default_factory=list)
+
+    def peaks(self, frame: Frame, descriptor: np.ndarray, k: int) -> list[tuple[float, float, float]]:
+        return [(x, y, 0.8) for x, y in self.at[:k]]
+
+    def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box) -> float:
+        self.asked.append(box)
+        return 0.9 if iou(box, self.truth) > 0.5 else 0.2
+
+
+def _scene(name: str = "cup", angle_deg: float = 0.0, at: tuple[int, int] = (300, 200)):
+    obj = scenes.patch(name, 60)
+    if angle_deg:
+        h, w = obj.shape[:2]
+        rot = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle_deg, 1.0)
+        obj = cv2.warpAffine(obj, rot, (w, h), borderMode=cv2.BORDER_REFLECT)
+    image, (box,) = scenes.compose(scenes.background("grass"), [scenes.Placement(obj, *at)])
+    assert box is not None
+    return Frame(image, 7, 0.0), box
+
+
+@pytest.fixture(scope="module")
+def appearance() -> np.ndarray:
+    frame, box = _scene(at=(100, 300))
+    crop = appearance_crop(frame.image, box)
+    assert crop is not None
+    return crop
+
+
+@pytest.mark.parametrize("angle", [0.0, 30.0, -60.0])
+def test_the_target_is_placed_where_it_is_even_turned(appearance: np.ndarray, angle: float) -> None:
+    frame, truth = _scene(angle_deg=angle)
+    peak = ((truth.x0 + truth.x1) / 2 + 15, (truth.y0 + truth.y1) / 2 - 10)  # a patch cell on the object
+    det = PeakDetector(truth, [(500.0, 80.0), peak])  # the strongest peak is on grass
+    hit = quick_find(det, frame, QUERY, appearance, accept=0.8)
+    assert hit is not None
+    assert iou(hit.box, truth) > 0.75
+    assert hit.score == pytest.approx(0.9)
+    assert hit.ncc >= 0.5
+
+
+def test_no_hit_when_the_appearance_is_not_there(appearance: np.ndarray) -> None:
+    frame, truth = _scene(name="rocket")  # another object where the peak is
+    det = PeakDetector(truth, [((truth.x0 + truth.x1) / 2, (truth.y0 + truth.y1) / 2)])
+    assert quick_find(det, frame, QUERY, appearance, accept=0.8) is None
+
+
+def test_no_hit_when_dino_does_not_confirm_the_place(appearance: np.ndarray) -> None:
+    frame, truth = _scene()
+    det = PeakDetector(Box(0, 0, 10, 10), [((truth.x0 + truth.x1) / 2, (truth.y0 + truth.y1) / 2)])
+    assert quick_find(det, frame, QUERY, appearance, accept=0.8) is None
+    assert det.asked  # the correlation placed a box; DINO refused it
+
+
+def test_no_peaks_means_no_work(appearance: np.ndarray) -> None:
+    frame, truth = _scene()
+    det = PeakDetector(truth, [])
+    assert quick_find(det, frame, QUERY, appearance, accept=0.8) is None
+    assert det.asked == []
+
+
+def test_appearance_crop_refuses_slivers_and_is_grey() -> None:
+    frame, box = _scene()
+    crop = appearance_crop(frame.image, box)
+    assert crop is not None
+    assert crop.ndim == 2
+    assert crop.dtype == np.uint8
+    assert appearance_crop(frame.image, Box(10, 10, 14, 60)) is None
