@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import sys
 
 
@@ -44,12 +43,11 @@ def run(args: argparse.Namespace) -> int:
 def _log_events() -> None:
     """The GCS's own log lines (track lost, re-detected, link changes...) on stderr, INFO unless
     $TAR_GCS_LOG_LEVEL says otherwise (DEBUG adds every memory check)."""
-    from server.eventlog import add_handler
+    from server.eventlog import add_handler, level_from_env
 
     log = add_handler(logging.StreamHandler(sys.stderr), "%H:%M:%S")
-    wanted = os.environ.get("TAR_GCS_LOG_LEVEL", "INFO").strip().upper()
-    level = logging.getLevelName(wanted)
-    log.setLevel(level if isinstance(level, int) else logging.INFO)
+    level, warning = level_from_env()
+    log.setLevel(level)
     log.propagate = False
-    if not isinstance(level, int):
-        log.warning("TAR_GCS_LOG_LEVEL=%s is not DEBUG, INFO, WARNING or ERROR: using INFO", wanted)
+    if warning:
+        log.warning("%s", warning)

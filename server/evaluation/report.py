@@ -6,7 +6,10 @@
     tracked_fraction: frames in state tracking / frames processed while engaged (track.csv rows). With
         `oracle=True` (the servo ran on the truth box) it is the share of truth records with a visible target.
     redetections: track-state changes lost/redetecting -> tracking.
-    unrecovered_losses: losses (tracking -> lost/redetecting) with no re-acquisition before the run ended.
+    unrecovered_losses: losses (tracking -> lost/redetecting) with no re-acquisition before the run ended,
+        although the truth showed the target visible for at least CENSOR_VISIBLE_S after the loss.
+    censored_losses: losses still open at the end that had less visible time than that (the run ended
+        while the target was hidden, or just after it came back): not a failure to re-detect, counted apart.
     reacquire_s: seconds from each loss to its re-acquisition (list).
     occlusions: times the truth says the target went from visible to hidden while engaged.
     box_iou_mean: mean IoU of the tracked box (state tracking) against the truth box of the newest truth
@@ -63,6 +66,9 @@ def trajectories(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return arr[:, 0], arr[:, 1:4], arr[:, 4:7]
 
 
+CENSOR_VISIBLE_S = 2.0  # visible time a loss needs before the end to count as unrecovered
+
+
 def follow_alignment(run: Run, rate_hz: float = 10.0) -> tuple[np.ndarray, np.ndarray, DTWResult]:
     """The drone's and the target's N-E trajectories on one clock, (k, 2) m each, and their DTW."""
     t, drone, target = trajectories(run)
@@ -75,8 +81,23 @@ def follow_alignment(run: Run, rate_hz: float = 10.0) -> tuple[np.ndarray, np.nd
     return a, b, dtw(a, b)
 
 
+def visible_time_s(run: Run, since: float, until: float) -> float:
+    """Seconds in [since, until] (GCS clock) during which the truth shows the target visible."""
+    tr = run.streams.get("truth") or {}
+    if "visible" not in tr or not len(tr["t"]):
+        return 0.0
+    order = np.argsort(tr["t"], kind="stable")
+    t, vis = np.asarray(tr["t"], np.float64)[order], np.asarray(tr["visible"])[order] > 0.5
+    dt = np.diff(t, append=t[-1])
+    inside = (t >= since) & (t < until)
+    return float(np.sum(dt[inside & vis]))
+
+
 def track_events(states: list[str], t: np.ndarray) -> dict[str, Any]:
-    """Losses and re-acquisitions from a per-frame state sequence (track.csv `state`, `t` in s)."""
+    """Losses and re-acquisitions from a per-frame state sequence (track.csv `state`, `t` in s).
+
+    `open_since` is the time of a loss still open at the last frame (None when the run ended tracking).
+    """
     reacquire: list[float] = []
     lost_since: float | None = None
     losses = 0
@@ -90,7 +111,7 @@ def track_events(states: list[str], t: np.ndarray) -> dict[str, Any]:
             lost_since = None
         prev = s
     return {"losses": losses, "redetections": len(reacquire), "reacquire_s": reacquire,
-            "unrecovered_losses": int(lost_since is not None)}  # fmt: skip
+            "unrecovered_losses": int(lost_since is not None), "open_since": lost_since}  # fmt: skip
 
 
 def mean_box_iou(run: Run) -> float | None:
@@ -134,7 +155,11 @@ def summarize_run(folder: str | Path, *, oracle: bool = False, rate_hz: float = 
     _, _, res = follow_alignment(run, rate_hz)
     tk = run.streams.get("track") or {}
     states = list(tk.get("state", []))
-    ev = track_events(states, np.asarray(tk.get("t", []), dtype=np.float64))
+    tk_t = np.asarray(tk.get("t", []), dtype=np.float64)
+    ev = track_events(states, tk_t)
+    censored = 0
+    if ev["open_since"] is not None and visible_time_s(run, ev["open_since"], tk_t[-1]) < CENSOR_VISIBLE_S:
+        censored, ev["unrecovered_losses"] = 1, 0
     truth_t = np.asarray((run.streams.get("truth") or {}).get("t", []))
     if oracle:
         vis = np.asarray(run.streams["truth"]["visible"])
@@ -152,6 +177,7 @@ def summarize_run(folder: str | Path, *, oracle: bool = False, rate_hz: float = 
         "redetections": ev["redetections"],
         "losses": ev["losses"],
         "unrecovered_losses": ev["unrecovered_losses"],
+        "censored_losses": censored,
         "reacquire_s": ev["reacquire_s"],
         "occlusions": occlusions(run),
         "box_iou_mean": None if oracle else _round(mean_box_iou(run)),

@@ -211,19 +211,30 @@ def is_tracking(mission: Any) -> bool:
     return bool(out and out.track and out.track.state is TrackStatus.TRACKING)
 
 
+class SteadyTracking:
+    """Polled: True once the mission has tracked the target without a break for hold_s (as an operator
+    waits before engaging: a fresh tracker can still drop a target it locked a few frames ago)."""
+
+    def __init__(self, mission: Any, hold_s: float = 1.0) -> None:
+        self.mission, self.hold_s = mission, hold_s
+        self._since: float | None = None
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        self._since = (self._since or now) if is_tracking(self.mission) else None
+        return self._since is not None and now - self._since >= self.hold_s
+
+
 async def wait_steady_tracking(mission: Any, hold_s: float = 1.0, timeout_s: float = 30.0) -> None:
-    """Wait until the target has been tracked without a break for hold_s (as an operator would before
-    engaging: a fresh tracker can still drop a target it locked a few frames ago).
+    """Wait until SteadyTracking(mission, hold_s) holds.
 
     Raises:
         EvalError: tracking did not hold for hold_s within timeout_s.
     """
-    since: float | None = None
+    steady = SteadyTracking(mission, hold_s)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        now = time.monotonic()
-        since = (since or now) if is_tracking(mission) else None
-        if since is not None and now - since >= hold_s:
+        if steady():
             return
         await asyncio.sleep(0.05)
     raise EvalError(f"tracking did not hold for {hold_s:g} s within {timeout_s:g} s")

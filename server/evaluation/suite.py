@@ -9,7 +9,8 @@ One run (`run_case`): tar-sim on free ports, the mission engine against it (real
 over UDP), take off, fly over the target by the truth stream (`runner.approach`), give the query (box or
 click from the truth box of the first record where the target is visible and near the image centre, i.e.
 once the approach has brought the drone over it, as an operator would; template:
-the target's own texture, rotated 20 deg and rescaled, never a frame crop), wait for tracking, engage,
+the target's own texture, rotated 20 deg and rescaled, never a frame crop), keep flying over the target
+until it has been tracked for 1 s without a break, engage,
 follow, STOP, land; then summary.json + figures from the run folder (server.evaluation.report).
 """
 
@@ -30,8 +31,8 @@ import numpy as np
 import yaml
 
 from server.evaluation import runner
-from server.evaluation.report import write_report
-from server.eventlog import add_handler
+from server.evaluation.report import CENSOR_VISIBLE_S, write_report
+from server.eventlog import add_handler, level_from_env
 from server.pipeline.types import Box, Click, Query, Template
 
 PAPER_MEAN_DTW_M: dict[str, float] = {
@@ -103,11 +104,14 @@ def read_scenario(name_or_path: str) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def _gcs_log(path: Path) -> Iterator[None]:
-    """Copy the `server` loggers' INFO lines into `path` while the block runs."""
+    """Copy the `server` loggers' INFO lines (or $TAR_GCS_LOG_LEVEL's) into `path` while the block runs."""
     handler = logging.FileHandler(path, encoding="utf-8")
     log = add_handler(handler)
     level = log.level
-    log.setLevel(min(level or logging.INFO, logging.INFO))
+    wanted, warning = level_from_env()
+    log.setLevel(min(level or wanted, wanted))
+    if warning:
+        log.warning("%s", warning)
     try:
         yield
     finally:
@@ -180,6 +184,7 @@ async def _fly_case(mission: Any, modality: str, template: Query | None, duratio
     await runner.wait_ready(mission, say, truth=True)
     await runner.take_off(mission, say)
     given: list[Query] = []
+    steady = runner.SteadyTracking(mission)  # keep flying over the target until the track holds
 
     async def step() -> bool:
         if oracle:
@@ -192,7 +197,7 @@ async def _fly_case(mission: Any, modality: str, template: Query | None, duratio
                 given.append(q)
                 say(f"query given: {type(q).__name__.lower()}")
             return False
-        return runner.is_tracking(mission)
+        return steady()
 
     await runner.approach(mission, step)
     say("tracking" if not oracle else "target in view (oracle)")
@@ -262,10 +267,13 @@ def results_table(rows: list[tuple[Case, dict[str, Any] | None, str | None]]) ->
         met = "yes" if s["mean_dtw_m"] <= goal and not s["unrecovered_losses"] and not early else "no"
         met += f" (ended early: {early.split(': ', 1)[-1]})" if early else ""
         re_s = ", ".join(f"{x:.1f}" for x in s["reacquire_s"]) or "-"
+        unrec = f"{s['unrecovered_losses']}" + (
+            f" (+{s['censored_losses']} censored)" if s.get("censored_losses") else ""
+        )
         lines.append(
             f"| {case.name} | {case.perception} | {s['mean_dtw_m']:.3f} | "
             f"{_fmt(PAPER_MEAN_DTW_M.get(case.name))} | {goal} | {met} | {_fmt(s['tracked_fraction'])} | "
-            f"{s['redetections']} | {s['unrecovered_losses']} | {re_s} | {_fmt(s['box_iou_mean'])} |"
+            f"{s['redetections']} | {unrec} | {re_s} | {_fmt(s['box_iou_mean'])} |"
         )
     lines.append(f"| apriltag_vtm_node (paper only: VOXL AprilTag) | - | - | "
                  f"{PAPER_MEAN_DTW_M['apriltag_vtm_node']} | | | | | | | |")  # fmt: skip
@@ -291,8 +299,10 @@ def results_markdown(table: str, duration_s: float, seconds: float) -> str:
         "Simulated runs (tar-sim: PX4-like vehicle over MAVLink, rendered camera over RTSP, truth stream)"
         " beside the TAR paper's real flights (Vicon). Mean DTW is over the horizontal N-E trajectories of"
         " drone and target from engage to STOP, 10 Hz. Goals: <= 0.3 m without obstruction, <= 0.5 m with; no"
-        " unrecovered loss. `met` needs both. Oracle rows feed the servo the truth box (the controller"
-        " alone).",
+        " unrecovered loss. `met` needs both. A loss still open at STOP counts as censored, not"
+        f" unrecovered, when the truth shows the target visible for less than {CENSOR_VISIBLE_S:g} s after it"
+        " (the run ended while the target was hidden or had just come back). Oracle rows feed the servo the"
+        " truth box (the controller alone).",
         f"Eval settings beyond the defaults: {EVAL_FLIGHT} (the follow survives a ~3 s occlusion).",
         "",
         table,

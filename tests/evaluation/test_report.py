@@ -32,6 +32,7 @@ def make_run(
     states: list[str] | None = None,
     box_shift_px: float = 0.0,
     lag_s: float = 0.0,
+    visible: list[int] | None = None,
 ) -> Path:
     """A run folder: target on a straight line north at 1 m/s, drone offset_e_m east of it and lag_s behind.
 
@@ -45,7 +46,7 @@ def make_run(
         box_t = {"box_x0": 100.0 + i, "box_y0": 50.0, "box_x1": 140.0 + i, "box_y1": 90.0}
         rec.record("truth", {"t": t, "frame": i, "drone_n": north - lag_s, "drone_e": offset_e_m,
                              "drone_d": -5.0, "target_n": north, "target_e": 0.0, "target_d": 0.0,
-                             "visible": 1, **box_t})  # fmt: skip
+                             "visible": visible[i] if visible else 1, **box_t})  # fmt: skip
         state = states[i] if states else "tracking"
         box = (100.0 + i + box_shift_px, 50.0, 140.0 + i + box_shift_px, 90.0)
         rec.record("track", {"t": t + 0.02, "frame": i, "state": state, "score": 0.9,
@@ -109,6 +110,20 @@ def test_tracked_fraction_and_summary_counts(tmp_path: Path) -> None:
     assert s["tracked_fraction"] == pytest.approx(0.9)
     assert (s["redetections"], s["unrecovered_losses"]) == (1, 0)
     assert s["reacquire_s"] == [pytest.approx(1.0, abs=1e-3)]
+
+
+@pytest.mark.parametrize(
+    ("hidden_until", "unrecovered", "censored"),
+    # 10 Hz: the loss at frame 60, the target hidden from there until `hidden_until`, the run ends at 99
+    [(100, 0, 1), (85, 0, 1), (75, 1, 0), (60, 1, 0)],
+)
+def test_a_loss_open_at_the_end_is_censored_unless_the_target_was_visible_2_s(
+    tmp_path: Path, hidden_until: int, unrecovered: int, censored: int
+) -> None:
+    states = ["tracking"] * 60 + ["redetecting"] * 40
+    visible = [1] * 60 + [0] * (hidden_until - 60) + [1] * (100 - hidden_until)
+    s = summarize_run(make_run(tmp_path / "r", states=states, visible=visible))
+    assert (s["unrecovered_losses"], s["censored_losses"]) == (unrecovered, censored)
 
 
 def test_write_report_writes_summary_and_figures(tmp_path: Path) -> None:
