@@ -76,6 +76,27 @@ def _best_match(window: np.ndarray, template: np.ndarray) -> tuple[float, tuple[
     return best, where
 
 
+def ncc_at(image: np.ndarray, box: Box, appearance: np.ndarray, slack_px: int = 10) -> float:
+    """Best masked NCC (any rotation of ANGLES_DEG) of `appearance` within `box` grown by slack_px.
+
+    Args:
+        image: HxWx3 uint8 RGB (or HxW grey) frame.
+        box: XYXY pixels, where the appearance is expected.
+        appearance: (h, w) uint8 grey crop.
+
+    Returns:
+        The correlation in [-1, 1]; -1 when the window cannot hold the appearance (box at the border).
+    """
+    img = grey(image)
+    th, tw = appearance.shape
+    cx, cy = (box.x0 + box.x1) / 2.0, (box.y0 + box.y1) / 2.0
+    x0, y0 = int(max(0, cx - tw / 2.0 - slack_px)), int(max(0, cy - th / 2.0 - slack_px))
+    window = img[y0 : y0 + th + 2 * slack_px, x0 : x0 + tw + 2 * slack_px]
+    if window.shape[0] < th or window.shape[1] < tw:
+        return -1.0
+    return _best_match(window, appearance)[0]
+
+
 def quick_find(
     detector: Any,
     frame: Frame,

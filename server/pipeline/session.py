@@ -20,10 +20,10 @@ Re-detection levels:
 - operator: on loss (tracker failure or failed verification) the state is LOST until new queries arrive.
 - auto: on loss the state is LOST for that frame, then REDETECTING: searches run on fresh frames until the
   object is found, then the tracker is re-initialised. Once a check has passed, the search knows the
-  target's appearance (a grey crop of the verified box) and five of every six passes try only
-  server.pipeline.quickfind (DINO peaks + correlation, ~0.25 s); the sixth also runs SAM (~1 s, for a
-  target that changed its look): a pass of SAM while the target comes back would delay finding it. A search's
-  detection must be within 2.5x the area of the last good box (not a sliver beside an occluder).
+  target's appearance (the anchor: a grey crop of the first verified box) and five of every six passes
+  try only server.pipeline.quickfind (DINO peaks + correlation, ~0.25 s); the sixth also runs SAM (~1 s,
+  for a target that changed its look): a pass of SAM while the target comes back would delay finding it.
+  A search's detection must be within 2.5x the area of the last good box (not a sliver beside an occluder).
 
 Carrying a result computed on frame k forward to a later frame j: the worker starts a tracker on frame k
 at the result's box and steps it through the frames buffered since k (a few strided steps); the fast path
@@ -35,7 +35,9 @@ dropped and the search goes on.
 
 Drift (auto level): when a check's DINO similarity map to the memory peaks away from the tracked box, the
 check also runs detection on its frame; when the best detection lies away from the tracked box, the
-tracker is re-centred there (caught up as above).
+tracker is re-centred there (caught up as above). With the anchor appearance known, a check whose box no
+longer correlates with it while quickfind places it clearly elsewhere re-centres there too (DINO alone
+cannot tell a small target from look-alike ground; its grey appearance can).
 A small target on textured ground is easily dropped by the box tracker, which then "tracks" the ground.
 
 Verification: a check's score is the lower of its box descriptor's similarity to the box memory and
@@ -144,7 +146,7 @@ class TrackSession:
         self._state = TrackStatus.IDLE
         self._box: Box | None = None
         self._last_good: Box | None = None
-        self._appearance: np.ndarray | None = None  # grey crop of the last box a check passed
+        self._appearance: np.ndarray | None = None  # anchor: grey crop of the first box a check passed
         self._search_passes = 0
         self._score: float | None = None
         self._fails = self._lost_frames = self._redetections = 0
@@ -300,6 +302,7 @@ class TrackSession:
         self._unverified = None
         self._state, self._searching = TrackStatus.ACQUIRING, True
         self.box_memory.reset()  # it began at the wrong box; the next passed check starts it again
+        self._appearance = None
 
     # ---- fast path: tracker and scheduling ----------------------------------------------------------
 
@@ -329,7 +332,8 @@ class TrackSession:
         if self._state == TrackStatus.TRACKING and self._box is not None:
             if self._unverified or self._fails or self.memory.due(frame.index):
                 self.memory.mark(frame.index)
-                job = Job("check", gen, frame, box=self._box, query_vec=self.memory.query())
+                job = Job("check", gen, frame, box=self._box, query_vec=self.memory.query(),
+                          appearance=self._appearance)  # fmt: skip
                 # auto: also look for it elsewhere: re-centre a drifted tracker
                 job.drift, job.accept = (
                     self.level == RedetectLevel.AUTO,
@@ -450,7 +454,8 @@ class TrackSession:
         log.debug("check of frame %d: similarity %.3f (threshold %.3f)", r.frame_index, score, threshold)
         if score >= threshold:
             self._fails = 0
-            self._appearance = r.crop if r.crop is not None else self._appearance
+            if self._appearance is None:  # the anchor: the target as first verified after the query
+                self._appearance = r.crop
             self.box_memory.add(r.descriptor)
             self._history.append(score)
             return False

@@ -21,13 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from server.pipeline.quickfind import appearance_crop, quick_find
+from server.pipeline.quickfind import appearance_crop, ncc_at, quick_find
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Frame, Mask, Query
 
 log = logging.getLogger(__name__)
 
 DRIFT_MARGIN = 0.1
+DRIFT_OWN_NCC = 0.45  # the tracked box's correlation with the anchor below this: it may have drifted
+DRIFT_HIT_NCC = 0.7  # ...and quickfind must place the anchor elsewhere at least this well to re-centre
 """A drift check re-centres the tracker only on a detection whose similarity beats the tracked box's
 Detector.match_in_box by this much (both are pooled against the same descriptor)."""
 
@@ -47,8 +49,9 @@ class Job:
         query_vec: search/check: (384,) float32 unit (mask-pooled) descriptor to look for.
         accept: search: least similarity of a detection; check: of a drift detection.
         drift: check: also look for the object away from the tracked box (auto level).
-        appearance: search: (h, w) uint8 grey crop of the target's last verified tracked box; with it the
-            search first tries server.pipeline.quickfind (no SAM).
+        appearance: search/check: (h, w) uint8 grey crop of the target as first verified after the
+            operator's query (the session's anchor). A search first tries server.pipeline.quickfind with it
+            (no SAM); a check whose box no longer looks like it moves to where quickfind places it.
         full: search: when the quick try fails, run the detector (SAM) too; False: report nothing found.
         size_ref: search: (w, h) pixels of the target's last good box; a detection whose area differs from
             it by more than SIZE_RATIO_MAX either way is refused (a sliver of the target beside an occluder
@@ -352,6 +355,29 @@ def _acquire(
     )  # fmt: skip
 
 
+def _appearance_drift(job: Job, detector: Any, result: Result, own: float) -> bool:
+    """Whether the tracked box (anchor correlation `own`) lost the target's look while quickfind places
+    the anchor clearly elsewhere. Sets result.box and .score to that place.
+
+    The DINO score of a box cannot tell a small target from look-alike ground (a 40 px cup and dark
+    patches of grass both score 0.85-0.93), but its grey appearance can: on simulator sequences the cup's
+    anchor correlates 0.92 (median) with the cup and at most 0.59 with grass.
+    """
+    assert job.appearance is not None
+    assert job.box is not None
+    assert job.query_vec is not None
+    if own >= DRIFT_OWN_NCC:
+        return False
+    hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept, min_ncc=DRIFT_HIT_NCC)
+    if hit is None or iou(hit.box, job.box) >= 0.3:
+        log.debug("check of frame %d: box ncc %.2f, no better place for the appearance", job.frame.index, own)
+        return False
+    log.debug("check of frame %d: box ncc %.2f, the appearance is at %s (ncc %.2f, match %.2f)",
+              job.frame.index, own, [round(v) for v in hit.box.as_list()], hit.ncc, hit.score)  # fmt: skip
+    result.box, result.score = hit.box, hit.score
+    return True
+
+
 def _check(
     job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
 ) -> Result:
@@ -364,6 +390,10 @@ def _check(
     tracker: the tracker drifted (onto the ground beside a small target, typically) and the session
     re-centres it there. Without the margin a look-alike patch of ground (0.90-0.93 against a 40 px cup
     that itself scores 0.85-0.93) pulled a tracker that was on the target away from it.
+
+    With the anchor appearance (`job.appearance`) the grey look decides as well: a box that no longer
+    correlates with it moves to where quickfind places it (`_appearance_drift`), and a DINO detection
+    elsewhere is taken only when it correlates with the anchor better than the tracked box does.
     """
     assert job.box is not None
     desc = detector.describe_box(job.frame, job.box)
@@ -372,11 +402,24 @@ def _check(
     if job.query_vec is None:
         return result
     result.score = detector.match_in_box(job.frame, job.query_vec, job.box)
-    if not job.drift or not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
+    if not job.drift:
+        return result
+    anchor = job.appearance
+    own = ncc_at(job.frame.image, job.box, anchor) if anchor is not None else -1.0
+    if anchor is not None and _appearance_drift(job, detector, result, own):
+        result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, result.box, frames, steps)
+        result.gap = result.tracker is None
+        return result
+    if not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
         return result
     found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
     if found and iou(found[0].box, job.box) < 0.5 and found[0].score >= result.score + DRIFT_MARGIN:
         best = found[0]
+        theirs = ncc_at(job.frame.image, best.box, anchor) if anchor is not None else None
+        log.debug("check of frame %d: detection elsewhere %.2f vs %.2f in the box, anchor ncc %s vs %.2f",
+                  job.frame.index, best.score, result.score, theirs, own)  # fmt: skip
+        if theirs is not None and theirs < own + DRIFT_MARGIN:
+            return result  # it does not look more like the target than the tracked box
         tracker, done = catch_up(new_tracker(), job.frame, best.box, frames, steps)
         result.box, result.mask, result.score = best.box, best.mask, best.score
         result.tracker, result.tracked_to = tracker, done

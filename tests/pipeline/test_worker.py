@@ -166,3 +166,47 @@ def test_a_quick_only_search_pass_never_runs_the_detector() -> None:
 def test_a_search_detection_must_have_about_the_last_good_size(w: float, h: float, ok: bool) -> None:
     assert size_consistent(Box(0, 0, w, h), (53.0, 53.0)) is ok
     assert size_consistent(Box(0, 0, w, h), None)
+
+
+class _AnchorDetector(_DriftDetector):
+    """_DriftDetector plus DINO peaks at given pixels (for quickfind)."""
+
+    def __init__(self, tracked_match: float, found_score: float, peaks: list[tuple[float, float]]) -> None:
+        super().__init__(tracked_match, found_score)
+        self._peaks = peaks
+
+    def peaks(self, frame: Frame, descriptor: np.ndarray, k: int) -> list[tuple[float, float, float]]:
+        return [(x, y, 0.8) for x, y in self._peaks[:k]]
+
+
+def _check_job(frame: Frame, box: Box, anchor: np.ndarray | None) -> Job:
+    return Job("check", 0, frame, box=box, query_vec=np.ones(4, np.float32) / 2.0, accept=0.8, drift=True,
+               appearance=anchor)  # fmt: skip
+
+
+def test_with_an_anchor_a_look_alike_elsewhere_does_not_pull_the_tracker_away() -> None:
+    frames, truth = _scene(4)
+    buf = FrameBuffer(90)
+    for f in frames:
+        buf.append(f)
+    anchor = appearance_crop(frames[0].image, truth[0])
+    det = _AnchorDetector(0.4, 0.92, peaks=[])  # DINO prefers the grass at (300, 200)
+    kept = run_job(_check_job(frames[1], truth[1], anchor), det, buf, lambda: BoxTracker("csrt"), 6)
+    assert kept.tracker is None  # the tracked box looks like the anchor; the look-alike does not
+    moved = run_job(_check_job(frames[1], truth[1], None), det, buf, lambda: BoxTracker("csrt"), 6)
+    assert moved.tracker is not None  # without an anchor DINO alone decides (as before)
+
+
+def test_a_box_that_lost_the_anchors_look_moves_to_where_quickfind_places_it() -> None:
+    frames, truth = _scene(4)
+    buf = FrameBuffer(90)
+    for f in frames:
+        buf.append(f)
+    anchor = appearance_crop(frames[0].image, truth[0])
+    t = truth[1]
+    centre = ((t.x0 + t.x1) / 2, (t.y0 + t.y1) / 2)
+    ground = Box(t.x0, t.y1 + 80, t.x1, t.y1 + 80 + (t.y1 - t.y0))  # the tracker slid onto the ground
+    det = _AnchorDetector(0.85, 0.5, peaks=[centre])
+    result = run_job(_check_job(frames[1], ground, anchor), det, buf, lambda: BoxTracker("csrt"), 6)
+    assert result.tracker is not None
+    assert iou(result.box, t) > 0.6
