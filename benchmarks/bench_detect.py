@@ -1,4 +1,4 @@
-"""Re-detection after the object reappears: `guided` vs `everything` proposals on the same frames.
+"""Re-detection after the object reappears: `quick` (no SAM) vs `guided` vs `everything` on the same frames.
 
 A scenes.sequence (real photos, 640x480): the target (a cat) moves among distractors and is hidden by an
 occluder for a while. The query is a click on the target in frame 0. Each frame after the occlusion is a
@@ -26,6 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.pipeline.detect import Detector, build_detector
+from server.pipeline.quickfind import appearance_crop, quick_find
 from server.pipeline.types import Box, Click, Frame
 from server.settings import load_settings
 from tests.pipeline import scenes
@@ -43,15 +44,28 @@ def iou(a: Box, b: Box) -> float:
 
 
 def attempt(
-    det: Detector, frame: Frame, q: np.ndarray, truth: Box | None, accept: float
+    det: Detector,
+    frame: Frame,
+    q: np.ndarray,
+    truth: Box | None,
+    accept: float,
+    anchor: np.ndarray | None = None,
 ) -> tuple[float, bool, bool]:
-    """One cold re-detection, detections below `accept` dropped. Returns (seconds, hit, false detection)."""
+    """One cold re-detection, detections below `accept` dropped. Returns (seconds, hit, false detection).
+
+    With `anchor` (a grey crop of the target from frame 0) it is a quick pass (quickfind, no SAM) as the
+    session runs five of every six search passes once it knows the target's appearance.
+    """
     det.reset()
     t0 = time.perf_counter()
-    found = [d for d in det.detect(frame, q) if d.score >= accept]
+    if anchor is not None:
+        quick = quick_find(det, frame, q[0], anchor, accept)
+        boxes = [quick.box] if quick is not None else []
+    else:
+        boxes = [d.box for d in det.detect(frame, q) if d.score >= accept]
     dt = time.perf_counter() - t0
-    hit = bool(found) and truth is not None and iou(found[0].box, truth) >= 0.5
-    return dt, hit, bool(found) and not hit
+    hit = bool(boxes) and truth is not None and iou(boxes[0], truth) >= 0.5
+    return dt, hit, bool(boxes) and not hit
 
 
 def first_hit_s(times: list[float], hits: list[bool]) -> float | None:
@@ -89,18 +103,20 @@ def main() -> int:
 
     rows = []
     stats: dict[str, dict[str, float]] = {}
-    for mode in ("guided", "everything"):
-        det.proposals = mode
+    anchor = appearance_crop(img0, box0)
+    for mode in ("quick", "guided", "everything"):
+        det.proposals = "guided" if mode == "quick" else mode
+        pass_anchor = anchor if mode == "quick" else None
         times, hits = [], []
         for i in range(occl[1], n):
             img, truth = seq[i]
-            dt, hit, _ = attempt(det, Frame(img, i, i / FPS), q, truth, accept)
+            dt, hit, _ = attempt(det, Frame(img, i, i / FPS), q, truth, accept, pass_anchor)
             times.append(dt)
             hits.append(hit)
         hidden_t, false_hits, sam_runs = [], 0, 0
         for i in range(occl[0] + 10, occl[0] + 10 + args.hidden):
             img, _ = seq[i]
-            dt, _, false = attempt(det, Frame(img, i, i / FPS), q, None, accept)
+            dt, _, false = attempt(det, Frame(img, i, i / FPS), q, None, accept, pass_anchor)
             hidden_t.append(dt)
             false_hits += false
             sam_runs += "embed" in det.last_timings_ms
@@ -126,6 +142,10 @@ def main() -> int:
         f"\neverything/guided median ratio: {ratio:.2f}x (goal >= 3x); guided median "
         f"{stats['guided']['median']:.2f} s (goal <= 1.0 s); hit rates guided {stats['guided']['hit']:.2f}, "
         f"everything {stats['everything']['hit']:.2f} (goal: guided >= everything)"
+    )
+    print(
+        f"guided/quick median ratio: {stats['guided']['median'] / stats['quick']['median']:.2f}x; quick hit "
+        f"rate {stats['quick']['hit']:.2f} (quick passes run no SAM: a miss falls to the sixth, full pass)"
     )
     return 0
 

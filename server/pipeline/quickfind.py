@@ -27,6 +27,7 @@ SCALES = (1.0, 0.85, 1.18)  # the appearance at its own size first, then a littl
 MIN_NCC = 0.5
 MAX_PEAKS = 3
 MIN_SIDE_PX = 8
+MATCH_SIDE_PX = 48  # templates with a longer side are matched downscaled to it
 
 
 @dataclass(frozen=True)
@@ -149,9 +150,14 @@ def _at_peak(
     x1, y1 = int(min(width, x + 1.5 * tw)), int(min(height, y + 1.5 * th))
     if x1 - x0 <= tw or y1 - y0 <= th:
         return None
-    ncc, (dx, dy) = _best_match(img[y0:y1, x0:x1], tpl)
+    window, k = img[y0:y1, x0:x1], min(1.0, MATCH_SIDE_PX / max(th, tw))
+    if k < 1.0:  # a large target is matched at reduced size: same placement, a fraction of the cost
+        window = cv2.resize(window, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
+        tpl = cv2.resize(tpl, (max(1, round(tw * k)), max(1, round(th * k))), interpolation=cv2.INTER_AREA)
+    ncc, (dx, dy) = _best_match(window, tpl)
     if ncc < min_ncc:
         return None
+    dx, dy = round(dx / k), round(dy / k)
     box = Box(float(x0 + dx), float(y0 + dy), float(x0 + dx + tw), float(y0 + dy + th))
     score = float(detector.match_in_box(frame, query, box))
     return QuickHit(box, score, ncc) if score >= accept else None
