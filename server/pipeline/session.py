@@ -69,6 +69,7 @@ from server.pipeline.types import Box, Frame, Mask, Query, RedetectLevel, TrackS
 from server.pipeline.worker import FrameBuffer, Job, Result, Worker, run_job
 
 log = logging.getLogger(__name__)
+SEARCH_BELOW_CHECKS = 0.05  # a search accepts down to the median of the passed checks minus this
 FULL_SEARCH_EVERY = 6  # with a known appearance, every 6th search pass also runs SAM (quickfind)
 
 
@@ -343,7 +344,7 @@ class TrackSession:
         elif self._state == TrackStatus.REDETECTING or (
             self._state == TrackStatus.ACQUIRING and self._searching
         ):
-            accept = self._adaptive(self.redetect_threshold)
+            accept = self._search_accept()
             ref = self._last_good
             size = (ref.x1 - ref.x0, ref.y1 - ref.y0) if ref is not None else None
             # with an appearance, five quick passes (~0.25 s) for each full one (SAM, ~1 s)
@@ -352,6 +353,17 @@ class TrackSession:
             job = Job("search", gen, frame, query_vec=self.memory.query(), accept=accept, size_ref=size,
                       appearance=self._appearance, full=full)  # fmt: skip
             self._worker.submit(job)
+
+    def _search_accept(self) -> float:
+        """A search's threshold: the adaptive re-detection one, but never above what the target's own checks
+        reached (their median - SEARCH_BELOW_CHECKS, not under the loss threshold). A template query
+        scores the live target lower than a box or click taken from the video (turtle template runs: checks
+        0.61-0.82), and a fixed 0.8 then makes the target impossible to find again after an occlusion."""
+        accept = self._adaptive(self.redetect_threshold)
+        if len(self._history) < 3:
+            return accept
+        reach = float(np.median(self._history[-20:])) - SEARCH_BELOW_CHECKS
+        return min(accept, max(self.loss_threshold, reach))
 
     def _adaptive(self, floor: float) -> float:
         """`floor`, raised to (median similarity of the passed checks - slack) once there are 3 of them."""

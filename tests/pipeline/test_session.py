@@ -445,3 +445,20 @@ def test_auto_reacquires_the_right_object_with_real_models(segmenter, describer)
     for s, (_, _, distractors) in zip(out, seq, strict=True):  # never a false lock on a distractor
         if s.state == TrackStatus.TRACKING:
             assert max(iou(s.box, d) for d in distractors) < 0.2, s
+
+
+@pytest.mark.parametrize(
+    ("checks", "expected"),
+    [
+        ([], 0.8),  # too few checks: the configured threshold
+        ([0.9, 0.88, 0.86], 0.8),  # a box query's target: unchanged
+        ([0.75, 0.74, 0.75, 0.76], 0.70),  # a template's target scores lower: the search follows it down
+        ([0.55, 0.5, 0.52], 0.6),  # ...but never below the loss threshold
+        ([0.99, 0.99, 0.99], 0.8),  # ...and the slack keeps a 0.99 target's search at 0.8 (0.99 - 0.25 < 0.8)
+    ],
+)
+def test_a_search_accepts_down_to_what_the_targets_own_checks_reached(checks, expected) -> None:
+    _, truth = make_frames(2)
+    with _session(FakeDetector(truth), RedetectLevel.AUTO, redetect_threshold=0.8, loss_threshold=0.6) as s:
+        s._history.extend(checks)  # the passed checks' similarities (what _on_check appends)
+        assert s._search_accept() == pytest.approx(expected)
