@@ -3,11 +3,11 @@
 A search (server.pipeline.worker) costs one SAM embedding (~1 s live on 2 cores beside the simulator)
 whenever the DINO similarity map has a peak; the DINO map alone costs ~0.2 s. The target usually comes back
 looking as it did when it was lost (same altitude, same object), so before SAM the search tries this:
-around each of the strongest DINO peaks, normalised cross-correlation with the target's last verified
-appearance (a grey crop of its tracked box at a few rotations, since a walking target turns; at its own
-size, then 15 % smaller and larger) places a box. The box is accepted only when that correlation reaches
-`min_ncc` and the DINO match of the box (Detector.match_in_box, comparable with a detection's similarity)
-reaches the search's threshold. If no peak passes, the search goes on with SAM as before.
+around each of the strongest DINO peaks, normalised cross-correlation with the target's anchor appearance
+(a grey crop of its first verified box, at a few rotations since a walking target turns, and at its own
+size, 15 % smaller and 18 % larger: the best of them) places a box. The box is accepted only when that
+correlation reaches `min_ncc` and the DINO match of the box (Detector.match_in_box, comparable with a
+detection's similarity) reaches the search's threshold. If no peak passes, the search goes on with SAM.
 
 Pixels: XYXY, x right, y down, on the search frame.
 """
@@ -23,7 +23,7 @@ import numpy as np
 from server.pipeline.types import Box, Frame
 
 ANGLES_DEG = tuple(range(-90, 91, 15))  # a square target seen from above looks the same every 90 deg
-SCALES = (1.0, 0.85, 1.18)  # the appearance at its own size first, then a little smaller and larger
+SCALES = (1.0, 0.85, 1.18)  # the appearance at its own size, a little smaller and larger
 MIN_NCC = 0.5
 MAX_PEAKS = 3
 MIN_SIDE_PX = 8
@@ -121,26 +121,21 @@ def quick_find(
     """
     img = grey(frame.image)
     peaks = detector.peaks(frame, query, max_peaks)
-    for scale in SCALES if peaks else ():
-        tpl = appearance if scale == 1.0 else cv2.resize(appearance, None, fx=scale, fy=scale)
-        for x, y, _ in peaks:
-            hit = _at_peak(detector, frame, img, query, tpl, (x, y), accept, min_ncc)
-            if hit is not None:
-                return hit
+    templates = [appearance if k == 1.0 else cv2.resize(appearance, None, fx=k, fy=k) for k in SCALES]
+    for x, y, _ in peaks:
+        placed = [_place(img, tpl, (x, y)) for tpl in templates]  # the best scale at this peak
+        ncc, box = max((p for p in placed if p is not None), key=lambda p: p[0], default=(-1.0, None))
+        if box is None or ncc < min_ncc:
+            continue
+        score = float(detector.match_in_box(frame, query, box))
+        if score >= accept:
+            return QuickHit(box, score, ncc)
     return None
 
 
-def _at_peak(
-    detector: Any,
-    frame: Frame,
-    img: np.ndarray,
-    query: np.ndarray,
-    tpl: np.ndarray,
-    xy: tuple[float, float],
-    accept: float,
-    min_ncc: float,
-) -> QuickHit | None:
-    """Place `tpl` (h, w) near the peak at xy (pixels) on the grey frame `img`; verify it with DINO."""
+def _place(img: np.ndarray, tpl: np.ndarray, xy: tuple[float, float]) -> tuple[float, Box] | None:
+    """Best placement (ncc, box) of `tpl` (h, w) within one target size of the peak at xy (pixels) on the
+    grey frame `img`, None when the window cannot hold it."""
     th, tw = tpl.shape
     height, width = img.shape
     if min(th, tw) < MIN_SIDE_PX or th >= height or tw >= width:
@@ -155,9 +150,5 @@ def _at_peak(
         window = cv2.resize(window, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
         tpl = cv2.resize(tpl, (max(1, round(tw * k)), max(1, round(th * k))), interpolation=cv2.INTER_AREA)
     ncc, (dx, dy) = _best_match(window, tpl)
-    if ncc < min_ncc:
-        return None
     dx, dy = round(dx / k), round(dy / k)
-    box = Box(float(x0 + dx), float(y0 + dy), float(x0 + dx + tw), float(y0 + dy + th))
-    score = float(detector.match_in_box(frame, query, box))
-    return QuickHit(box, score, ncc) if score >= accept else None
+    return ncc, Box(float(x0 + dx), float(y0 + dy), float(x0 + dx + tw), float(y0 + dy + th))
