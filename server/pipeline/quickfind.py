@@ -1,6 +1,6 @@
 """Quick re-detection: find the lost target again without SAM, from DINO peaks and its last appearance.
 
-A search (server.pipeline.worker) costs one SAM embedding (~1 s live on 2 cores beside the simulator)
+A search (server.pipeline.jobs) costs one SAM embedding (~1 s live on 2 cores beside the simulator)
 whenever the DINO similarity map has a peak; the DINO map alone costs ~0.2 s. The target usually comes back
 looking as it did when it was lost (same altitude, same object), so before SAM the search tries this:
 around each of the strongest DINO peaks, normalised cross-correlation with the target's anchor appearance

@@ -63,10 +63,11 @@ from typing import Any
 
 import numpy as np
 
+from server.pipeline.jobs import run_job
 from server.pipeline.memory import DescriptorMemory
 from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Frame, Mask, Query, RedetectLevel, TrackState, TrackStatus
-from server.pipeline.worker import FrameBuffer, Job, Result, Worker, run_job
+from server.pipeline.worker import FrameBuffer, Job, Result, Worker
 
 log = logging.getLogger(__name__)
 SEARCH_BELOW_CHECKS = 0.05  # a search accepts down to the median of the passed checks minus this

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from server.pipeline.detect import Detector
+from server.pipeline.jobs import run_job, size_consistent
 from server.pipeline.quickfind import appearance_crop
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Frame
-from server.pipeline.worker import FrameBuffer, Job, catch_up, run_job, size_consistent
+from server.pipeline.worker import FrameBuffer, Job, catch_up
 from tests.pipeline import scenes
 
 MOTION = scenes.linear_motion((200, 240), (400, 240), (1.0, 1.0))
