@@ -44,6 +44,8 @@ PATCH_PX = 14
 # describe_box trims this fraction of a tracked box from each side: the tracker's box hugs the object
 # loosely, and the trimmed core holds mostly the object's patches.
 BOX_INSET = 0.15
+CLICK_MAX_FRAC = 0.2  # a click's mask over this fraction of the frame is the ground, not the object
+CLICK_BOX_FRAC = 0.2  # ...then it is prompted again with a box this fraction of the frame's short side
 TEXT_UNSUPPORTED = (
     "no text backend installed: text queries need a CLIP-like model, none ships on this machine"
 )
@@ -190,9 +192,21 @@ class Detector:
         raise QueryError(f"unknown query kind {type(query).__name__}")
 
     def _encode_click(self, frame: Frame, click: Click) -> QueryEncoding:
+        """A click's object: SAM's mask under the point. A mask over CLICK_MAX_FRAC of the frame is the
+        ground around a small object (a 35 px cup on grass gave a 457x327 px mask), so the click is
+        prompted again with a box of CLICK_BOX_FRAC of the frame's short side around it."""
         click.validate(frame.width, frame.height)
-        mask = self.segmenter.point(self._embedding(frame), float(click.x), float(click.y))
+        x, y, w, h = float(click.x), float(click.y), frame.width, frame.height
+        emb = self._embedding(frame)
+        mask = self.segmenter.point(emb, x, y)
         box = mask.box()
+        if box is not None and box.area > CLICK_MAX_FRAC * w * h:
+            half = CLICK_BOX_FRAC * min(w, h) / 2.0
+            prompt = Box(x - half, y - half, x + half, y + half).clipped(w, h)
+            alt = self.segmenter.predict(emb, np.array([[x, y]], np.float32), np.array([1]), box=prompt)
+            m = alt.mask & _box_mask(_grow(prompt, 0.1), w, h)
+            mask = Mask(m, float(alt.score)) if m.any() else Mask(_box_mask(prompt, w, h), 0.0)
+            box = mask.box()
         if box is None:
             raise QueryError(f"no object found at click ({click.x:g}, {click.y:g})")
         return QueryEncoding(self._features(frame).pool(mask.mask), mask, box, float(mask.score))

@@ -397,3 +397,17 @@ def test_template_finds_a_small_simulated_target(detector: Detector, scene: str)
     # the cup's truth box is its photo's square, larger than the cup itself: test the centre, not IoU
     assert truth.x0 <= cx <= truth.x1
     assert truth.y0 <= cy <= truth.y1
+
+
+def test_a_click_whose_mask_is_the_ground_is_prompted_again_with_a_box(fake: Detector) -> None:
+    """The fake segmenter returns the whole background for a click on it (as SAM did for a small cup on
+    grass); the encoding must then stay within a box around the click, not take the frame."""
+    frame = Frame(_scene([((10, 10, 40, 40), RED)]), 0, 0.0)
+    enc = fake.encode(frame, Click(100, 70))
+    side = 0.2 * min(frame.width, frame.height)
+    assert enc.box.x1 - enc.box.x0 <= 1.2 * side + 2  # the box prompt grown by 10 % each side
+    assert enc.box.y1 - enc.box.y0 <= 1.2 * side + 2
+    assert enc.box.x0 <= 100 <= enc.box.x1
+    assert enc.box.y0 <= 70 <= enc.box.y1
+    small = fake.encode(frame, Click(20, 20))  # an object's own mask is kept as it is
+    assert small.box == Box(10, 10, 40, 40)
