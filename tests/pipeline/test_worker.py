@@ -21,6 +21,15 @@ def _scene(n: int) -> tuple[list[Frame], list[Box]]:
     return [Frame(image, i, i / 30.0, i / 30.0) for i, (image, _) in enumerate(seq)], [t for _, t in seq]
 
 
+def _buffered(n: int) -> tuple[list[Frame], list[Box], FrameBuffer]:
+    """_scene(n) with all its frames in a 90-frame buffer (the session's catch-up source)."""
+    frames, truth = _scene(n)
+    buf = FrameBuffer(90)
+    for f in frames:
+        buf.append(f)
+    return frames, truth, buf
+
+
 def test_since_reports_frames_that_left_the_buffer() -> None:
     buf = FrameBuffer(5)
     image = np.zeros((4, 4, 3), np.uint8)
@@ -46,10 +55,7 @@ def test_since_reports_marked_stream_breaks() -> None:
 
 
 def test_catch_up_follows_continuous_frames_and_refuses_a_gap() -> None:
-    frames, truth = _scene(40)
-    buf = FrameBuffer(90)
-    for f in frames:
-        buf.append(f)
+    frames, truth, buf = _buffered(40)
     tracker, done = catch_up(BoxTracker("csrt"), frames[0], truth[0], buf, steps=6)
     assert tracker is not None
     assert done >= 37  # the last frame or two are left to the fast path
@@ -63,10 +69,7 @@ def test_catch_up_follows_continuous_frames_and_refuses_a_gap() -> None:
 @pytest.mark.slow
 @pytest.mark.models
 def test_a_check_job_is_dino_only_unless_the_map_peaks_elsewhere(segmenter, describer) -> None:
-    frames, truth = _scene(12)
-    buf = FrameBuffer(90)
-    for f in frames:
-        buf.append(f)
+    frames, truth, buf = _buffered(12)
     query = Detector(None, describer).describe_box(frames[0], truth[0])
     on = Job("check", 0, frames[10], box=truth[10], query_vec=query, accept=0.6, drift=True)
     result = run_job(on, Detector(None, describer), buf, lambda: BoxTracker("csrt"), 6)  # no SAM at all
@@ -111,10 +114,7 @@ class _DriftDetector:
 
 @pytest.mark.parametrize(("tracked", "recentred"), [(0.85, False), (0.4, True)])
 def test_a_drift_check_recentres_only_on_a_clearly_better_match(tracked: float, recentred: bool) -> None:
-    frames, _ = _scene(4)
-    buf = FrameBuffer(90)
-    for f in frames:
-        buf.append(f)
+    frames, _, buf = _buffered(4)
     job = Job("check", 0, frames[1], box=Box(100, 100, 130, 130), query_vec=np.ones(4, np.float32) / 2.0,
               accept=0.8, drift=True)  # fmt: skip
     result = run_job(job, _DriftDetector(tracked, 0.92), buf, lambda: BoxTracker("csrt"), 6)
@@ -126,10 +126,7 @@ def test_a_drift_check_recentres_only_on_a_clearly_better_match(tracked: float, 
 @pytest.mark.models
 def test_a_search_with_a_known_appearance_finds_the_target_without_sam(describer) -> None:
     """Real DINO, no segmenter at all: the box can only come from the quick path (quickfind)."""
-    frames, truth = _scene(30)
-    buf = FrameBuffer(90)
-    for f in frames:
-        buf.append(f)
+    frames, truth, buf = _buffered(30)
     det = Detector(None, describer)
     query = det.describe_box(frames[0], truth[0])
     appearance = appearance_crop(frames[0].image, truth[0])
@@ -186,10 +183,7 @@ def _check_job(frame: Frame, box: Box, anchor: np.ndarray | None) -> Job:
 
 
 def test_with_an_anchor_a_look_alike_elsewhere_does_not_pull_the_tracker_away() -> None:
-    frames, truth = _scene(4)
-    buf = FrameBuffer(90)
-    for f in frames:
-        buf.append(f)
+    frames, truth, buf = _buffered(4)
     anchor = appearance_crop(frames[0].image, truth[0])
     det = _AnchorDetector(0.4, 0.92, peaks=[])  # DINO prefers the grass at (300, 200)
     kept = run_job(_check_job(frames[1], truth[1], anchor), det, buf, lambda: BoxTracker("csrt"), 6)
@@ -199,10 +193,7 @@ def test_with_an_anchor_a_look_alike_elsewhere_does_not_pull_the_tracker_away() 
 
 
 def test_a_box_that_lost_the_anchors_look_moves_to_where_quickfind_places_it() -> None:
-    frames, truth = _scene(4)
-    buf = FrameBuffer(90)
-    for f in frames:
-        buf.append(f)
+    frames, truth, buf = _buffered(4)
     anchor = appearance_crop(frames[0].image, truth[0])
     t = truth[1]
     centre = ((t.x0 + t.x1) / 2, (t.y0 + t.y1) / 2)
