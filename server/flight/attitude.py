@@ -40,6 +40,12 @@ def level_from_body(roll_deg: float, pitch_deg: float) -> np.ndarray:
     return ry @ rx
 
 
+def pinhole(frame_size: tuple[int, int], hfov_deg: float) -> tuple[float, float, float]:
+    """(f, cx, cy) pixels: focal length from the horizontal field of view, principal point at the centre."""
+    w, h = frame_size
+    return (w / 2.0) / math.tan(math.radians(hfov_deg) / 2.0), (w - 1) / 2.0, (h - 1) / 2.0
+
+
 def level_pixel(
     x: float,
     y: float,
@@ -62,9 +68,7 @@ def level_pixel(
         (x', y') pixels (may lie outside the frame), or None when the point would be behind the level
         camera.
     """
-    w, h = frame_size
-    f = (w / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    f, cx, cy = pinhole(frame_size, hfov_deg)
     ray = np.array([(x - cx) / f, (y - cy) / f, 1.0])
     r_bc = body_from_camera(tilt_deg)
     level = r_bc.T @ level_from_body(roll_deg, pitch_deg) @ r_bc @ ray

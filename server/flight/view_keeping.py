@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from server.flight.attitude import body_from_camera, level_from_body
+from server.flight.attitude import body_from_camera, level_from_body, pinhole
 
 GRAVITY_M_S2 = 9.80665
 MAX_TILT_DEG = 35.0  # PX4's MPC_TILTMAX_AIR: no acceleration needs more
@@ -80,16 +80,11 @@ def view_accel_bounds(
     return ViewBounds(*caps)
 
 
-def _focal(frame_size: tuple[int, int], hfov_deg: float) -> tuple[float, float, float]:
-    w, h = frame_size
-    return (w / 2.0) / math.tan(math.radians(hfov_deg) / 2.0), (w - 1) / 2.0, (h - 1) / 2.0
-
-
 def _level_rays(
     px: np.ndarray, frame_size: tuple[int, int], hfov_deg: float, tilt_deg: float, roll: float, pitch: float
 ) -> np.ndarray:
     """(N, 3) rays of pixels `px` (N, 2) in the yaw-aligned level frame."""
-    f, cx, cy = _focal(frame_size, hfov_deg)
+    f, cx, cy = pinhole(frame_size, hfov_deg)
     cam = np.column_stack([(px[:, 0] - cx) / f, (px[:, 1] - cy) / f, np.ones(len(px))])
     return (level_from_body(roll, pitch) @ body_from_camera(tilt_deg) @ cam.T).T
 
@@ -135,7 +130,7 @@ def _largest_tilt(
     Tilts from level up to the current one count as reachable whatever they show (the vehicle is there
     already); above it, the search stops at the first tilt that would push a corner out.
     """
-    f, cx, cy = _focal(frame_size, hfov_deg)
+    f, cx, cy = pinhole(frame_size, hfov_deg)
     current = max(0.0, sign * (pitch if axis == "pitch" else roll))
     tilts = _STEPS * MAX_TILT_DEG
     rot = _rotations(axis, sign * tilts, roll if axis == "pitch" else pitch)  # (K, 3, 3)
