@@ -14,6 +14,7 @@ Pixels: XYXY, x right, y down, on the search frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,11 +65,32 @@ def _rotated(template: np.ndarray, angle_deg: float) -> tuple[np.ndarray, np.nda
     return out, mask
 
 
-def _best_match(window: np.ndarray, template: np.ndarray) -> tuple[float, tuple[int, int]]:
-    """Best masked NCC of the template at any rotation in ANGLES_DEG over `window`: (ncc, (x, y) top-left)."""
+@dataclass(frozen=True)
+class _Prepared:
+    """A template ready to match: its full size, the factor k it is matched at, its rotations at that size."""
+
+    shape: tuple[int, int]
+    k: float
+    rotations: list[tuple[np.ndarray, np.ndarray]]
+
+
+def _prepare(template: np.ndarray, match_side_px: float = math.inf) -> _Prepared:
+    """Rotations (ANGLES_DEG) of `template` (h, w) uint8, downscaled first when its longer side exceeds
+    match_side_px (a large target is matched at reduced size: same placement, a fraction of the cost)."""
+    th, tw = template.shape
+    k = min(1.0, match_side_px / max(th, tw))
+    small = template
+    if k < 1.0:
+        size = (max(1, round(tw * k)), max(1, round(th * k)))
+        small = cv2.resize(template, size, interpolation=cv2.INTER_AREA)
+    return _Prepared((th, tw), k, [_rotated(small, a) for a in ANGLES_DEG])
+
+
+def _best_match(window: np.ndarray, prepared: _Prepared) -> tuple[float, tuple[int, int]]:
+    """Best masked NCC of the prepared template at any of its rotations over `window` (at the prepared
+    size): (ncc, (x, y) top-left)."""
     best, where = -1.0, (0, 0)
-    for angle in ANGLES_DEG:
-        tpl, mask = _rotated(template, angle)
+    for tpl, mask in prepared.rotations:
         res = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED, mask=mask)
         res = np.nan_to_num(res, nan=-1.0, posinf=-1.0, neginf=-1.0)
         _, value, _, loc = cv2.minMaxLoc(res)
@@ -95,7 +117,7 @@ def ncc_at(image: np.ndarray, box: Box, appearance: np.ndarray, slack_px: int = 
     window = img[y0 : y0 + th + 2 * slack_px, x0 : x0 + tw + 2 * slack_px]
     if window.shape[0] < th or window.shape[1] < tw:
         return -1.0
-    return _best_match(window, appearance)[0]
+    return _best_match(window, _prepare(appearance))[0]
 
 
 def quick_find(
@@ -121,7 +143,8 @@ def quick_find(
     """
     img = grey(frame.image)
     peaks = detector.peaks(frame, query, max_peaks)
-    templates = [appearance if k == 1.0 else cv2.resize(appearance, None, fx=k, fy=k) for k in SCALES]
+    scaled = [appearance if k == 1.0 else cv2.resize(appearance, None, fx=k, fy=k) for k in SCALES]
+    templates = [_prepare(t, MATCH_SIDE_PX) for t in scaled] if peaks else []  # once for every peak
     for x, y, _ in peaks:
         placed = [_place(img, tpl, (x, y)) for tpl in templates]  # the best scale at this peak
         ncc, box = max((p for p in placed if p is not None), key=lambda p: p[0], default=(-1.0, None))
@@ -133,9 +156,9 @@ def quick_find(
     return None
 
 
-def _place(img: np.ndarray, tpl: np.ndarray, xy: tuple[float, float]) -> tuple[float, Box] | None:
-    """Best placement (ncc, box) of `tpl` (h, w) within one target size of the peak at xy (pixels) on the
-    grey frame `img`, None when the window cannot hold it."""
+def _place(img: np.ndarray, tpl: _Prepared, xy: tuple[float, float]) -> tuple[float, Box] | None:
+    """Best placement (ncc, box) of a prepared template within one target size of the peak at xy (pixels)
+    on the grey frame `img`, None when the window cannot hold it."""
     th, tw = tpl.shape
     height, width = img.shape
     if min(th, tw) < MIN_SIDE_PX or th >= height or tw >= width:
@@ -145,10 +168,9 @@ def _place(img: np.ndarray, tpl: np.ndarray, xy: tuple[float, float]) -> tuple[f
     x1, y1 = int(min(width, x + 1.5 * tw)), int(min(height, y + 1.5 * th))
     if x1 - x0 <= tw or y1 - y0 <= th:
         return None
-    window, k = img[y0:y1, x0:x1], min(1.0, MATCH_SIDE_PX / max(th, tw))
-    if k < 1.0:  # a large target is matched at reduced size: same placement, a fraction of the cost
+    window, k = img[y0:y1, x0:x1], tpl.k
+    if k < 1.0:
         window = cv2.resize(window, None, fx=k, fy=k, interpolation=cv2.INTER_AREA)
-        tpl = cv2.resize(tpl, (max(1, round(tw * k)), max(1, round(th * k))), interpolation=cv2.INTER_AREA)
     ncc, (dx, dy) = _best_match(window, tpl)
     dx, dy = round(dx / k), round(dy / k)
     return ncc, Box(float(x0 + dx), float(y0 + dy), float(x0 + dx + tw), float(y0 + dy + th))
