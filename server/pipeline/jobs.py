@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from server.pipeline.quickfind import appearance_crop, ncc_at, quick_find
+from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Mask
 from server.pipeline.worker import FrameBuffer, Job, Result, catch_up
@@ -54,6 +54,13 @@ def run_job(
         return _check(job, detector, frames, new_tracker, steps)
     if job.kind == "acquire":
         return _acquire(job, detector, frames, new_tracker, steps)
+    return _search(job, detector, frames, new_tracker, steps)
+
+
+def _search(
+    job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
+) -> Result:
+    """Re-detection: quickfind with the anchor first (no SAM), then, on a full pass, the detector."""
     assert job.query_vec is not None
     t0 = time.perf_counter()
     if job.appearance is not None:
@@ -127,9 +134,9 @@ def _acquire(
     )  # fmt: skip
 
 
-def _appearance_drift(job: Job, detector: Any, result: Result, own: float) -> bool:
-    """Whether the tracked box (anchor correlation `own`) lost the target's look while quickfind places
-    the anchor clearly elsewhere. Sets result.box and .score to that place.
+def _appearance_drift(job: Job, detector: Any, own: float) -> QuickHit | None:
+    """Where quickfind places the anchor clearly away from the tracked box, when that box (anchor
+    correlation `own`) lost the target's look; None when it did not, or the anchor is nowhere better.
 
     The DINO score of a box cannot tell a small target from look-alike ground (a 40 px cup and dark
     patches of grass both score 0.85-0.93), but its grey appearance can: on simulator sequences the cup's
@@ -139,15 +146,31 @@ def _appearance_drift(job: Job, detector: Any, result: Result, own: float) -> bo
     assert job.box is not None
     assert job.query_vec is not None
     if own >= DRIFT_OWN_NCC:
-        return False
+        return None
     hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept, min_ncc=DRIFT_HIT_NCC)
     if hit is None or iou(hit.box, job.box) >= 0.3:
         log.debug("check of frame %d: box ncc %.2f, no better place for the appearance", job.frame.index, own)
-        return False
+        return None
     log.debug("check of frame %d: box ncc %.2f, the appearance is at %s (ncc %.2f, match %.2f)",
               job.frame.index, own, [round(v) for v in hit.box.as_list()], hit.ncc, hit.score)  # fmt: skip
-    result.box, result.score = hit.box, hit.score
-    return True
+    return hit
+
+
+def _recentre(
+    result: Result,
+    box: Box,
+    mask: Mask | None,
+    score: float,
+    job: Job,
+    frames: FrameBuffer,
+    new_tracker: Callable[[], BoxTracker],
+    steps: int,
+) -> Result:
+    """A check's result moved to `box` on the job's frame, with a tracker caught up from there."""
+    result.box, result.mask, result.score = box, mask, score
+    result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, box, frames, steps)
+    result.gap = result.tracker is None
+    return result
 
 
 def _check(
@@ -178,10 +201,9 @@ def _check(
         return result
     anchor = job.appearance
     own = ncc_at(job.frame.image, job.box, anchor) if anchor is not None else -1.0
-    if anchor is not None and _appearance_drift(job, detector, result, own):
-        result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, result.box, frames, steps)
-        result.gap = result.tracker is None
-        return result
+    hit = _appearance_drift(job, detector, own) if anchor is not None else None
+    if hit is not None:
+        return _recentre(result, hit.box, None, hit.score, job, frames, new_tracker, steps)
     if not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
         return result
     found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
@@ -192,8 +214,5 @@ def _check(
                   job.frame.index, best.score, result.score, theirs, own)  # fmt: skip
         if theirs is not None and theirs < own + DRIFT_MARGIN:
             return result  # it does not look more like the target than the tracked box
-        tracker, done = catch_up(new_tracker(), job.frame, best.box, frames, steps)
-        result.box, result.mask, result.score = best.box, best.mask, best.score
-        result.tracker, result.tracked_to = tracker, done
-        result.gap = tracker is None
+        return _recentre(result, best.box, best.mask, best.score, job, frames, new_tracker, steps)
     return result
