@@ -81,13 +81,21 @@ def follow_alignment(run: Run, rate_hz: float = 10.0) -> tuple[np.ndarray, np.nd
     return a, b, dtw(a, b)
 
 
+def truth_visibility(run: Run) -> tuple[np.ndarray, np.ndarray]:
+    """(t, visible): the truth stream's times (GCS clock, s) in order and whether the target was visible
+    (bool); both empty without a truth stream that has `visible`."""
+    tr = run.streams.get("truth") or {}
+    if "visible" not in tr or not len(tr["visible"]):
+        return np.zeros(0), np.zeros(0, bool)
+    order = np.argsort(tr["t"], kind="stable")
+    return np.asarray(tr["t"], np.float64)[order], np.asarray(tr["visible"])[order] > 0.5
+
+
 def visible_time_s(run: Run, since: float, until: float) -> float:
     """Seconds in [since, until] (GCS clock) during which the truth shows the target visible."""
-    tr = run.streams.get("truth") or {}
-    if "visible" not in tr or not len(tr["t"]):
+    t, vis = truth_visibility(run)
+    if not len(t):
         return 0.0
-    order = np.argsort(tr["t"], kind="stable")
-    t, vis = np.asarray(tr["t"], np.float64)[order], np.asarray(tr["visible"])[order] > 0.5
     dt = np.diff(t, append=t[-1])
     inside = (t >= since) & (t < until)
     return float(np.sum(dt[inside & vis]))
@@ -138,10 +146,7 @@ def mean_box_iou(run: Run) -> float | None:
 
 def occlusions(run: Run) -> int:
     """Visible -> hidden transitions of the target in the truth stream (in its time order)."""
-    tr = run.streams.get("truth") or {}
-    if "visible" not in tr or not len(tr["visible"]):
-        return 0
-    vis = np.asarray(tr["visible"])[np.argsort(tr["t"], kind="stable")] > 0.5
+    _, vis = truth_visibility(run)
     return int(np.count_nonzero(vis[:-1] & ~vis[1:]))
 
 
