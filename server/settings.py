@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from server.pipeline.types import RedetectLevel
@@ -148,9 +148,21 @@ def load_settings(path: str | Path | None = None, **overrides: Any) -> Settings:
             raise ValueError(f"settings file {p} must hold a mapping")
         data.update(loaded)
     # Init kwargs win over env in pydantic-settings; merge by hand so env beats the file, overrides beat env.
-    env_only = Settings()
-    merged = _deep_merge(data, env_only.model_dump(exclude_defaults=True))
-    return Settings(**_deep_merge(merged, overrides))
+    try:
+        env_only = Settings()
+        merged = _deep_merge(data, env_only.model_dump(exclude_defaults=True))
+        return Settings(**_deep_merge(merged, overrides))
+    except ValidationError as exc:  # pydantic's first line ("1 validation error for Settings") names no field
+        source = f" (file {path} or TAR_GCS_* env)" if path is not None else ""
+        raise ValueError(f"invalid settings{source}: {_first_error(exc)}") from None
+
+
+def _first_error(exc: ValidationError) -> str:
+    """`section.field: message` of the first error, and how many more there are."""
+    err = exc.errors()[0]
+    where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{where}: {err['msg']}{more}"
 
 
 def _deep_merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
