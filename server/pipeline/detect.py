@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from server.pipeline import proposals as prop
+from server.pipeline.click import click_mask
 from server.pipeline.errors import QueryError, UnsupportedQueryError
 from server.pipeline.types import Box, Click, Frame, Mask, Query, Template, Text
 
@@ -44,8 +45,6 @@ PATCH_PX = 14
 # describe_box trims this fraction of a tracked box from each side: the tracker's box hugs the object
 # loosely, and the trimmed core holds mostly the object's patches.
 BOX_INSET = 0.15
-CLICK_MAX_FRAC = 0.2  # a click's mask over this fraction of the frame is the ground, not the object
-CLICK_BOX_FRAC = 0.2  # ...then it is prompted again with a box this fraction of the frame's short side
 TEXT_UNSUPPORTED = (
     "no text backend installed: text queries need a CLIP-like model, none ships on this machine"
 )
@@ -192,21 +191,12 @@ class Detector:
         raise QueryError(f"unknown query kind {type(query).__name__}")
 
     def _encode_click(self, frame: Frame, click: Click) -> QueryEncoding:
-        """A click's object: SAM's mask under the point. A mask over CLICK_MAX_FRAC of the frame is the
-        ground around a small object (a 35 px cup on grass gave a 457x327 px mask), so the click is
-        prompted again with a box of CLICK_BOX_FRAC of the frame's short side around it."""
+        """A click's object: SAM's mask under the point (server.pipeline.click.click_mask) pooled."""
         click.validate(frame.width, frame.height)
-        x, y, w, h = float(click.x), float(click.y), frame.width, frame.height
-        emb = self._embedding(frame)
-        mask = self.segmenter.point(emb, x, y)
+        mask = click_mask(
+            self.segmenter, self._embedding(frame), float(click.x), float(click.y), frame.width, frame.height
+        )
         box = mask.box()
-        if box is not None and box.area > CLICK_MAX_FRAC * w * h:
-            half = CLICK_BOX_FRAC * min(w, h) / 2.0
-            prompt = Box(x - half, y - half, x + half, y + half).clipped(w, h)
-            alt = self.segmenter.predict(emb, np.array([[x, y]], np.float32), np.array([1]), box=prompt)
-            m = alt.mask & _box_mask(_grow(prompt, 0.1), w, h)
-            mask = Mask(m, float(alt.score)) if m.any() else Mask(_box_mask(prompt, w, h), 0.0)
-            box = mask.box()
         if box is None:
             raise QueryError(f"no object found at click ({click.x:g}, {click.y:g})")
         return QueryEncoding(self._features(frame).pool(mask.mask), mask, box, float(mask.score))
@@ -222,10 +212,10 @@ class Detector:
         box.validate(frame.width, frame.height)
         box = box.clipped(frame.width, frame.height)
         mask = self.segmenter.box(self._embedding(frame), box)
-        m = mask.mask & _box_mask(_grow(box, 0.1), frame.width, frame.height)
+        m = mask.mask & box.grown(0.1).mask(frame.width, frame.height)
         score = float(mask.score)
         if not m.any():
-            m, score = _box_mask(box, frame.width, frame.height), 0.0
+            m, score = box.mask(frame.width, frame.height), 0.0
         region = Mask(m, score)
         return QueryEncoding(self._features(frame).pool(m), region, region.box(), score)
 
@@ -247,7 +237,7 @@ class Detector:
             QueryError: the box is empty or outside the frame.
         """
         box.validate(frame.width, frame.height)
-        box = _grow(box.clipped(frame.width, frame.height), -min(max(inset, 0.0), 0.45))
+        box = box.clipped(frame.width, frame.height).grown(-min(max(inset, 0.0), 0.45))
         return _unit(self._features(frame).pool_box(box))
 
     def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box, inset: float = BOX_INSET) -> float:
@@ -261,7 +251,7 @@ class Detector:
             Cosine similarity in [-1, 1].
         """
         box.validate(frame.width, frame.height)
-        b = _grow(box.clipped(frame.width, frame.height), -min(max(inset, 0.0), 0.45))
+        b = box.clipped(frame.width, frame.height).grown(-min(max(inset, 0.0), 0.45))
         feats = self._features(frame)
         d = _unit(descriptor)
         y0, y1, x0, x1 = _patch_span(b, feats.patches.shape[:2], (frame.width, frame.height))
@@ -290,7 +280,7 @@ class Detector:
         """
         feats = self._features(frame)
         sim = feats.similarity(descriptor)
-        y0, y1, x0, x1 = _patch_span(_grow(box, 0.25), sim.shape, (frame.width, frame.height))
+        y0, y1, x0, x1 = _patch_span(box.grown(0.25), sim.shape, (frame.width, frame.height))
         inside = sim[y0:y1, x0:x1]
         outside = sim.copy()
         outside[y0:y1, x0:x1] = -np.inf
@@ -469,11 +459,6 @@ def _round14(v: float) -> int:
     return max(PATCH_PX, round(v / PATCH_PX) * PATCH_PX)
 
 
-def _grow(box: Box, frac: float) -> Box:
-    dx, dy = frac * (box.x1 - box.x0), frac * (box.y1 - box.y0)
-    return Box(box.x0 - dx, box.y0 - dy, box.x1 + dx, box.y1 + dy)
-
-
 def _patch_span(box: Box, grid_hw: tuple[int, int], size_wh: tuple[int, int]) -> tuple[int, int, int, int]:
     """(y0, y1, x0, x1) patch-grid rows/columns a pixel box touches, never empty."""
     gh, gw = grid_hw
@@ -483,15 +468,6 @@ def _patch_span(box: Box, grid_hw: tuple[int, int], size_wh: tuple[int, int]) ->
     x1 = max(x0 + 1, min(gw, int(np.ceil(box.x1 * sx))))
     y1 = max(y0 + 1, min(gh, int(np.ceil(box.y1 * sy))))
     return y0, y1, x0, x1
-
-
-def _box_mask(box: Box, width: int, height: int) -> np.ndarray:
-    """HxW bool, True inside the box (clipped to the frame)."""
-    m = np.zeros((height, width), bool)
-    x0, y0 = max(0, int(np.floor(box.x0))), max(0, int(np.floor(box.y0)))
-    x1, y1 = min(width, int(np.ceil(box.x1))), min(height, int(np.ceil(box.y1)))
-    m[y0:y1, x0:x1] = True
-    return m
 
 
 def _containment(a: np.ndarray, b: np.ndarray) -> float:

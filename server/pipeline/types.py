@@ -82,6 +82,19 @@ class Box:
     def as_list(self) -> list[float]:
         return [float(self.x0), float(self.y0), float(self.x1), float(self.y1)]
 
+    def grown(self, frac: float) -> Box:
+        """The box grown by `frac` of its width/height on each side (negative: shrunk), same centre."""
+        dx, dy = frac * (self.x1 - self.x0), frac * (self.y1 - self.y0)
+        return Box(self.x0 - dx, self.y0 - dy, self.x1 + dx, self.y1 + dy)
+
+    def mask(self, width: int, height: int) -> np.ndarray:
+        """(height, width) bool, True on the pixels inside the box (clipped to the frame)."""
+        m = np.zeros((height, width), bool)
+        x0, y0 = max(0, int(np.floor(self.x0))), max(0, int(np.floor(self.y0)))
+        x1, y1 = min(width, int(np.ceil(self.x1))), min(height, int(np.ceil(self.y1)))
+        m[y0:y1, x0:x1] = True
+        return m
+
     @property
     def center(self) -> tuple[float, float]:
         return ((self.x0 + self.x1) / 2.0, (self.y0 + self.y1) / 2.0)
