@@ -121,7 +121,7 @@ class TrackSession:
         max_side_px: BoxTracker's target size bound, px (None: the tracker kind's default).
         reinit_frames: tracker level: lost frames before re-initialising from the last good box.
         buffer_frames: recent frames kept for the worker's catch-up.
-        catchup_steps: most tracker steps the worker spends catching up on buffered frames per round.
+        catchup_steps: steps a catch-up round aims to cover the buffered frames in (worker.catch_up).
         """
         self.detector = detector
         self.level = RedetectLevel(redetect)

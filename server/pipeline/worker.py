@@ -25,6 +25,9 @@ from server.pipeline.types import Box, Frame, Mask, Query
 
 log = logging.getLogger(__name__)
 
+CATCHUP_MAX_STRIDE = 2  # a catch-up steps the tracker on at least every 2nd buffered frame
+CATCHUP_MAX_STEPS = 60  # ...and at most this many steps (CSRT ~7 ms each: ~0.4 s for a 4 s backlog)
+
 """A drift check re-centres the tracker only on a detection whose similarity beats the tracked box's
 Detector.match_in_box by this much (both are pooled against the same descriptor)."""
 
@@ -215,24 +218,27 @@ class FrameBuffer:
 def catch_up(
     tracker: BoxTracker, frame: Frame, box: Box, frames: FrameBuffer, steps: int
 ) -> tuple[BoxTracker | None, int]:
-    """Start `tracker` on `frame` at `box` and step it through the frames buffered since (strided).
+    """Start `tracker` on `frame` at `box` and step it through the frames buffered since.
 
-    Frames keep arriving while this runs; it makes up to 2 * `steps` steps and leaves the last one or two
-    frames to the fast path.
+    It steps on every CATCHUP_MAX_STRIDE-th frame at most (fewer when `steps` steps cover the backlog):
+    a tracker searches only near its last box, and the strided catch-up that skipped to every 7th frame
+    after a 1.4 s detection lost a 35 px target moving 4-10 px a frame every time (gcs.log of a turtle
+    click run: four re-centrings in a row, each adopted on grass). Frames keep arriving while this runs; it
+    makes up to CATCHUP_MAX_STEPS steps and leaves the last one or two frames to the fast path.
 
     Returns:
         (tracker, index of the last frame it saw), or (None, that index) when it cannot bridge to the
         present: a gap in the buffer (see FrameBuffer.since) or a failed tracker step.
     """
     tracker.init(frame.image, box)
-    done, budget = frame.index, 2 * steps
+    done, budget = frame.index, max(2 * steps, CATCHUP_MAX_STEPS)
     while budget > 0:
         newer, gap = frames.since(done)
         if gap:
             return None, done
         if len(newer) <= 2:
             break
-        stride = max(1, -(-len(newer) // steps))
+        stride = min(CATCHUP_MAX_STRIDE, max(1, -(-len(newer) // steps)))
         chosen = newer[stride - 1 :: stride][:budget]
         budget -= len(chosen)
         for f in chosen:

@@ -66,6 +66,22 @@ def test_catch_up_follows_continuous_frames_and_refuses_a_gap() -> None:
     assert done == 0
 
 
+def test_catch_up_keeps_a_small_fast_target_through_a_long_backlog() -> None:
+    """A 40 px target moving 8 px a frame, 45 frames behind (a 1.4 s detection): a tracker stepped only on
+    every 8th frame lost it at the first step; every 2nd frame keeps it."""
+    n = 45
+    motion = scenes.linear_motion((100, 200), (100 + 8 * (n - 1), 260), (1.0, 1.0))
+    seq = list(scenes.sequence(n, target="cup", distractors=(), motion=motion, target_height_px=40))
+    frames = [Frame(image, i, i / 30.0, i / 30.0) for i, (image, _) in enumerate(seq)]
+    buf = FrameBuffer(90)
+    for f in frames:
+        buf.append(f)
+    tracker, done = catch_up(BoxTracker("csrt"), frames[0], seq[0][1], buf, steps=6)
+    assert tracker is not None
+    assert done >= n - 3
+    assert iou(tracker.box, seq[done][1]) > 0.5
+
+
 @pytest.mark.slow
 @pytest.mark.models
 def test_a_check_job_is_dino_only_unless_the_map_peaks_elsewhere(segmenter, describer) -> None:
