@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from server.commands.output import one_line
 from server.pipeline.errors import PipelineError, QueryError
 
 
@@ -45,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = _detect(args)
     except (PipelineError, ValueError) as exc:
-        print(f"tar-gcs detect: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"tar-gcs detect: error: {one_line(exc)}", file=sys.stderr)
         return 2
     print(json.dumps(result))
     if not args.json:
@@ -126,8 +127,3 @@ def parse_numbers(text: str, n: int, flag: str) -> list[float]:
         names = "X,Y" if n == 2 else "X0,Y0,X1,Y1"
         raise QueryError(f"{flag} expects {names} ({n} numbers separated by commas), got {text!r}")
     return values
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return text or type(exc).__name__

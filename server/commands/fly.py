@@ -18,10 +18,10 @@ import argparse
 import asyncio
 import math
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
+from server.commands.output import one_line, say
 from server.pipeline.errors import PipelineError
 
 
@@ -124,41 +124,32 @@ async def _fly(settings: Any, query: Any, duration_s: float) -> int:
     try:
         try:
             await runner.wait_ready(
-                mission, _say, truth=False, timeout_s=settings.connection.connect_timeout_s * 3
+                mission, say, truth=False, timeout_s=settings.connection.connect_timeout_s * 3
             )
             if isinstance(query, Box | Click):
                 query.validate(*mission.vision.frame_size)
         except (runner.EvalError, PipelineError) as exc:
             raise BadInputError(str(exc)) from None
         try:
-            await runner.take_off(mission, _say)
+            await runner.take_off(mission, say)
             await runner.give_query(mission, query)
-            _say(f"query given: {type(query).__name__.lower()}; waiting for tracking")
+            say(f"query given: {type(query).__name__.lower()}; waiting for tracking")
             await runner.wait_for(lambda: runner.is_tracking(mission), 60.0, "the target to be tracked")
-            folder = await runner.follow(mission, duration_s, _say)
-            await runner.land(mission, _say)
+            folder = await runner.follow(mission, duration_s, say)
+            await runner.land(mission, say)
         except BaseException as exc:
             if not isinstance(exc, Exception):
-                await asyncio.shield(runner.land_safely(mission, _say))
+                await asyncio.shield(runner.land_safely(mission, say))
                 raise
-            print(f"tar-gcs fly: error: {_one_line(exc)}", file=sys.stderr)
-            await runner.land_safely(mission, _say)
+            print(f"tar-gcs fly: error: {one_line(exc)}", file=sys.stderr)
+            await runner.land_safely(mission, say)
             return 1
     finally:
         await mission.stop()
-    _say(f"done: run recorded in {folder}")
+    say(f"done: run recorded in {folder}")
     return 0
 
 
 def _bad(exc: BaseException) -> int:
-    print(f"tar-gcs fly: error: {_one_line(exc)}", file=sys.stderr)
+    print(f"tar-gcs fly: error: {one_line(exc)}", file=sys.stderr)
     return 2
-
-
-def _say(line: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {line}", flush=True)
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__

@@ -11,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from server.commands.output import one_line
 from server.pipeline.errors import ModelError
 from server.pipeline.models import (
     INT8_FILES,
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
             return _list(settings)
         return _verify(settings)
     except (ModelError, ValueError) as exc:
-        print(f"tar-gcs models {args.action}: {_one_line(exc)}", file=sys.stderr)
+        print(f"tar-gcs models {args.action}: {one_line(exc)}", file=sys.stderr)
         return 2
 
 
@@ -87,10 +88,5 @@ def _verify(settings: ModelSettings) -> int:
             print(f"ok    {st.role:<12} {st.path} ({kind})")
         else:
             failed += 1
-            print(f"FAIL  {st.role:<12} {_one_line(st.message)}", file=sys.stderr)
+            print(f"FAIL  {st.role:<12} {one_line(st.message)}", file=sys.stderr)
     return 2 if failed else 0
-
-
-def _one_line(exc: BaseException | str) -> str:
-    lines = str(exc).strip().splitlines()
-    return lines[0] if lines else type(exc).__name__

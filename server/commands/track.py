@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from server.commands.output import one_line
 from server.pipeline.errors import PipelineError, QueryError
 
 
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         summary = _track(args, outputs)
     except (PipelineError, ValueError, OSError) as exc:
         outputs.discard()
-        print(f"tar-gcs track: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"tar-gcs track: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except BaseException:
         outputs.discard()
@@ -288,8 +289,3 @@ def _annotate(image: np.ndarray, state: Any) -> np.ndarray:
         cv2.LINE_AA,
     )
     return out
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return text or type(exc).__name__
