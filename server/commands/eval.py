@@ -1,12 +1,13 @@
 """`tar-gcs eval --scenario NAME [--modality box|template|click] [--perception pipeline|oracle]
 [--duration S] [--out DIR] [--config PATH]` and `tar-gcs eval --suite paper [--duration S] [--out DIR]
-[--results PATH]`.
+[--results PATH] [--repeat N]`.
 
 One run: starts tar-sim and the mission engine (real RTSP, real MAVSDK, truth over UDP), takes off, gives
 the query, engages, follows for --duration seconds, lands, and writes DIR/summary.json, trajectory.png,
 dtw.png, the run folder (DIR/runs/<id>/), sim.log and gcs.log (see server.evaluation.suite and .report).
 The suite runs the paper's cases into DIR/<case>/, prints a markdown table beside the paper's real-flight
-numbers and writes it to --results (default docs/results.md).
+numbers and writes it to --results (default docs/results.md); --repeat N runs each case N times into
+DIR/<case>/runN/ and reports its median run (runs on a loaded 2-core machine vary a lot).
 
 Exit codes: 0 done (a run that misses the goals still exits 0: the numbers are the result), 1 a run
 failed (simulator, flight step, tracking never acquired; the vehicle is landed first), 2 bad input.
@@ -20,6 +21,8 @@ import json
 import sys
 import time
 from pathlib import Path
+
+from server.commands.output import one_line, say
 
 MODALITIES = ("box", "template", "click")
 
@@ -36,12 +39,18 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="seconds of following (default 30; suite 40)")  # fmt: skip
     parser.add_argument("--out", metavar="DIR", default=None, help="output folder (default eval/<time>)")
     parser.add_argument("--results", metavar="PATH", default="docs/results.md", help="suite: markdown out")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="suite: run each case N times, report the median run (default 1)")  # fmt: skip
     parser.add_argument("--config", metavar="PATH", help="GCS settings YAML (connection is set by eval)")
 
 
 def _check(args: argparse.Namespace) -> str | None:
     from server.evaluation.suite import read_scenario
 
+    if not 1 <= args.repeat <= 9:
+        return f"--repeat {args.repeat} must lie within 1..9"
+    if args.repeat > 1 and not args.suite:
+        return "--repeat is for --suite (a single run is one run)"
     if args.duration is not None and not 1.0 <= args.duration <= 3600.0:
         return f"--duration {args.duration:g} must lie within 1..3600 s"
     if args.scenario:
@@ -52,6 +61,13 @@ def _check(args: argparse.Namespace) -> str | None:
             return str(exc).splitlines()[0]
     if args.config and not Path(args.config).is_file():
         return f"settings file {args.config} does not exist"
+    if args.config:  # before the simulator starts: a bad value is bad input, not a failed run
+        from server.settings import load_settings
+
+        try:
+            load_settings(args.config)
+        except ValueError as exc:
+            return one_line(exc)
     return None
 
 
@@ -75,9 +91,9 @@ async def _one(args: argparse.Namespace, out: Path) -> int:
     name, _ = case_for(args.scenario, args.modality, args.perception)
     try:
         summary = await run_case(args.scenario, args.modality, args.perception, args.duration or 30.0, out,
-                                 config=args.config, progress=_say, name=name)  # fmt: skip
+                                 config=args.config, progress=say, name=name)  # fmt: skip
     except Exception as exc:  # each step's error is one line; the vehicle was landed before this
-        print(f"tar-gcs eval: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"tar-gcs eval: error: {one_line(exc)}", file=sys.stderr)
         return 1
     print(json.dumps(summary, indent=2))
     print(f"wrote {out / 'summary.json'}, {out / 'trajectory.png'}, {out / 'dtw.png'}")
@@ -85,23 +101,28 @@ async def _one(args: argparse.Namespace, out: Path) -> int:
 
 
 async def _suite(args: argparse.Namespace, out: Path) -> int:
-    from server.evaluation.suite import paper_suite, results_markdown, results_table, run_case
+    from server.evaluation.suite import median_run, paper_suite, results_markdown, results_table, run_case
 
     duration, t0, rows, failed = args.duration or 40.0, time.monotonic(), [], 0
     for case in paper_suite():
-        _say(f"=== {case.name} ({case.scenario}, {case.modality}, {case.perception})")
-        try:
-            s = await run_case(case.scenario, case.modality, case.perception, duration, out / case.name,
-                               config=args.config, progress=_say, name=case.name)  # fmt: skip
-            rows.append((case, s, None))
-        except Exception as exc:
-            failed += 1
-            rows.append((case, None, _one_line(exc)))
-            _say(f"{case.name} failed: {_one_line(exc)}")
+        runs: list[tuple[dict | None, str | None]] = []
+        for k in range(args.repeat):
+            rep = f", run {k + 1} of {args.repeat}" if args.repeat > 1 else ""
+            say(f"=== {case.name} ({case.scenario}, {case.modality}, {case.perception}{rep})")
+            folder = out / case.name / f"run{k + 1}" if args.repeat > 1 else out / case.name
+            try:
+                s = await run_case(case.scenario, case.modality, case.perception, duration, folder,
+                                   config=args.config, progress=say, name=case.name)  # fmt: skip
+                runs.append((s, None))
+            except Exception as exc:
+                failed += 1
+                runs.append((None, one_line(exc)))
+                say(f"{case.name} failed: {one_line(exc)}")
+        rows.append((case, *median_run(runs)))
     table = results_table(rows)
     print(table)
     path = Path(args.results)
-    text = results_markdown(table, duration, time.monotonic() - t0)
+    text = results_markdown(table, duration, time.monotonic() - t0, args.repeat)
     await asyncio.to_thread(_write, path, text)
     print(f"wrote {path}")
     return 1 if failed else 0
@@ -110,12 +131,3 @@ async def _suite(args: argparse.Namespace, out: Path) -> int:
 def _write(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
-
-
-def _say(line: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')}] {line}", flush=True)
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__

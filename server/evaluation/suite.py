@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import platform
 import time
 from collections.abc import Iterator
@@ -252,8 +253,29 @@ def _fmt(x: Any, nd: int = 2) -> str:
     return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
 
 
+def median_run(
+    runs: list[tuple[dict[str, Any] | None, str | None]],
+) -> tuple[dict[str, Any] | None, str | None]:
+    """The median of a case's repeated runs by mean DTW: (summary, None), or (None, error) when the median
+    run failed. A failed run ranks worst; of an even number the worse middle run is taken. The summary
+    gains `runs_mean_dtw_m`: every run's mean DTW in run order (None for a failed run).
+
+    Args:
+        runs: (summary, None) or (None, error message) per run, in run order; at least one.
+    """
+    if not runs:
+        raise ValueError("median_run needs at least one run")
+    ranked = sorted(runs, key=lambda r: r[0]["mean_dtw_m"] if r[0] is not None else math.inf)
+    summary, err = ranked[len(ranked) // 2]
+    if summary is None:
+        return None, err
+    every = [r[0]["mean_dtw_m"] if r[0] is not None else None for r in runs]
+    return {**summary, "runs_mean_dtw_m": every}, None
+
+
 def results_table(rows: list[tuple[Case, dict[str, Any] | None, str | None]]) -> str:
-    """Markdown table: our simulated runs beside the paper's real flights."""
+    """Markdown table: our simulated runs beside the paper's real flights (a repeated case: its median
+    run, see median_run, with every run's mean DTW in brackets)."""
     head = ("| case | perception | sim mean DTW (m) | paper mean DTW (m, real) | goal (m) | met | tracked | "
             "redetections | unrecovered losses | reacquire (s) | box IoU |")  # fmt: skip
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -270,8 +292,14 @@ def results_table(rows: list[tuple[Case, dict[str, Any] | None, str | None]]) ->
         unrec = f"{s['unrecovered_losses']}" + (
             f" (+{s['censored_losses']} censored)" if s.get("censored_losses") else ""
         )
+        every = s.get("runs_mean_dtw_m") or []
+        dtw = f"{s['mean_dtw_m']:.3f}" + (
+            " (" + ", ".join("failed" if v is None else f"{v:.2f}" for v in every) + ")"
+            if len(every) > 1
+            else ""
+        )
         lines.append(
-            f"| {case.name} | {case.perception} | {s['mean_dtw_m']:.3f} | "
+            f"| {case.name} | {case.perception} | {dtw} | "
             f"{_fmt(PAPER_MEAN_DTW_M.get(case.name))} | {goal} | {met} | {_fmt(s['tracked_fraction'])} | "
             f"{s['redetections']} | {unrec} | {re_s} | {_fmt(s['box_iou_mean'])} |"
         )
@@ -288,13 +316,17 @@ def machine_line() -> str:
             f" load average {load:.1f} over the last 5 min")  # fmt: skip
 
 
-def results_markdown(table: str, duration_s: float, seconds: float) -> str:
+def results_markdown(table: str, duration_s: float, seconds: float, repeat: int = 1) -> str:
     """docs/results.md: the table with date, machine and how it was made."""
+    rep = f" --repeat {repeat}" if repeat > 1 else ""
+    each = (f" Each row is the median of {repeat} runs of its case by mean DTW (every run's mean DTW in"
+            " brackets; the other columns are the median run's).") if repeat > 1 else ""  # fmt: skip
     return "\n".join([
         "# Results: the paper's cases in simulation",
         "",
-        f"Made by `tar-gcs eval --suite paper --duration {duration_s:g}` on {time.strftime('%Y-%m-%d %H:%M')}"
-        f" ({machine_line()}; the suite took {seconds / 60:.1f} min).",
+        f"Made by `tar-gcs eval --suite paper --duration {duration_s:g}{rep}` on"
+        f" {time.strftime('%Y-%m-%d %H:%M')} ({machine_line()}; the suite took {seconds / 60:.1f} min)."
+        + each,
         "",
         "Simulated runs (tar-sim: PX4-like vehicle over MAVLink, rendered camera over RTSP, truth stream)"
         " beside the TAR paper's real flights (Vicon). Mean DTW is over the horizontal N-E trajectories of"

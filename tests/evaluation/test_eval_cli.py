@@ -17,6 +17,7 @@ from server.cli import main
 from server.evaluation.suite import (
     PAPER_MEAN_DTW_M,
     Case,
+    median_run,
     paper_suite,
     read_scenario,
     results_table,
@@ -43,6 +44,20 @@ def test_bad_input_is_one_line_and_exit_2(args: list[str], match: str, capsys: p
     assert err.startswith("tar-gcs eval: error: ")
     assert match in err
     assert err.count("\n") == 1
+
+
+def test_a_bad_settings_value_is_bad_input_before_the_simulator_starts(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("flight:\n  keep_in_view: maybe\n")
+    out = tmp_path / "out"
+    assert main(["eval", "--scenario", "apriltag_sine", "--config", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tar-gcs eval: error: invalid settings")
+    assert "flight.keep_in_view" in err
+    assert err.count("\n") == 1
+    assert not out.exists()  # nothing started, nothing written
 
 
 def test_the_paper_suite_covers_its_cases_and_names() -> None:
@@ -96,6 +111,41 @@ def test_results_table_puts_paper_numbers_beside_ours() -> None:
     failed = next(ln for ln in lines if ln.startswith("| turtle_fan_dino_o "))
     assert "failed: tracking never acquired" in failed
     assert "1.65" in failed
+
+
+def test_a_repeated_case_reports_its_median_run_and_every_run() -> None:
+    def run(dtw: float, unrecovered: int = 0) -> dict:
+        return {"mean_dtw_m": dtw, "tracked_fraction": 0.9, "redetections": 2,
+                "unrecovered_losses": unrecovered, "reacquire_s": [3.1], "box_iou_mean": 0.4}  # fmt: skip
+
+    s, err = median_run([(run(0.9, 1), None), (run(0.4), None), (run(0.2), None)])
+    assert err is None
+    assert s["mean_dtw_m"] == 0.4  # the middle run, its own columns with it
+    assert s["unrecovered_losses"] == 0
+    assert s["runs_mean_dtw_m"] == [0.9, 0.4, 0.2]  # in run order
+    s, _ = median_run(
+        [(run(0.3), None), (None, "tar-sim hung")]
+    )  # even: the worse middle; a failure is worst
+    assert s is None
+    s, _ = median_run([(run(0.3), None), (None, "tar-sim hung"), (run(0.35), None)])
+    assert s["mean_dtw_m"] == 0.35
+    assert s["runs_mean_dtw_m"] == [0.3, None, 0.35]
+    row = results_table([(Case("turtle", "template", True), s, None)]).splitlines()[2]
+    assert "| 0.350 (0.30, failed, 0.35) | 1.65 | 0.5 | yes |" in row
+    with pytest.raises(ValueError, match="at least one"):
+        median_run([])
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--suite", "paper", "--repeat", "0"], "--repeat 0"),
+        (["--scenario", "apriltag_sine", "--repeat", "3"], "for --suite"),
+    ],
+)
+def test_repeat_is_checked(args: list[str], match: str, capsys: pytest.CaptureFixture) -> None:
+    assert main(["eval", *args]) == 2
+    assert match in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------- real runs
