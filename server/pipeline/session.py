@@ -18,20 +18,23 @@ Re-detection levels:
   `reinit_frames` lost frames it is re-initialised from its last good box. Memory checks still run and give
   the score, but a low similarity never declares loss.
 - operator: on loss (tracker failure or failed verification) the state is LOST until new queries arrive.
-- auto: on loss the state is LOST for that frame, then REDETECTING: searches run on fresh frames until the
-  object is found, then the tracker is re-initialised. Once a check has passed, the search knows the
-  target's appearance (the anchor: a grey crop of the first verified box) and five of every six passes
-  try only server.pipeline.quickfind (DINO peaks + correlation, ~0.25 s); the sixth also runs SAM (~1 s,
-  for a target that changed its look): a pass of SAM while the target comes back would delay finding it.
-  A search's detection must be within 2.5x the area of the last good box (not a sliver beside an occluder).
+- auto: a tracker failure with the anchor appearance known first looks for the anchor beside the last
+  good box (quickfind.refind_near, NCC only, on the fast path) and restarts the tracker there, verified by
+  the next check as after a search. Otherwise, on loss the state is LOST for that frame, then
+  REDETECTING: searches run on fresh frames until the object is found, then the tracker is re-initialised.
+  Once a check has passed, the search knows the target's appearance (the anchor: a grey crop of the first
+  verified box) and five of every six passes try only server.pipeline.quickfind (DINO peaks +
+  correlation, ~0.25 s); the sixth also runs SAM (~1 s, for a target that changed its look): a pass of SAM
+  while the target comes back would delay finding it. A search's detection must be within 2.5x the area
+  of the last good box (not a sliver beside an occluder).
 
 Carrying a result computed on frame k forward to a later frame j: the worker starts a tracker on frame k
-at the result's box and steps it through the frames buffered since k (a few strided steps); the fast path
-adopts that caught-up tracker and updates it on frame j. A tracker is never started at a stale box: when
-the frames since k are not continuous (they left the buffer, or `mark_lost` came after k) or a step fails, an
-acquisition learns its descriptors and SEARCHES the current frames while the state stays ACQUIRING (at
-every level: it is still the operator's query being acquired, not a re-detection); a search's result is
-dropped and the search goes on.
+at the result's box and steps it through the frames buffered since k (at least every 2nd frame); the
+fast path adopts that caught-up tracker and updates it on frame j. A tracker is never started at a stale
+box: when the frames since k are not continuous (they left the buffer, or `mark_lost` came after k) or a
+step fails, an acquisition learns its descriptors and SEARCHES the current frames while the state stays
+ACQUIRING (at every level: it is still the operator's query being acquired, not a re-detection); a
+search's result is dropped and the search goes on.
 
 Drift (auto level): when a check's DINO similarity map to the memory peaks away from the tracked box, the
 check also runs detection on its frame; when the best detection lies away from the tracked box, the
@@ -65,13 +68,18 @@ import numpy as np
 
 from server.pipeline.jobs import run_job
 from server.pipeline.memory import DescriptorMemory
+from server.pipeline.quickfind import refind_near
 from server.pipeline.track import BoxTracker
-from server.pipeline.types import Box, Frame, Mask, Query, RedetectLevel, TrackState, TrackStatus
+from server.pipeline.types import Box, Frame, Mask, Query, RedetectLevel, Template, TrackState, TrackStatus
 from server.pipeline.worker import FrameBuffer, Job, Result, Worker
 
 log = logging.getLogger(__name__)
 SEARCH_BELOW_CHECKS = 0.05  # a search accepts down to the median of the passed checks minus this
 FULL_SEARCH_EVERY = 6  # with a known appearance, every 6th search pass also runs SAM (quickfind)
+# A template query's search before the target's own checks say better (fewer than 3 passed): the sim's
+# ground robot scores 0.72-0.79 against a template's memory, the best elsewhere 0.51-0.69 (gcs.log of a
+# turtle template run whose acquisition went stale: 40 passes in a row refused it at 0.8).
+TEMPLATE_SEARCH_ACCEPT = 0.7
 
 
 class TrackSession:
@@ -149,6 +157,7 @@ class TrackSession:
         self._box: Box | None = None
         self._last_good: Box | None = None
         self._appearance: np.ndarray | None = None  # anchor: grey crop of the first box a check passed
+        self._by_template = False  # the current queries include a template (see _search_accept)
         self._search_passes = 0
         self._score: float | None = None
         self._fails = self._lost_frames = self._redetections = 0
@@ -252,6 +261,7 @@ class TrackSession:
             self._reset_target(TrackStatus.IDLE)
         if pending is not None:
             self._reset_target(TrackStatus.ACQUIRING)
+            self._by_template = any(isinstance(q, Template) for q in pending)
             self._worker.submit(Job("acquire", self._generation, frame, queries=pending))
 
     def _take_lost(self, frame: Frame) -> None:
@@ -324,8 +334,32 @@ class TrackSession:
                 self._tracker.init(frame.image, self._last_good)
             return
         why = getattr(self._tracker, "failure", None) or "no reason given"
+        if self._refind(frame, why):
+            return
         log.info("tracker lost the target at frame %d: %s", frame.index, why)
         self._declare_lost()
+
+    def _refind(self, frame: Frame, why: str) -> bool:
+        """Auto level, after a tracker failure: the anchor found beside the last good box restarts the
+        tracker there (CSRT drops the sim's 35 px robot while the image moves 7-10 px a frame; without this
+        each drop was a loss and a search). The next check verifies it, as after a search.
+
+        Returns:
+            True when the tracker was restarted (state stays TRACKING).
+        """
+        if self.level != RedetectLevel.AUTO or self._appearance is None or self._last_good is None:
+            return False
+        hit = refind_near(frame.image, self._last_good, self._appearance)
+        if hit is None or self._tracker is None:
+            return False
+        ncc, box = hit
+        log.debug(
+            "tracker failed at frame %d (%s); anchor re-found beside it (ncc %.2f)", frame.index, why, ncc
+        )
+        self._tracker.init(frame.image, box)
+        self._box = self._last_good = box
+        self._unverified = self._unverified or "search"
+        return True
 
     def _schedule(self, frame: Frame) -> None:
         if not self._worker.idle:
@@ -359,10 +393,13 @@ class TrackSession:
         """A search's threshold: the adaptive re-detection one, but never above what the target's own checks
         reached (their median - SEARCH_BELOW_CHECKS, not under the loss threshold). A template query
         scores the live target lower than a box or click taken from the video (turtle template runs: checks
-        0.61-0.82), and a fixed 0.8 then makes the target impossible to find again after an occlusion."""
+        0.61-0.82), and a fixed 0.8 then makes the target impossible to find again after an occlusion.
+        Before 3 checks have passed, a template query's search accepts at TEMPLATE_SEARCH_ACCEPT."""
         accept = self._adaptive(self.redetect_threshold)
         if len(self._history) < 3:
-            return accept
+            return (
+                min(accept, max(self.loss_threshold, TEMPLATE_SEARCH_ACCEPT)) if self._by_template else accept
+            )
         reach = float(np.median(self._history[-20:])) - SEARCH_BELOW_CHECKS
         return min(accept, max(self.loss_threshold, reach))
 

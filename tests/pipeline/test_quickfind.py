@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from server.pipeline.quickfind import appearance_crop, quick_find
+from server.pipeline.quickfind import appearance_crop, quick_find, refind_near
 from server.pipeline.track import iou
 from server.pipeline.types import Box, Frame
 from tests.pipeline import scenes
@@ -95,3 +95,50 @@ def test_appearance_crop_refuses_slivers_and_is_grey() -> None:
     assert crop.ndim == 2
     assert crop.dtype == np.uint8
     assert appearance_crop(frame.image, Box(10, 10, 14, 60)) is None
+
+
+def test_refind_near_places_the_anchor_beside_a_failed_trackers_box(appearance: np.ndarray) -> None:
+    frame, truth = _scene(angle_deg=30.0)
+    last = Box(truth.x0 - 28, truth.y0 + 18, truth.x1 - 38, truth.y1 + 8)  # behind it and a little smaller
+    hit = refind_near(frame.image, last, appearance)
+    assert hit is not None
+    ncc, box = hit
+    assert ncc >= 0.7
+    assert abs(box.center[0] - truth.center[0]) <= 4
+    assert abs(box.center[1] - truth.center[1]) <= 4
+    assert box.x1 - box.x0 == pytest.approx(last.x1 - last.x0)  # the tracker's size, not the anchor's
+
+
+def test_refind_near_finds_a_target_grown_since_the_anchor(appearance: np.ndarray) -> None:
+    obj = scenes.patch("cup", 78)  # the anchor was taken at 60 px: 1.3x closer now
+    image, (truth,) = scenes.compose(scenes.background("grass"), [scenes.Placement(obj, 300, 200)])
+    last = Box(truth.x0 + 10, truth.y0 - 8, truth.x1 + 10, truth.y1 - 8)
+    hit = refind_near(image, last, appearance)
+    assert hit is not None
+    assert iou(hit[1], truth) > 0.7
+
+
+def test_refind_near_refuses_another_object_and_the_border(appearance: np.ndarray) -> None:
+    frame, truth = _scene(name="rocket")
+    assert refind_near(frame.image, truth, appearance) is None
+    far = Box(600, 440, 640, 480)  # the window cannot hold the anchor's three sizes: nothing placed
+    assert refind_near(np.zeros((480, 640, 3), np.uint8), far, appearance) is None
+
+
+def test_refind_near_on_rendered_frames_finds_the_robot_and_not_grass() -> None:
+    """The simulator's 45 px ground robot while the drone sways: the anchor from frame 0 is found beside
+    the box of 6 frames earlier; on the grass beside it (no robot) nothing reaches the threshold."""
+    from tests.pipeline.sim_scenes import sim_sequence
+
+    seq = list(sim_sequence("turtle_sine", 121, seed=2))
+    anchor = appearance_crop(seq[0][0], seq[0][1].grown(-0.2))
+    assert anchor is not None
+    found = 0
+    for i in range(30, 121, 30):
+        (_, before), (image, now) = seq[i - 6], seq[i]
+        hit = refind_near(image, before, anchor)
+        found += hit is not None and iou(hit[1], now) > 0.5
+        w = before.x1 - before.x0
+        grass = Box(before.x0 + 3 * w, before.y0, before.x1 + 3 * w, before.y1)
+        assert refind_near(image, grass, anchor) is None, i
+    assert found >= 3

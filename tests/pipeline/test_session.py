@@ -15,8 +15,8 @@ import pytest
 from server.pipeline.detect import Detection, QueryEncoding
 from server.pipeline.errors import QueryError
 from server.pipeline.session import TrackSession
-from server.pipeline.track import iou
-from server.pipeline.types import Box, Click, Frame, Mask, RedetectLevel, TrackState, TrackStatus
+from server.pipeline.track import BoxTracker, iou
+from server.pipeline.types import Box, Click, Frame, Mask, RedetectLevel, Template, TrackState, TrackStatus
 from tests.pipeline import scenes
 
 TARGET = np.eye(384, dtype=np.float32)[0]
@@ -184,6 +184,47 @@ def test_auto_reacquires_after_occlusion(occluded) -> None:
     assert out[-1][0].redetections >= 1
     for s, _ in out[45:85]:  # hidden: never "tracking" the occluder for long, never reporting a box lost
         assert s.box is None or s.state == TrackStatus.TRACKING
+
+
+def _flaky_tracker(monkeypatch: pytest.MonkeyPatch, frames: list[Frame], fail_on: set[int]) -> None:
+    """The session's trackers report failure on the fast path's update of frames `fail_on` (a real CSRT
+    otherwise): a tracker that drops a target in plain view, as CSRT does with small fast ones."""
+    import server.pipeline.session as session_module
+
+    failing = {id(frames[i].image) for i in fail_on}
+
+    class Flaky(BoxTracker):
+        def update(self, image: np.ndarray) -> tuple[bool, Box | None]:
+            ok, box = super().update(image)
+            return (False, None) if id(image) in failing else (ok, box)
+
+    monkeypatch.setattr(session_module, "BoxTracker", Flaky)
+
+
+def test_a_tracker_failure_in_plain_view_is_bridged_by_the_anchor(monkeypatch: pytest.MonkeyPatch) -> None:
+    motion = scenes.linear_motion((200, 200), (420, 280), (1.0, 1.1))
+    frames, truth = make_frames(70, distractors=(), motion=motion)
+    _flaky_tracker(monkeypatch, frames, {40, 41, 55})
+    det = FakeDetector(truth)
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        out = feed(session, frames)
+    for i in (40, 41, 55):  # restarted beside its last box, on the target, in the same frame
+        assert out[i][0].state == TrackStatus.TRACKING, i
+        assert iou(out[i][0].box, truth[i]) > 0.5, i
+    assert all(s.state == TrackStatus.TRACKING for s, _ in out[30:])
+    assert out[-1][0].redetections == 0  # never lost, never searched
+
+
+def test_without_the_anchor_or_at_the_operator_level_a_tracker_failure_is_a_loss(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    frames, truth = make_frames(50, distractors=(), motion=scenes.ellipse_motion(rx=60, ry=30))
+    _flaky_tracker(monkeypatch, frames, {40})
+    with _session(FakeDetector(truth), RedetectLevel.OPERATOR) as session:
+        session.set_queries([truth[0]])
+        out = feed(session, frames)
+    assert out[40][0].state == TrackStatus.LOST
 
 
 def test_operator_level_waits_in_lost_until_a_new_query(occluded) -> None:
@@ -461,4 +502,20 @@ def test_a_search_accepts_down_to_what_the_targets_own_checks_reached(checks, ex
     _, truth = make_frames(2)
     with _session(FakeDetector(truth), RedetectLevel.AUTO, redetect_threshold=0.8, loss_threshold=0.6) as s:
         s._history.extend(checks)  # the passed checks' similarities (what _on_check appends)
+        assert s._search_accept() == pytest.approx(expected)
+
+
+@pytest.mark.parametrize(("template", "checks", "expected"), [
+    (True, [], 0.7),  # a template's target scores 0.72-0.79 before its own checks say better
+    (True, [0.9, 0.88], 0.7),
+    (True, [0.9, 0.88, 0.86], 0.8),  # three checks: they decide, as for any query
+    (False, [], 0.8),
+])  # fmt: skip
+def test_a_template_querys_search_starts_lower(template: bool, checks: list[float], expected: float) -> None:
+    frames, truth = make_frames(2)
+    with _session(FakeDetector(truth), RedetectLevel.AUTO, redetect_threshold=0.8, loss_threshold=0.6) as s:
+        query = Template(frames[0].image[100:200, 100:200]) if template else truth[0]
+        s.set_queries([query])
+        s.update(frames[0])  # the command is taken on the fast path
+        s._history.extend(checks)
         assert s._search_accept() == pytest.approx(expected)
