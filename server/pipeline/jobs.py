@@ -27,14 +27,14 @@ SIZE_RATIO_MAX = 2.5  # area of a re-detection vs the last good box, either way
 
 
 def size_consistent(
-    box: Box, size_ref: tuple[float, float] | None, ratio_max: float = SIZE_RATIO_MAX
+    box: Box, size_refs: tuple[tuple[float, float], ...], ratio_max: float = SIZE_RATIO_MAX
 ) -> bool:
-    """Whether `box`'s area is within ratio_max (either way) of the reference (w, h); True without one."""
-    if size_ref is None:
+    """Whether `box`'s area is within ratio_max (either way) of any reference (w, h); True without one."""
+    if not size_refs:
         return True
-    ref = max(size_ref[0], 1.0) * max(size_ref[1], 1.0)
     area = max(box.x1 - box.x0, 1.0) * max(box.y1 - box.y0, 1.0)
-    return 1.0 / ratio_max <= area / ref <= ratio_max
+    ratios = [area / (max(w, 1.0) * max(h, 1.0)) for w, h in size_refs]
+    return any(1.0 / ratio_max <= r <= ratio_max for r in ratios)
 
 
 def run_job(
@@ -65,7 +65,7 @@ def _search(
     t0 = time.perf_counter()
     if job.appearance is not None:
         hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept)
-        if hit is not None and size_consistent(hit.box, job.size_ref):
+        if hit is not None and size_consistent(hit.box, job.size_refs):
             log.debug(
                 "search of frame %d: quick hit %.2f (ncc %.2f) at %s in %.0f ms", job.frame.index, hit.score,
                 hit.ncc, [round(v) for v in hit.box.as_list()], (time.perf_counter() - t0) * 1e3,
@@ -81,7 +81,7 @@ def _search(
         f"{detected[0].score:.2f} at {[round(v) for v in detected[0].box.as_list()]}" if detected else "none",
         job.accept, (time.perf_counter() - t0) * 1e3,
     )  # fmt: skip
-    found = [d for d in detected if d.score >= job.accept and size_consistent(d.box, job.size_ref)]
+    found = [d for d in detected if d.score >= job.accept and size_consistent(d.box, job.size_refs)]
     if not found:
         return Result("search", job.generation, job.frame.index, 0.0)
     best = found[0]

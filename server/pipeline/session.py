@@ -158,6 +158,7 @@ class TrackSession:
         self._last_good: Box | None = None
         self._appearance: np.ndarray | None = None  # anchor: grey crop of the first box a check passed
         self._by_template = False  # the current queries include a template (see _search_accept)
+        self._acquired_box: Box | None = None  # where the acquisition found it (a search's size reference)
         self._search_passes = 0
         self._score: float | None = None
         self._fails = self._lost_frames = self._redetections = 0
@@ -290,7 +291,7 @@ class TrackSession:
         self._fails = self._lost_frames = 0
         self._searching, self._unverified = False, None
         if state in (TrackStatus.IDLE, TrackStatus.ACQUIRING):
-            self._appearance = None
+            self._appearance = self._acquired_box = None
             self.memory.reset()
             self.box_memory.reset()
             self._history.clear()
@@ -380,12 +381,13 @@ class TrackSession:
             self._state == TrackStatus.ACQUIRING and self._searching
         ):
             accept = self._search_accept()
-            ref = self._last_good
-            size = (ref.x1 - ref.x0, ref.y1 - ref.y0) if ref is not None else None
+            refs = tuple(
+                (b.x1 - b.x0, b.y1 - b.y0) for b in (self._last_good, self._acquired_box) if b is not None
+            )
             # with an appearance, five quick passes (~0.25 s) for each full one (SAM, ~1 s)
             self._search_passes += 1
             full = self._appearance is None or self._search_passes % FULL_SEARCH_EVERY == 0
-            job = Job("search", gen, frame, query_vec=self.memory.query(), accept=accept, size_ref=size,
+            job = Job("search", gen, frame, query_vec=self.memory.query(), accept=accept, size_refs=refs,
                       appearance=self._appearance, full=full)  # fmt: skip
             self._worker.submit(job)
 
@@ -447,6 +449,7 @@ class TrackSession:
             if extra is not None:
                 self.memory.add(extra)
         self.box_memory.reset(r.box_descriptor)
+        self._acquired_box = r.box
         if r.tracker is None:
             log.info(
                 "acquisition result of frame %d is stale at frame %d: searching", r.frame_index, frame.index

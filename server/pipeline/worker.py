@@ -51,9 +51,11 @@ class Job:
             operator's query (the session's anchor). A search first tries server.pipeline.quickfind with it
             (no SAM); a check whose box no longer looks like it moves to where quickfind places it.
         full: search: when the quick try fails, run the detector (SAM) too; False: report nothing found.
-        size_ref: search: (w, h) pixels of the target's last good box; a detection whose area differs from
-            it by more than SIZE_RATIO_MAX either way is refused (a sliver of the target beside an occluder
-            is found at the target's similarity, and a tracker started on it loses the rest).
+        size_refs: search: (w, h) pixels of the target's last good box and of the box it was acquired
+            at; a detection whose area differs from all of them by more than SIZE_RATIO_MAX either way is
+            refused (a sliver of the target beside an occluder is found at the target's similarity, and a
+            tracker started on it loses the rest). Two, because either may be off: a check's re-centring
+            gave a 52x69 px last good box to a 35 px robot, and its search refused the robot 5 times.
     """
 
     kind: str
@@ -64,7 +66,7 @@ class Job:
     query_vec: np.ndarray | None = None
     accept: float = -1.0
     drift: bool = False
-    size_ref: tuple[float, float] | None = None
+    size_refs: tuple[tuple[float, float], ...] = ()
     appearance: np.ndarray | None = None
     full: bool = True
 

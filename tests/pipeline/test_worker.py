@@ -147,7 +147,7 @@ def test_a_search_with_a_known_appearance_finds_the_target_without_sam(describer
     query = det.describe_box(frames[0], truth[0])
     appearance = appearance_crop(frames[0].image, truth[0])
     job = Job("search", 0, frames[20], query_vec=query, accept=0.6, appearance=appearance, full=False,
-              size_ref=(truth[0].x1 - truth[0].x0, truth[0].y1 - truth[0].y0))  # fmt: skip
+              size_refs=((truth[0].x1 - truth[0].x0, truth[0].y1 - truth[0].y0),))  # fmt: skip
     result = run_job(job, det, buf, lambda: BoxTracker("csrt"), 6)
     assert result.box is not None
     assert iou(result.box, truth[20]) > 0.6
@@ -178,8 +178,10 @@ def test_a_quick_only_search_pass_never_runs_the_detector() -> None:
     ("w", "h", "ok"), [(50, 50, True), (15, 54, False), (80, 80, True), (100, 100, False)]
 )
 def test_a_search_detection_must_have_about_the_last_good_size(w: float, h: float, ok: bool) -> None:
-    assert size_consistent(Box(0, 0, w, h), (53.0, 53.0)) is ok
-    assert size_consistent(Box(0, 0, w, h), None)
+    assert size_consistent(Box(0, 0, w, h), ((53.0, 53.0),)) is ok
+    assert size_consistent(Box(0, 0, w, h), ())
+    assert size_consistent(Box(0, 0, w, h), ((53.0, 53.0), (w, h)))  # any reference will do
+    assert not size_consistent(Box(0, 0, 15, 54), ((53.0, 53.0), (100.0, 100.0)))
 
 
 class _AnchorDetector(_DriftDetector):
