@@ -3,6 +3,8 @@
 - fast path ms/frame (median, p95) and mean IoU / median centre error against the truth, per tracker kind
   (csrt is the default), on a moving, scaling photo target and on simulator renders seen by a following
   drone (grey AprilTag and grey photographed cup on grass, colour cup among look-alikes);
+- refind_near (the anchor placed beside a failed tracker's last box, on the fast path) ms per call, hits
+  and false hits on simulator renders;
 - acquisition latency: set_queries (a click) -> first TrackState in state tracking, with the real models,
   frames fed at 30 fps;
 - process RSS after the models ran;
@@ -73,6 +75,40 @@ def fast_path_rows(sequences: dict[str, list]) -> list[tuple[str, str, str, str]
     return rows
 
 
+def refind_rows(sequences: dict[str, list]) -> list[tuple[str, str, str, str]]:
+    """quickfind.refind_near (the fast path's answer to a tracker failure) on each simulator sequence: the
+    anchor is the first truth box's crop, each call starts from the truth box 6 frames earlier (where a
+    failed tracker last had it). Hit: IoU > 0.5 with the frame's truth; false: a hit on the grass three
+    box widths to the right (grass; in `distractors` possibly a look-alike)."""
+    from server.pipeline.quickfind import appearance_crop, refind_near
+    from server.pipeline.types import Box
+
+    rows = []
+    for name in SIM_SCENES:
+        frames = sequences[name]
+        anchor = appearance_crop(frames[0][0], frames[0][1].grown(-0.2))
+        ms, hits, tries, false = [], 0, 0, 0
+        for i in range(6, len(frames), 3):
+            (_, before), (image, now) = frames[i - 6], frames[i]
+            if before is None or now is None or anchor is None:
+                continue
+            t0 = time.perf_counter()
+            hit = refind_near(image, before, anchor)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            tries += 1
+            hits += hit is not None and iou(hit[1], now) > 0.5
+            w = before.x1 - before.x0
+            false += (
+                refind_near(image, Box(before.x0 + 3 * w, before.y0, before.x1 + 3 * w, before.y1), anchor)
+                is not None
+            )
+        if ms:
+            detail = f"p95 {_pct(ms, 95):.1f} ms, hit {hits}/{tries}, placed 3 box widths away {false}/{tries}"
+            label = f"refind_near after a tracker failure, {name}"
+            rows.append((label, f"{statistics.median(ms):.1f} ms", detail, "<= 16 ms median"))
+    return rows
+
+
 def acquisition(frames: list, runs: int) -> list[float]:
     """Seconds from set_queries to the first tracking state, frames at 30 fps, real models."""
     from server.pipeline.detect import build_detector
@@ -118,7 +154,7 @@ def main() -> None:
     frames = list(scenes.sequence(args.frames))
     sequences = {"photo": frames}
     sequences |= {name: list(sim_sequence(name, args.frames)) for name in SIM_SCENES}
-    rows = fast_path_rows(sequences)
+    rows = fast_path_rows(sequences) + refind_rows(sequences)
     if args.fast_path_only:
         _print(rows)
         return
