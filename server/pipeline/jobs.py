@@ -64,8 +64,12 @@ def _search(
     assert job.query_vec is not None
     t0 = time.perf_counter()
     if job.appearance is not None:
-        hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept)
-        if hit is not None and size_consistent(hit.box, job.size_refs):
+        tried: list[str] = []
+        hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept, tried=tried)
+        if hit is not None and not size_consistent(hit.box, job.size_refs):
+            tried.append(f"hit {[round(v) for v in hit.box.as_list()]} refused: size")
+            hit = None
+        if hit is not None:
             log.debug(
                 "search of frame %d: quick hit %.2f (ncc %.2f) at %s in %.0f ms", job.frame.index, hit.score,
                 hit.ncc, [round(v) for v in hit.box.as_list()], (time.perf_counter() - t0) * 1e3,
@@ -73,7 +77,9 @@ def _search(
             return _found("search", job, hit.box, None, hit.score, frames, new_tracker, steps)
         if not job.full:
             ms = (time.perf_counter() - t0) * 1e3
-            log.debug("search of frame %d: no quick hit in %.0f ms", job.frame.index, ms)
+            why = "; ".join(tried) or "no DINO peak"
+            log.debug("search of frame %d: no quick hit in %.0f ms (accept %.2f: %s)", job.frame.index, ms,
+                      job.accept, why)  # fmt: skip
             return Result("search", job.generation, job.frame.index, 0.0)
     detected = detector.detect(job.frame, job.query_vec[None, :])
     log.debug(

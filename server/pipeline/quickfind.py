@@ -130,6 +130,7 @@ def quick_find(
     *,
     min_ncc: float = MIN_NCC,
     max_peaks: int = MAX_PEAKS,
+    tried: list[str] | None = None,
 ) -> QuickHit | None:
     """The lost target near one of the DINO peaks, placed by its appearance, or None (then run SAM).
 
@@ -141,6 +142,8 @@ def quick_find(
         accept: least DINO match of the placed box (the search's threshold).
         min_ncc: least correlation of the appearance at the placed box.
         max_peaks: how many peaks, strongest first, are tried.
+        tried: when given, gets one line per peak tried (where, its correlation, its DINO match) for the
+            log of a miss.
     """
     img = grey(frame.image)
     peaks = detector.peaks(frame, query, max_peaks)
@@ -150,8 +153,12 @@ def quick_find(
         placed = [_place(img, tpl, (x, y)) for tpl in templates]  # the best scale at this peak
         ncc, box = max((p for p in placed if p is not None), key=lambda p: p[0], default=(-1.0, None))
         if box is None or ncc < min_ncc:
+            if tried is not None:
+                tried.append(f"({x:.0f},{y:.0f}) ncc {ncc:.2f}")
             continue
         score = float(detector.match_in_box(frame, query, box))
+        if tried is not None:
+            tried.append(f"({x:.0f},{y:.0f}) ncc {ncc:.2f} match {score:.2f}")
         if score >= accept:
             return QuickHit(box, score, ncc)
     return None

@@ -77,8 +77,11 @@ def test_no_hit_when_the_appearance_is_not_there(appearance: np.ndarray) -> None
 def test_no_hit_when_dino_does_not_confirm_the_place(appearance: np.ndarray) -> None:
     frame, truth = _scene()
     det = PeakDetector(Box(0, 0, 10, 10), [((truth.x0 + truth.x1) / 2, (truth.y0 + truth.y1) / 2)])
-    assert quick_find(det, frame, QUERY, appearance, accept=0.8) is None
+    tried: list[str] = []
+    assert quick_find(det, frame, QUERY, appearance, accept=0.8, tried=tried) is None
     assert det.asked  # the correlation placed a box; DINO refused it
+    assert len(tried) == 1  # ...and the miss says so, for the log
+    assert tried[0].endswith("match 0.20")
 
 
 def test_no_peaks_means_no_work(appearance: np.ndarray) -> None:
