@@ -65,7 +65,8 @@ def _search(
     t0 = time.perf_counter()
     if job.appearance is not None:
         tried: list[str] = []
-        hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept, tried=tried)
+        quick = job.accept if job.quick_accept is None else job.quick_accept
+        hit = quick_find(detector, job.frame, job.query_vec, job.appearance, quick, tried=tried)
         if hit is not None and not size_consistent(hit.box, job.size_refs):
             tried.append(f"hit {[round(v) for v in hit.box.as_list()]} refused: size")
             hit = None
@@ -79,7 +80,7 @@ def _search(
             ms = (time.perf_counter() - t0) * 1e3
             why = "; ".join(tried) or "no DINO peak"
             log.debug("search of frame %d: no quick hit in %.0f ms (accept %.2f: %s)", job.frame.index, ms,
-                      job.accept, why)  # fmt: skip
+                      quick, why)  # fmt: skip
             return Result("search", job.generation, job.frame.index, 0.0)
     detected = detector.detect(job.frame, job.query_vec[None, :])
     log.debug(

@@ -80,6 +80,11 @@ FULL_SEARCH_EVERY = 6  # with a known appearance, every 6th search pass also run
 # ground robot scores 0.72-0.79 against a template's memory, the best elsewhere 0.51-0.69 (gcs.log of a
 # turtle template run whose acquisition went stale: 40 passes in a row refused it at 0.8).
 TEMPLATE_SEARCH_ACCEPT = 0.7
+# A quick hit (the anchor placed by correlation, server.pipeline.quickfind) needs a DINO match this much
+# under the search's threshold, never under the loss threshold. In a turtle template run (gcs.log, DEBUG)
+# the placed robot matched 0.67-0.76 against thresholds 0.72-0.76 and was refused for 1-2 s after each
+# occlusion; the best placement on grass matched 0.59.
+QUICK_BELOW_ACCEPT = 0.06
 
 
 class TrackSession:
@@ -388,6 +393,7 @@ class TrackSession:
             self._search_passes += 1
             full = self._appearance is None or self._search_passes % FULL_SEARCH_EVERY == 0
             job = Job("search", gen, frame, query_vec=self.memory.query(), accept=accept, size_refs=refs,
+                      quick_accept=min(accept, max(self.loss_threshold, accept - QUICK_BELOW_ACCEPT)),
                       appearance=self._appearance, full=full)  # fmt: skip
             self._worker.submit(job)
 

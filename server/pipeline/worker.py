@@ -51,6 +51,9 @@ class Job:
             operator's query (the session's anchor). A search first tries server.pipeline.quickfind with it
             (no SAM); a check whose box no longer looks like it moves to where quickfind places it.
         full: search: when the quick try fails, run the detector (SAM) too; False: report nothing found.
+        quick_accept: search: least DINO match of a quick hit (None: `accept`). A quick box is placed by
+            the anchor's correlation, not by the target's own outline, and DINO scores it a little under
+            the tracked box's checks.
         size_refs: search: (w, h) pixels of the target's last good box and of the box it was acquired
             at; a detection whose area differs from all of them by more than SIZE_RATIO_MAX either way is
             refused (a sliver of the target beside an occluder is found at the target's similarity, and a
@@ -69,6 +72,7 @@ class Job:
     size_refs: tuple[tuple[float, float], ...] = ()
     appearance: np.ndarray | None = None
     full: bool = True
+    quick_accept: float | None = None
 
 
 @dataclass

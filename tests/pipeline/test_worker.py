@@ -174,6 +174,32 @@ def test_a_quick_only_search_pass_never_runs_the_detector() -> None:
     assert result.box is None
 
 
+class _PeakAt:
+    """Peaks at the truth centre of the job's frame; DINO matches any box there at `match`."""
+
+    def __init__(self, truth: Box, match: float) -> None:
+        self.truth, self.match = truth, match
+
+    def peaks(self, frame: Frame, descriptor: np.ndarray, k: int) -> list:
+        return [(*self.truth.center, 0.9)]
+
+    def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box) -> float:
+        return self.match if iou(box, self.truth) > 0.5 else 0.1
+
+
+@pytest.mark.parametrize(("quick_accept", "found"), [(None, False), (0.66, True), (0.75, False)])
+def test_a_quick_hit_is_held_to_its_own_threshold(quick_accept: float | None, found: bool) -> None:
+    """DINO matches the anchor-placed box at 0.70; the search's threshold is 0.72."""
+    frames, truth, buf = _buffered(12)
+    appearance = appearance_crop(frames[0].image, truth[0])
+    job = Job("search", 0, frames[8], query_vec=np.ones(4, np.float32) / 2.0, accept=0.72, full=False,
+              appearance=appearance, quick_accept=quick_accept)  # fmt: skip
+    result = run_job(job, _PeakAt(truth[8], 0.70), buf, lambda: BoxTracker("csrt"), 6)
+    assert (result.box is not None) is found
+    if found:
+        assert iou(result.box, truth[8]) > 0.5
+
+
 @pytest.mark.parametrize(
     ("w", "h", "ok"), [(50, 50, True), (15, 54, False), (80, 80, True), (100, 100, False)]
 )
