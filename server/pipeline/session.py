@@ -25,8 +25,9 @@ Re-detection levels:
   Once a check has passed, the search knows the target's appearance (the anchor: a grey crop of the first
   verified box) and five of every six passes try only server.pipeline.quickfind (DINO peaks +
   correlation, ~0.25 s); the sixth also runs SAM (~1 s, for a target that changed its look): a pass of SAM
-  while the target comes back would delay finding it. A search's detection must be within 2.5x the area
-  of the last good box (not a sliver beside an occluder).
+  while the target comes back would delay finding it (a quick hit's DINO match may be QUICK_BELOW_ACCEPT
+  under the search's threshold: the box is placed by correlation). A search's detection must be within
+  2.5x the area of the last good box or of the acquired box (not a sliver beside an occluder).
 
 Carrying a result computed on frame k forward to a later frame j: the worker starts a tracker on frame k
 at the result's box and steps it through the frames buffered since k (at least every 2nd frame); the
