@@ -170,10 +170,12 @@ def refind_near(
     """The target beside where a tracker just failed: the anchor placed within one target size of `box`.
 
     No DINO, no SAM: masked NCC over a window of three target sizes (13 rotations), of the anchor at its
-    own size and resized to `box` (the target's size may have changed since the anchor was taken): 11-13 ms
-    for a 36 px anchor on the 2-core dev machine, paid on the fast path only on a frame whose tracker
-    step failed. The sim's ground robot correlates 0.88-0.97 with
-    its anchor, grass beside it 0.42-0.60: `min_ncc` 0.7 sits between.
+    own size and resized to `box` (the target's size may have changed since the anchor was taken): 11-14 ms
+    for a 36 px anchor on the 2-core dev machine (bench_track.py), paid on the fast path only on a frame
+    whose tracker step failed. On rendered frames the sim's ground robot correlates 0.88-0.97 with its
+    anchor, the grass three box widths away 0.42-0.60; but the best placement over a whole peak window
+    of grass reached 0.82 live (quick_find's misses in gcs.log), so a re-find is only a lead: the
+    session has the next check verify it.
 
     Args:
         image: HxWx3 uint8 RGB (or HxW grey) frame.

@@ -226,11 +226,11 @@ def catch_up(
 ) -> tuple[BoxTracker | None, int]:
     """Start `tracker` on `frame` at `box` and step it through the frames buffered since.
 
-    It steps on every CATCHUP_MAX_STRIDE-th frame at most (fewer when `steps` steps cover the backlog):
-    a tracker searches only near its last box, and the strided catch-up that skipped to every 7th frame
-    after a 1.4 s detection lost a 35 px target moving 4-10 px a frame every time (gcs.log of a turtle
-    click run: four re-centrings in a row, each adopted on grass). Frames keep arriving while this runs; it
-    makes up to CATCHUP_MAX_STEPS steps and leaves the last one or two frames to the fast path.
+    Between two steps it skips at most CATCHUP_MAX_STRIDE - 1 frames (none when `steps` steps cover the
+    backlog): a tracker searches only near its last box, and the strided catch-up that skipped to every
+    7th frame after a 1.4 s detection lost a 35 px target moving 4-10 px a frame every time (gcs.log of a
+    turtle click run: four re-centrings in a row, each adopted on grass). Frames keep arriving while this
+    runs; it makes up to CATCHUP_MAX_STEPS steps and leaves the last one or two frames to the fast path.
 
     Returns:
         (tracker, index of the last frame it saw), or (None, that index) when it cannot bridge to the
