@@ -103,7 +103,8 @@ def refind_rows(sequences: dict[str, list]) -> list[tuple[str, str, str, str]]:
                 is not None
             )
         if ms:
-            detail = f"p95 {_pct(ms, 95):.1f} ms, hit {hits}/{tries}, placed 3 box widths away {false}/{tries}"
+            away = f"placed 3 box widths away {false}/{tries}"
+            detail = f"p95 {_pct(ms, 95):.1f} ms, hit {hits}/{tries}, {away}"
             label = f"refind_near after a tracker failure, {name}"
             rows.append((label, f"{statistics.median(ms):.1f} ms", detail, "<= 16 ms median"))
     return rows
