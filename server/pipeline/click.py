@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from server.pipeline.segment import LABEL_FG
 from server.pipeline.types import Box, Mask
 
 CLICK_MAX_FRAC = 0.2  # a click's mask over this fraction of the frame is the ground, not the object
@@ -66,6 +67,6 @@ def _prompted(
     segmenter: Any, emb: Any, x: float, y: float, prompt: Box, width: int, height: int
 ) -> Mask | None:
     """SAM's mask for the click plus a box prompt, kept within the box grown by 10 %; None when empty."""
-    alt = segmenter.predict(emb, np.array([[x, y]], np.float32), np.array([1]), box=prompt)
+    alt = segmenter.predict(emb, np.array([[x, y]], np.float32), np.array([LABEL_FG]), box=prompt)
     m = alt.mask & prompt.grown(0.1).mask(width, height)
     return Mask(m, float(alt.score)) if m.any() else None

@@ -354,10 +354,11 @@ class TrackSession:
         Returns:
             True when the tracker was restarted (state stays TRACKING).
         """
+        assert self._tracker is not None  # called from _step_tracker
         if self.level != RedetectLevel.AUTO or self._appearance is None or self._last_good is None:
             return False
         hit = refind_near(frame.image, self._last_good, self._appearance)
-        if hit is None or self._tracker is None:
+        if hit is None:
             return False
         ncc, box = hit
         log.debug(
