@@ -1,0 +1,425 @@
+"""Geometric evidence for template queries: local features, ratio test, RANSAC homography, a-contrario score.
+
+A rigid, textured object photographed once (the template) is found in a frame by its local features:
+keypoints (OpenCV SIFT; ORB where SIFT is missing or too slow) matched with Lowe's ratio test, a homography
+fitted by RANSAC (USAC MAGSAC++ where OpenCV has it), and sanity checks on the projected template. The
+expensive step (the template's keypoints) is returned as a `TemplateFeatures` object and kept by the caller,
+like `SamPredictor.set_image`; `GeometryMatcher.match` is the cheap repeated step.
+
+What the confidence means (the a-contrario model of ORSA: Moisan & Stival, IJCV 2004; Moisan, Moulon &
+Monasse, IPOL 2012): under the null hypothesis "the object is absent", each tentative match's frame point is
+a frame keypoint drawn at random, so it lands within `reproj_px` of where the homography sends its template
+point with probability `alpha` (the share of frame keypoints within that radius of the predicted point,
+averaged over the inliers; never below the uniform-area value pi r^2 / area). The number of false alarms
+NFA = (n - 4) C(n, k) C(k, 4) alpha^(k - 4) bounds the expected number of homographies with k of n matches
+this consistent that chance alone would produce in an absent-object frame; `confidence = max(0, 1 - NFA)` is
+then a lower bound on the probability that the match is not chance.
+
+Pixels: x right, y down. Images are HxWx3 uint8 RGB. Homographies map template pixels to frame pixels.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from server.pipeline.types import Box
+
+METHODS = ("auto", "sift", "orb")
+# RANSAC flavour: MAGSAC++ (OpenCV >= 4.5) is more accurate at a given threshold than plain RANSAC.
+_RANSAC = getattr(cv2, "USAC_MAGSAC", cv2.RANSAC)
+# Descriptor distance norms per method.
+_NORMS = {"sift": cv2.NORM_L2, "orb": cv2.NORM_HAMMING}
+
+
+@dataclass(frozen=True)
+class KeySet:
+    """Keypoints of one picture by one method.
+
+    Attributes:
+        method: "sift" or "orb".
+        points_xy: (N, 2) float32 keypoint positions, pixels of the ORIGINAL picture.
+        descriptors: (N, 128) float32 (SIFT) or (N, 32) uint8 (ORB); None when N == 0.
+    """
+
+    method: str
+    points_xy: np.ndarray = field(repr=False)
+    descriptors: np.ndarray | None = field(repr=False)
+
+    def __len__(self) -> int:
+        return int(self.points_xy.shape[0])
+
+
+@dataclass(frozen=True)
+class TemplateFeatures:
+    """The template's expensive part, computed once by `GeometryMatcher.features`.
+
+    Attributes:
+        size_wh: (width, height) of the template picture, pixels.
+        corners_xy: (4, 2) float32 corners TL, TR, BR, BL of the object's box in template pixels (the whole
+            picture unless an object mask was given).
+        sets: method -> KeySet ("sift" and/or "orb").
+        ms: time spent extracting, milliseconds.
+    """
+
+    size_wh: tuple[int, int]
+    corners_xy: np.ndarray = field(repr=False)
+    sets: dict[str, KeySet] = field(repr=False)
+    ms: float = 0.0
+
+    def keypoints(self, method: str) -> int:
+        """How many keypoints the template has for `method` (0 if not extracted)."""
+        ks = self.sets.get(method)
+        return len(ks) if ks is not None else 0
+
+
+@dataclass(frozen=True)
+class GeoMatch:
+    """A geometrically consistent placement of the template in a frame.
+
+    Attributes:
+        quad: (4, 2) float32 frame pixels, the template object's corners TL, TR, BR, BL projected.
+        box: the quad's bounding box clipped to the frame, XYXY pixels.
+        homography: (3, 3) float64, template pixels -> frame pixels.
+        inliers: matches within `reproj_px` of the homography's prediction.
+        tentative: matches that passed the ratio test (one per frame keypoint).
+        inlier_ratio: inliers / tentative.
+        nfa: number of false alarms (module docstring), >= 0.
+        confidence: max(0, 1 - nfa), 0..1.
+        method: "sift" or "orb".
+        ms: time of this match (frame keypoints + matching + RANSAC), milliseconds.
+    """
+
+    quad: np.ndarray = field(repr=False)
+    box: Box
+    homography: np.ndarray = field(repr=False)
+    inliers: int
+    tentative: int
+    inlier_ratio: float
+    nfa: float
+    confidence: float
+    method: str
+    ms: float
+
+
+class GeometryMatcher:
+    """Finds a template's picture in frames by local features and a homography.
+
+    Not thread-safe (OpenCV detectors are kept on the instance). In "auto" mode it matches with SIFT and
+    switches to ORB for later frames once a SIFT frame extraction took longer than `frame_budget_ms`
+    (`reset()` goes back to SIFT).
+    """
+
+    def __init__(
+        self,
+        *,
+        method: str = "auto",
+        max_side_px: int = 800,
+        template_max_side_px: int = 640,
+        ratio: float = 0.75,
+        reproj_px: float = 4.0,
+        max_keypoints: int = 3000,
+        frame_budget_ms: float = 150.0,
+        max_anisotropy: float = 4.0,
+        min_side_px: float = 12.0,
+        accept: float = 0.99,
+    ) -> None:
+        """Args:
+        method: "auto" (SIFT, ORB when SIFT is missing or too slow), "sift" or "orb".
+        max_side_px: frames (or their region of interest) are downscaled to this long side first: bounds the
+            keypoint cost (SIFT's grows with the pixel count).
+        template_max_side_px: the same for templates.
+        ratio: Lowe's ratio test, best / second-best descriptor distance (0.75: Lowe 2004 drops 90 % of
+            false matches and 5 % of correct ones at 0.8).
+        reproj_px: a match is an inlier when the homography puts its template point within this many pixels
+            of its frame point, in the downscaled frame (keypoint localisation error plus a little
+            non-planarity).
+        max_keypoints: most keypoints kept per picture (the strongest).
+        frame_budget_ms: "auto": a SIFT frame extraction slower than this switches to ORB.
+        max_anisotropy: largest ratio of the homography's local stretch in two directions at the object's
+            centre (a planar face seen 75 deg off-axis is foreshortened by cos 75 = 0.26, about 1/4).
+        min_side_px: the projected object's sides must be at least this long (smaller, too few keypoints
+            could lie on it to tell it from chance).
+        accept: least confidence `accepted` takes (0.99: NFA <= 0.01, fewer than one chance match this good
+            per hundred absent-object frames).
+        """
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if not 0.0 < ratio < 1.0:
+            raise ValueError(f"ratio must be in (0, 1), got {ratio}")
+        has_sift = hasattr(cv2, "SIFT_create")
+        if method == "sift" and not has_sift:
+            raise ValueError("method 'sift' needs OpenCV >= 4.4 (cv2.SIFT_create is missing)")
+        self.method = method
+        self.max_side_px = int(max_side_px)
+        self.template_max_side_px = int(template_max_side_px)
+        self.ratio = float(ratio)
+        self.reproj_px = float(reproj_px)
+        self.max_keypoints = int(max_keypoints)
+        self.frame_budget_ms = float(frame_budget_ms)
+        self.max_anisotropy = float(max_anisotropy)
+        self.min_side_px = float(min_side_px)
+        self.accept = float(accept)
+        self._detectors: dict[str, cv2.Feature2D] = {}
+        if has_sift and method in ("auto", "sift"):
+            self._detectors["sift"] = cv2.SIFT_create(nfeatures=self.max_keypoints)
+        if method in ("auto", "orb") or not has_sift:
+            self._detectors["orb"] = cv2.ORB_create(nfeatures=self.max_keypoints)
+        self._current = "sift" if "sift" in self._detectors else "orb"
+
+    @property
+    def current_method(self) -> str:
+        """The method the next `match` uses."""
+        return self._current
+
+    def reset(self) -> None:
+        """Go back to the first method ("auto": SIFT again)."""
+        self._current = "sift" if "sift" in self._detectors else "orb"
+
+    def features(self, image: np.ndarray, mask: np.ndarray | None = None) -> TemplateFeatures:
+        """The template's keypoints for every method this matcher may use (the expensive, once-only step).
+
+        Args:
+            image: HxWx3 uint8 RGB template picture.
+            mask: optional HxW bool, the object in the picture: keypoints only on it, and the object's corners
+                are its box's.
+
+        Raises:
+            ValueError: not an HxWx3 uint8 image, or a mask of another size.
+        """
+        _check_image(image, "template")
+        t0 = time.perf_counter()
+        h, w = image.shape[:2]
+        corners = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
+        m8 = None
+        if mask is not None:
+            if mask.shape != (h, w):
+                raise ValueError(f"template mask is {mask.shape}, the picture {h}x{w}")
+            ys, xs = np.nonzero(mask)
+            if xs.size:
+                x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+                corners = np.float32([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+                m8 = mask.astype(np.uint8) * 255
+        sets = {name: self._keys(name, image, m8, self.template_max_side_px) for name in self._detectors}
+        return TemplateFeatures((w, h), corners, sets, (time.perf_counter() - t0) * 1e3)
+
+    def match(self, template: TemplateFeatures, image: np.ndarray, roi: Box | None = None) -> GeoMatch | None:
+        """The template's best geometrically plausible placement in a frame, whatever its confidence.
+
+        Args:
+            template: from `features`.
+            image: HxWx3 uint8 RGB frame.
+            roi: optional XYXY pixel region to search (clipped to the frame); the whole frame by default.
+
+        Returns:
+            The placement, or None when no homography passes the sanity checks (too few matches, a
+            degenerate, mirrored, non-convex, tiny or wildly stretched quad). Check `accepted(result)`.
+
+        Raises:
+            ValueError: not an HxWx3 uint8 image.
+        """
+        _check_image(image, "frame")
+        t0 = time.perf_counter()
+        method = self._current
+        fh, fw = image.shape[:2]
+        region = (roi or Box(0, 0, fw, fh)).clipped(fw, fh)
+        x0, y0 = int(region.x0), int(region.y0)
+        crop = image[y0 : math.ceil(region.y1), x0 : math.ceil(region.x1)]
+        if crop.shape[0] < 8 or crop.shape[1] < 8 or template.keypoints(method) < 5:
+            return None
+        t1 = time.perf_counter()
+        scale = min(1.0, self.max_side_px / float(max(crop.shape[:2])))
+        frame_keys = self._keys(method, crop, None, self.max_side_px)
+        if self.method == "auto" and (time.perf_counter() - t1) * 1e3 > self.frame_budget_ms:
+            self._current = "orb"
+        # Work in the downscaled crop's pixels (where reproj_px is measured), report in frame pixels.
+        pts_f = frame_keys.points_xy * scale
+        area = crop.shape[0] * crop.shape[1] * scale * scale
+        found = self._fit(template, template.sets[method], frame_keys, pts_f, area)
+        if found is None:
+            return None
+        h_crop, inliers, tentative, nfa = found
+        back = np.array([[1 / scale, 0, x0], [0, 1 / scale, y0], [0, 0, 1]], np.float64)
+        hom = back @ h_crop
+        quad = cv2.perspectiveTransform(template.corners_xy[None], hom)[0].astype(np.float32)
+        lo, hi = quad.min(axis=0), quad.max(axis=0)
+        box = Box(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])).clipped(fw, fh)
+        if box.x1 - box.x0 < 1 or box.y1 - box.y0 < 1:
+            return None
+        conf = max(0.0, 1.0 - nfa)
+        ms = (time.perf_counter() - t0) * 1e3
+        return GeoMatch(quad, box, hom, inliers, tentative, inliers / tentative, nfa, conf, method, ms)
+
+    def accepted(self, result: GeoMatch | None) -> bool:
+        """Whether a match is convincing: its confidence reaches `accept`."""
+        return result is not None and result.confidence >= self.accept
+
+    # ---- internals ----------------------------------------------------------------------------------
+
+    def _keys(self, method: str, image: np.ndarray, mask8: np.ndarray | None, max_side: int) -> KeySet:
+        """Keypoints of a picture downscaled to `max_side`, positions in the picture's own pixels."""
+        grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+        s = min(1.0, max_side / float(max(grey.shape)))
+        if s < 1.0:
+            size = (max(1, round(grey.shape[1] * s)), max(1, round(grey.shape[0] * s)))
+            grey = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+            if mask8 is not None:
+                mask8 = cv2.resize(mask8, size, interpolation=cv2.INTER_NEAREST)
+        kps, desc = self._detectors[method].detectAndCompute(grey, mask8)
+        pts = np.float32([k.pt for k in kps]).reshape(-1, 2) / s
+        return KeySet(method, pts, desc if len(kps) else None)
+
+    def _fit(
+        self, template: TemplateFeatures, tk: KeySet, fk: KeySet, pts_f: np.ndarray, area: float
+    ) -> tuple[np.ndarray, int, int, float] | None:
+        """Ratio test + RANSAC + refit + checks -> (H template->crop px, inliers, tentative, nfa) or None."""
+        pairs = _ratio_matches(tk, fk, self.ratio)
+        if pairs.shape[0] < 5:
+            return None
+        src = tk.points_xy[pairs[:, 0]]
+        dst = pts_f[pairs[:, 1]]
+        hom, _ = cv2.findHomography(src, dst, _RANSAC, self.reproj_px, maxIters=2000, confidence=0.999)
+        if hom is None:
+            return None
+        inl = _residuals(hom, src, dst) < self.reproj_px
+        if inl.sum() >= 5:
+            # Least squares on the inliers: RANSAC's minimal-sample model is noisier than the data allows.
+            refit, _ = cv2.findHomography(src[inl], dst[inl], 0)
+            if refit is not None and (_residuals(refit, src, dst) < self.reproj_px).sum() >= inl.sum():
+                hom = refit
+                inl = _residuals(hom, src, dst) < self.reproj_px
+        k, n = int(inl.sum()), int(pairs.shape[0])
+        if k < 5 or not self._plausible(hom, template.corners_xy, src[inl], area):
+            return None
+        alpha = _alpha(hom, src[inl], pts_f, self.reproj_px, area)
+        return hom, k, n, _nfa(n, k, alpha)
+
+    def _plausible(self, hom: np.ndarray, corners: np.ndarray, inlier_src: np.ndarray, area: float) -> bool:
+        """Sanity checks of a homography on the template object's corners (template px -> crop px)."""
+        w = hom[2] @ np.c_[corners, np.ones(4)].T
+        if np.any(w <= 1e-9):
+            return False  # a corner behind the camera: the quad wraps through infinity
+        quad = cv2.perspectiveTransform(corners[None].astype(np.float64), hom)[0]
+        if not cv2.isContourConvex(quad.astype(np.float32)) or _signed_area(quad) <= 0:
+            return False  # self-crossing or mirrored: no view of a rigid object does that
+        sides = np.linalg.norm(quad - np.roll(quad, 1, axis=0), axis=1)
+        # At least a quarter of the object in view: a quad over 4x the searched area is a wild extrapolation.
+        if sides.min() < self.min_side_px or _signed_area(quad) > 4.0 * area:
+            return False
+        centre = corners.mean(axis=0)
+        sv = np.linalg.svd(_jacobian(hom, centre), compute_uv=False)
+        if sv[1] <= 1e-9 or sv[0] / sv[1] > self.max_anisotropy:
+            return False
+        # Inliers on a line fix only part of a homography: they must span some of the object's area.
+        hull = cv2.convexHull(inlier_src.astype(np.float32))
+        return cv2.contourArea(hull) >= 0.01 * _signed_area(corners.astype(np.float64))
+
+
+def confirm(
+    matcher: GeometryMatcher, template: TemplateFeatures, image: np.ndarray, box: Box, *, min_iou: float = 0.5
+) -> GeoMatch | None:
+    """Geometric confirmation of a candidate box (a re-detection) of a textured target.
+
+    Searches the box grown by 25 % on each side; the answer counts only when it is `accepted` and its box
+    overlaps `box` by IoU >= `min_iou` (0.5: the VOC rule for "the same object").
+
+    Args:
+        matcher: the matcher that made `template`.
+        template: the target's features (`matcher.features`).
+        image: HxWx3 uint8 RGB frame.
+        box: candidate XYXY pixel box on `image`.
+        min_iou: least IoU of the geometric box with `box`.
+
+    Returns:
+        The geometric match (its `confidence` is the probability-like score) or None when geometry does
+        not confirm the box (which, for an untextured target, is no evidence either way).
+    """
+    found = matcher.match(template, image, roi=box.grown(0.25))
+    if not matcher.accepted(found) or box_iou(found.box, box) < min_iou:  # type: ignore[union-attr]
+        return None
+    return found
+
+
+def box_iou(a: Box, b: Box) -> float:
+    """Intersection over union of two XYXY boxes (0 when either is empty)."""
+    ix = max(0.0, min(a.x1, b.x1) - max(a.x0, b.x0))
+    iy = max(0.0, min(a.y1, b.y1) - max(a.y0, b.y0))
+    union = a.area + b.area - ix * iy
+    return ix * iy / union if union > 0 else 0.0
+
+
+def _check_image(image: np.ndarray, what: str) -> None:
+    if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"{what} must be an HxWx3 uint8 RGB image")
+
+
+def _ratio_matches(tk: KeySet, fk: KeySet, ratio: float) -> np.ndarray:
+    """(M, 2) int (template index, frame index) pairs passing the ratio test, one per frame keypoint."""
+    if tk.descriptors is None or fk.descriptors is None or len(fk) < 2:
+        return np.zeros((0, 2), int)
+    knn = cv2.BFMatcher(_NORMS[tk.method]).knnMatch(tk.descriptors, fk.descriptors, k=2)
+    best: dict[int, tuple[float, int]] = {}
+    for pair in knn:
+        if len(pair) == 2 and pair[0].distance < ratio * pair[1].distance:
+            m = pair[0]
+            # Several template points on one frame point would count one piece of evidence several times.
+            if m.trainIdx not in best or m.distance < best[m.trainIdx][0]:
+                best[m.trainIdx] = (m.distance, m.queryIdx)
+    return np.array([(q, t) for t, (_, q) in sorted(best.items())], int).reshape(-1, 2)
+
+
+def _residuals(hom: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """(M,) transfer error |H src - dst| in pixels (inf where a point maps through infinity)."""
+    p = np.c_[src, np.ones(len(src))] @ hom.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        proj = p[:, :2] / p[:, 2:3]
+        err = np.linalg.norm(proj - dst, axis=1)
+    return np.where(p[:, 2] > 0, err, np.inf)
+
+
+def _alpha(hom: np.ndarray, src: np.ndarray, pts_f: np.ndarray, r: float, area: float) -> float:
+    """Chance that a random frame keypoint lies within r px of an inlier's predicted point (see module)."""
+    p = np.c_[src, np.ones(len(src))] @ hom.T
+    pred = p[:, :2] / p[:, 2:3]
+    d2 = ((pred[:, None, :] - pts_f[None, :, :]) ** 2).sum(axis=2)
+    near = float(np.mean((d2 < r * r).sum(axis=1))) / max(1, len(pts_f))
+    return min(1.0, max(near, math.pi * r * r / area))
+
+
+def _nfa(n: int, k: int, alpha: float) -> float:
+    """ORSA's number of false alarms of a homography with k inliers among n matches (see module)."""
+    if alpha >= 1.0:
+        return float(n)
+    log_nfa = (
+        math.log(n - 4)
+        + math.lgamma(n + 1)
+        - math.lgamma(k + 1)
+        - math.lgamma(n - k + 1)
+        + math.lgamma(k + 1)
+        - math.lgamma(5)
+        - math.lgamma(k - 3)
+        + (k - 4) * math.log(alpha)
+    )
+    return math.exp(min(log_nfa, 50.0))
+
+
+def _signed_area(quad: np.ndarray) -> float:
+    """Shoelace area of a polygon, positive for the TL, TR, BR, BL order in image axes (y down)."""
+    x, y = quad[:, 0], quad[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def _jacobian(hom: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(2, 2) derivative of the homography's mapping at template point xy."""
+    x, y = float(xy[0]), float(xy[1])
+    u, v, w = hom @ np.array([x, y, 1.0])
+    return np.array(
+        [
+            [(hom[0, 0] * w - u * hom[2, 0]) / w**2, (hom[0, 1] * w - u * hom[2, 1]) / w**2],
+            [(hom[1, 0] * w - v * hom[2, 0]) / w**2, (hom[1, 1] * w - v * hom[2, 1]) / w**2],
+        ]
+    )
