@@ -223,17 +223,21 @@ class Renderer:
             (HxWx3 uint8 RGB image (equal channels when grey), the View of the target).
         """
         pose = self.camera.pose(drone)
-        img = self._draw_ground(pose)
-        for quad in self.world.quads(t, pose.C):
-            self._draw_quad(img, pose, quad)
-        self._draw_sky(img, pose)
-        img = self._blur(img, pose, t)
+        img = self._blur(self.radiance(pose, t), pose, t)
         if self._noise:
             pos, neg = self._noise[int(self._rng.integers(len(self._noise)))]
             img = cv2.subtract(cv2.add(img, pos.reshape(img.shape)), neg.reshape(img.shape))
         self._prev = (t, pose)
         view = self._view(pose, t)
         return (cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img), view
+
+    def radiance(self, pose: CameraPose, t: float) -> np.ndarray:
+        """The scene alone (no blur, no noise) at time t (s): HxW (grey world) or HxWx3 uint8 RGB."""
+        img = self._draw_ground(pose)
+        for quad in self.world.quads(t, pose.C):
+            self._draw_quad(img, pose, quad)
+        self._draw_sky(img, pose)
+        return img
 
     def observe(self, drone: DronePose, t: float) -> View:
         """The View of the target at time t (s) without rendering an image."""

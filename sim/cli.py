@@ -2,11 +2,16 @@
 
     tar-sim --scenario NAME_OR_PATH [--mavlink URL] [--rtsp-port N] [--truth PATH]
             [--truth-udp HOST:PORT|off] [--duration S] [--no-video] [--fps N]
+            [--camera sensor|clean] [--seed N] [--bitrate-kbps N]
 
 The renderer loop runs at --fps on the wall clock: each tick it reads the vehicle's current state, renders
 the camera (unless --no-video), pushes the frame to rtsp://127.0.0.1:PORT/live and publishes one truth
-record (sim/truth.py). Scenario time t is seconds since start. Exit codes: 0 after --duration or on
-SIGINT/SIGTERM, 1 a part failed while starting or running, 2 bad input (one clear line on stderr).
+record (sim/truth.py). Scenario time t is seconds since start. `--camera sensor` (default) records the
+scene as a real camera would (sim/sensor.py: lighting, auto-exposure, motion blur, rolling shutter,
+vignetting, shot and read noise); `--camera clean` streams the plain render (sim.camera.Renderer), for
+tests that compare images. `--seed` is added to every seed of the scenario (noise, clouds, wind gusts).
+H.264 is capped at --bitrate-kbps (x264 CBR, default 2048: a 640x480 link's budget). Exit codes: 0 after
+--duration or on SIGINT/SIGTERM, 1 a part failed while starting or running, 2 bad input (one line on stderr).
 """
 
 from __future__ import annotations
@@ -24,7 +29,15 @@ import cv2
 
 from sim.camera import DronePose, PinholeCamera, Renderer
 from sim.scenario import Scenario, ScenarioError, load_scenario
-from sim.truth import DEFAULT_TRUTH_UDP, TruthError, TruthPublisher, parse_hostport, truth_record
+from sim.sensor import SensorCamera
+from sim.truth import (
+    DEFAULT_TRUTH_UDP,
+    TruthError,
+    TruthPublisher,
+    distractor_boxes,
+    parse_hostport,
+    truth_record,
+)
 from sim.world import World
 
 
@@ -58,6 +71,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     parser.add_argument("--no-video", action="store_true", help="no rendering to RTSP (truth still runs)")
     parser.add_argument("--fps", type=float, default=30.0, help="frame and truth rate, 1..120")
+    parser.add_argument(
+        "--camera",
+        choices=["sensor", "clean"],
+        default="sensor",
+        help="sensor: a real camera's effects (default); clean: the plain render",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="added to the scenario's seeds (>= 0)")
+    parser.add_argument("--bitrate-kbps", type=int, default=2048, help="H.264 bitrate cap, 100..50000")
     return parser
 
 
@@ -66,6 +87,16 @@ def pose_from_state(state: Any) -> DronePose:
     n, e, d = state.position_ned_m
     return DronePose(float(n), float(e), float(d), float(state.yaw_deg), float(state.roll_deg),
                      float(state.pitch_deg))  # fmt: skip
+
+
+def make_camera(
+    scenario: Scenario, world: World, *, camera: str = "sensor", seed: int = 0
+) -> Renderer | SensorCamera:
+    """The frame source: SensorCamera (a real camera's effects) or the clean Renderer."""
+    pinhole = PinholeCamera(scenario.camera)
+    if camera == "clean":
+        return Renderer(world, pinhole, seed=seed)
+    return SensorCamera(world, pinhole, scenario.camera.sensor, scenario.lighting, seed=seed)
 
 
 def run_loop(
@@ -77,13 +108,16 @@ def run_loop(
     fps: float = 30.0,
     video: FrameSink | None = None,
     duration_s: float | None = None,
+    camera: str = "sensor",
+    seed: int = 0,
 ) -> int:
     """Render and publish at `fps` until `stop` is set or `duration_s` passes; returns frames done.
 
-    Late ticks are dropped, not bunched: the loop never runs faster than `fps`.
+    Late ticks are dropped, not bunched: the loop never runs faster than `fps`. `camera`: "sensor" or
+    "clean" (see make_camera); `seed` is added to the scenario's seeds.
     """
     world = World(scenario, grayscale=scenario.camera.grayscale)
-    renderer = Renderer(world, PinholeCamera(scenario.camera))
+    renderer = make_camera(scenario, world, camera=camera, seed=seed)
     period = 1.0 / fps
     t0 = time.monotonic()
     frame, deadline = 0, t0
@@ -97,11 +131,19 @@ def run_loop(
             video.push(image)
         else:
             view = renderer.observe(pose, t)
-        truth.publish(truth_record(t, time.time(), frame, pose, view))
+        boxes = distractor_boxes(world, renderer.camera, pose, t) if scenario.distractors else []
+        truth.publish(truth_record(t, time.time(), frame, pose, view, boxes, _sensor_state(renderer, video)))
         frame += 1
         deadline = max(deadline + period, time.monotonic())
         stop.wait(max(0.0, deadline - time.monotonic()))
     return frame
+
+
+def _sensor_state(renderer: Renderer | SensorCamera, video: FrameSink | None) -> dict[str, float] | None:
+    if video is None or not isinstance(renderer, SensorCamera):
+        return None
+    exposure = renderer.exposure
+    return {"exposure_ms": round(exposure.time_s * 1000.0, 2), "gain": round(exposure.gain, 2)}
 
 
 @contextmanager
@@ -122,6 +164,10 @@ def _check(args: argparse.Namespace) -> tuple[Scenario, tuple[str, int] | None]:
         raise BadInputError(f"--duration {args.duration} must be positive")
     if not 0 <= args.rtsp_port <= 65535:
         raise BadInputError(f"--rtsp-port {args.rtsp_port} is outside 0..65535")
+    if args.seed < 0:
+        raise BadInputError(f"--seed {args.seed} must be >= 0")
+    if not 100 <= args.bitrate_kbps <= 50_000:
+        raise BadInputError(f"--bitrate-kbps {args.bitrate_kbps} is outside 100..50000")
     try:
         return load_scenario(args.scenario), parse_hostport(args.truth_udp)
     except (ScenarioError, TruthError) as exc:
@@ -129,11 +175,18 @@ def _check(args: argparse.Namespace) -> tuple[Scenario, tuple[str, int] | None]:
 
 
 def _start_parts(stack: ExitStack, args: argparse.Namespace, scenario: Scenario) -> tuple[Any, Any]:
+    from sim.dynamics import WindGusts
     from sim.vehicle import SimVehicle
 
     v = scenario.vehicle
     home = (v.home_lat_deg, v.home_lon_deg, v.home_alt_m)
-    vehicle = SimVehicle(args.mavlink, home=home, params=v.params)
+    wind = None
+    if v.wind is not None:
+        w = v.wind
+        wind = WindGusts(
+            w.mean_ned_m_s, gust_std_m_s=w.gust_std_m_s, gust_tau_s=w.gust_tau_s, seed=w.seed + args.seed
+        )
+    vehicle = SimVehicle(args.mavlink, home=home, params=v.params, wind=wind)
     vehicle.start()
     stack.callback(vehicle.stop)
     if args.no_video:
@@ -141,7 +194,8 @@ def _start_parts(stack: ExitStack, args: argparse.Namespace, scenario: Scenario)
     from sim.rtsp import RtspServer
 
     cam = scenario.camera
-    rtsp = RtspServer(width=cam.width, height=cam.height, fps=args.fps, port=args.rtsp_port, path="/live")
+    rtsp = RtspServer(width=cam.width, height=cam.height, fps=args.fps, port=args.rtsp_port, path="/live",
+                      bitrate_kbps=args.bitrate_kbps)  # fmt: skip
     rtsp.start()
     stack.callback(rtsp.stop)
     return vehicle, rtsp
@@ -167,7 +221,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"video: {rtsp.url if rtsp is not None else 'off (--no-video)'}", flush=True)
         where = "off" if truth_udp is None else f"udp://{truth_udp[0]}:{truth_udp[1]}"
         print(f"truth: {where}" + (f", file {args.truth}" if args.truth else ""), flush=True)
-        frames = run_loop(scenario, vehicle, truth, stop, fps=args.fps, video=rtsp, duration_s=args.duration)
+        print(f"camera: {args.camera}, seed {args.seed}, H.264 {args.bitrate_kbps} kbit/s", flush=True)
+        frames = run_loop(scenario, vehicle, truth, stop, fps=args.fps, video=rtsp, duration_s=args.duration,
+                          camera=args.camera, seed=args.seed)  # fmt: skip
         print(f"tar-sim: stopped after {frames} frames", flush=True)
     return 0
 

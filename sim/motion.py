@@ -13,6 +13,9 @@ Kinds:
         above when speed > 0.
     figure8: a lemniscate of Gerono, half-width `amplitude_m` along `heading_deg`; mean speed `speed_m_s`.
     stop_and_go: `line`, moving for `go_s` then standing for `stop_s`, repeated.
+    polyline: a closed loop through `points` (offsets from `center`, m) like a ground robot driving
+        waypoints: from each corner it speeds up at `accel_m_s2` to `speed_m_s`, brakes to stand still at
+        the next corner, stands `stop_s` there and turns sharply onto the next leg.
 """
 
 from __future__ import annotations
@@ -22,9 +25,9 @@ from functools import cache
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-MotionKind = Literal["static", "line", "sine", "circle", "figure8", "stop_and_go"]
+MotionKind = Literal["static", "line", "sine", "circle", "figure8", "stop_and_go", "polyline"]
 
 
 class MotionSpec(BaseModel):
@@ -43,11 +46,72 @@ class MotionSpec(BaseModel):
     go_s: float = Field(4.0, gt=0.0, le=3_600.0)
     stop_s: float = Field(2.0, ge=0.0, le=3_600.0)
     phase_s: float = 0.0
+    points: tuple[tuple[float, float], ...] = ()
+    accel_m_s2: float = Field(1.5, gt=0.0, le=50.0)
+
+    @model_validator(mode="after")
+    def _polyline_points(self) -> MotionSpec:
+        if self.kind == "polyline":
+            if len(self.points) < 2:
+                raise ValueError("a polyline needs at least 2 points")
+            if self.speed_m_s <= 0.0 or min(_leg_lengths(self.points)) < 1e-6:
+                raise ValueError("a polyline needs speed_m_s > 0 and distinct consecutive points")
+        return self
+
+
+def _leg_lengths(points: tuple[tuple[float, float], ...]) -> list[float]:
+    """Lengths (m) of the closed loop's legs: points[i] -> points[i + 1], the last back to the first."""
+    return [math.dist(p, points[(i + 1) % len(points)]) for i, p in enumerate(points)]
+
+
+def _leg_distance(length: float, v: float, a: float, t: float) -> tuple[float, float]:
+    """(distance done after t s on a leg of `length` m driven from rest to rest, the leg's driving time s):
+    a trapezoidal speed profile (accelerate at a, cruise at v, brake at a), triangular on short legs."""
+    if length >= v * v / a:
+        t_acc, v_top = v / a, v
+    else:
+        v_top = math.sqrt(a * length)
+        t_acc = v_top / a
+    t_cruise = (length - v_top * t_acc) / v_top
+    total = 2.0 * t_acc + t_cruise
+    t = min(max(t, 0.0), total)
+    if t < t_acc:
+        return 0.5 * a * t * t, total
+    if t < t_acc + t_cruise:
+        return 0.5 * v_top * t_acc + v_top * (t - t_acc), total
+    left = total - t
+    return length - 0.5 * a * left * left, total
+
+
+def _polyline_distance(spec: MotionSpec, t: float) -> float:
+    legs = _leg_lengths(spec.points)
+    times = [_leg_distance(L, spec.speed_m_s, spec.accel_m_s2, math.inf)[1] + spec.stop_s for L in legs]
+    k, r = divmod(t, sum(times))
+    s = k * sum(legs)
+    for length, leg_t in zip(legs, times, strict=True):
+        if r < leg_t:
+            return s + _leg_distance(length, spec.speed_m_s, spec.accel_m_s2, r)[0]
+        s, r = s + length, r - leg_t
+    return s
+
+
+def _polyline_point(spec: MotionSpec, s: float) -> tuple[float, float]:
+    legs = _leg_lengths(spec.points)
+    s %= sum(legs)
+    for i, length in enumerate(legs):
+        if s <= length or i == len(legs) - 1:
+            (n0, e0), (n1, e1) = spec.points[i], spec.points[(i + 1) % len(legs)]
+            f = min(s / length, 1.0)
+            return spec.center[0] + n0 + f * (n1 - n0), spec.center[1] + e0 + f * (e1 - e0)
+        s -= length
+    raise AssertionError("unreachable")
 
 
 def distance_at(spec: MotionSpec, t: float) -> float:
     """Distance travelled along the path at time t (s), in metres."""
     tt = t + spec.phase_s
+    if spec.kind == "polyline":
+        return _polyline_distance(spec, tt)
     if spec.kind != "stop_and_go":
         return spec.speed_m_s * tt
     cycle = spec.go_s + spec.stop_s
@@ -75,6 +139,8 @@ def path_point(spec: MotionSpec, s: float) -> tuple[float, float]:
     axis = (math.cos(h), math.sin(h))
     perp = (-math.sin(h), math.cos(h))
     along, lateral = 0.0, 0.0
+    if spec.kind == "polyline":
+        return _polyline_point(spec, s)
     if spec.kind in ("line", "stop_and_go"):
         along = _triangle(s, spec.length_m)
     elif spec.kind == "sine":

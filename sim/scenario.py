@@ -81,12 +81,48 @@ class OccluderSpec(_Spec):
         return self
 
 
+class SensorSpec(_Spec):
+    """The camera's sensor and optics (sim/sensor.py), used unless `tar-sim --camera clean`.
+
+    The rendered image is the scene's radiance in full sun at the reference exposure (`exposure_ref_s`,
+    gain 1). Auto-exposure scales it by exposure x gain towards `ae_target` (mean grey level / 255,
+    centre-weighted), lagging a brightness change with time constant `ae_tau_s`; exposure grows first, up
+    to `exposure_max_s`, then gain, up to `gain_max`. Motion blur smears the scene's image motion (the
+    vehicle's, and each moving element's own) over the exposure; the rolling shutter reads rows from top
+    to bottom over `readout_s` (0: global shutter). Noise: shot noise of `full_well_e` electrons at 255
+    grey levels (gain 1) plus `read_noise_e` electrons of read noise, both amplified by the gain.
+    Vignetting: `vignetting` is the share of light lost in the image corners (radial, quadratic).
+    `seed` seeds the noise (tar-sim --seed adds to it).
+    """
+
+    exposure_ref_s: float = Field(0.004, gt=0.0, le=0.1)
+    exposure_max_s: float = Field(0.02, gt=0.0, le=0.2)
+    gain_max: float = Field(8.0, ge=1.0, le=64.0)
+    ae_target: float = Field(0.36, gt=0.05, lt=0.95)
+    ae_tau_s: float = Field(0.4, ge=0.0, le=10.0)
+    motion_blur: bool = True
+    readout_s: float = Field(0.025, ge=0.0, le=0.1)
+    full_well_e: float = Field(4000.0, gt=10.0, le=1e6)
+    read_noise_e: float = Field(4.0, ge=0.0, le=1000.0)
+    vignetting: float = Field(0.3, ge=0.0, lt=1.0)
+    seed: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _exposures(self) -> SensorSpec:
+        if self.exposure_max_s < self.exposure_ref_s:
+            raise ValueError(
+                f"exposure_max_s {self.exposure_max_s} is below exposure_ref_s {self.exposure_ref_s}"
+            )
+        return self
+
+
 class CameraSpec(_Spec):
     """The drone's pinhole camera.
 
     `tilt_deg` is the pitch of the optical axis from the body's forward axis (-90: straight down, 0: ahead).
     `noise_std` is the std of additive Gaussian noise in grey levels; `motion_blur` smears along the image
-    motion during `exposure_s`. The target counts as visible when at least `visible_min_fraction` of its
+    motion during `exposure_s` (both for `tar-sim --camera clean` only: the default camera's noise and
+    blur come from `sensor`). The target counts as visible when at least `visible_min_fraction` of its
     projected area is inside the image and not covered by an occluder.
     """
 
@@ -101,6 +137,7 @@ class CameraSpec(_Spec):
     mount_down_m: float = Field(-0.1, ge=-2.0, le=2.0)
     visible_min_fraction: float = Field(0.5, gt=0.0, le=1.0)
     sky_rgb: tuple[int, int, int] = (186, 204, 222)
+    sensor: SensorSpec = Field(default_factory=SensorSpec)
 
     @model_validator(mode="after")
     def _even_size(self) -> CameraSpec:
@@ -109,17 +146,64 @@ class CameraSpec(_Spec):
         return self
 
 
+class CloudSpec(_Spec):
+    """Cloud shadows: `count` soft round shadows (Gaussian, std `size_m`) seeded over a square of side
+    `period_m` that tiles the ground, drifting at `speed_m_s` towards bearing `direction_deg`; under a
+    cloud's centre the light falls to `brightness` of full sun."""
+
+    count: int = Field(6, ge=1, le=64)
+    size_m: float = Field(2.0, gt=0.1, le=100.0)
+    period_m: float = Field(30.0, gt=1.0, le=1000.0)
+    speed_m_s: float = Field(0.6, ge=0.0, le=30.0)
+    direction_deg: float = 45.0
+    brightness: float = Field(0.4, ge=0.0, le=1.0)
+    seed: int = Field(0, ge=0)
+
+
+class ShadeSpec(_Spec):
+    """A sun/shade boundary (a building's or a tree line's shadow edge): the ground beyond a straight edge
+    is in shade (`brightness` of full sun); the edge, `softness_m` wide (penumbra), faces bearing
+    `direction_deg` and sweeps back and forth over `travel_m` around `center` at `speed_m_s`."""
+
+    center: tuple[float, float] = (0.0, 0.0)
+    direction_deg: float = 90.0
+    travel_m: float = Field(8.0, ge=0.0, le=1000.0)
+    speed_m_s: float = Field(0.5, ge=0.0, le=30.0)
+    softness_m: float = Field(0.4, gt=0.0, le=100.0)
+    brightness: float = Field(0.4, ge=0.0, le=1.0)
+
+
+class LightingSpec(_Spec):
+    """Sunlight on the ground (sim/lighting.py): full sun (1.0) darkened by cloud shadows and a shade edge;
+    the product never falls below `min_brightness`."""
+
+    clouds: CloudSpec | None = None
+    shade: ShadeSpec | None = None
+    min_brightness: float = Field(0.4, ge=0.0, le=1.0)
+
+
+class WindSpec(_Spec):
+    """Wind on the vehicle (sim.dynamics.WindGusts): a mean wind plus seeded Ornstein-Uhlenbeck gusts of
+    `gust_std_m_s` per horizontal axis (a quarter vertically) with correlation time `gust_tau_s`."""
+
+    mean_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_m_s: float = Field(1.0, ge=0.0, le=20.0)
+    gust_tau_s: float = Field(2.0, gt=0.0, le=600.0)
+    seed: int = Field(0, ge=0)
+
+
 class VehicleStartSpec(_Spec):
     """The vehicle: it starts landed at local NED (0, 0, 0) facing north, which is the world's origin.
 
     `home_*` is the geodetic position that origin stands for; `params` overrides PX4 parameters of the
-    simulated vehicle by name (e.g. MIS_TAKEOFF_ALT).
+    simulated vehicle by name (e.g. MIS_TAKEOFF_ALT); `wind` (None: still air) blows on it.
     """
 
     home_lat_deg: float = Field(47.397742, ge=-90.0, le=90.0)
     home_lon_deg: float = Field(8.545594, ge=-180.0, le=180.0)
     home_alt_m: float = 488.0
     params: dict[str, float] = Field(default_factory=dict)
+    wind: WindSpec | None = None
 
 
 class Scenario(_Spec):
@@ -132,6 +216,7 @@ class Scenario(_Spec):
     distractors: list[ElementSpec] = Field(default_factory=list)
     occluders: list[OccluderSpec] = Field(default_factory=list)
     camera: CameraSpec = Field(default_factory=CameraSpec)
+    lighting: LightingSpec = Field(default_factory=LightingSpec)
     vehicle: VehicleStartSpec = Field(default_factory=VehicleStartSpec)
 
     @model_validator(mode="after")

@@ -15,6 +15,11 @@ Record fields (frames: local NED metres; pixels XYXY in the camera image, OpenCV
         part of it is in the image (given while an occluder covers it: see `visible`).
     visible: the target's visible_fraction >= the scenario camera's visible_min_fraction (default 0.5).
     visible_fraction: share of the target's projected area inside the image and not covered, [0, 1].
+    distractors: one {id, n, e, box} per distractor of the scenario (id: its index in the scenario's
+        `distractors`; n, e: its centre, m; box: [x0, y0, x1, y1] of its projected corners clipped to the
+        image, like target_box, or null when no part of it is in the image; occluders are not considered).
+    sensor: {exposure_ms, gain} the camera's auto-exposure chose for the frame, or null (clean camera,
+        or no video).
 """
 
 from __future__ import annotations
@@ -24,7 +29,10 @@ import socket
 from pathlib import Path
 from typing import IO, Any
 
-from sim.camera import DronePose, View
+import numpy as np
+
+from sim.camera import DronePose, PinholeCamera, View, projected_box
+from sim.world import World
 
 DEFAULT_TRUTH_UDP = ("127.0.0.1", 14600)
 
@@ -51,7 +59,28 @@ def _r(x: float, nd: int = 4) -> float:
     return round(float(x), nd)
 
 
-def truth_record(t: float, stamp: float, frame: int, drone: DronePose, view: View) -> dict[str, Any]:
+def distractor_boxes(world: World, camera: PinholeCamera, drone: DronePose, t: float) -> list[dict[str, Any]]:
+    """Every distractor's id, centre and projected box at time t (s) seen from a drone pose (see the module
+    docstring's `distractors`)."""
+    pose = camera.pose(drone)
+    out = []
+    for i, quad in enumerate(world.distractor_quads(t)):
+        uv, z = camera.project(pose, quad.corners_ned)
+        box = None if np.any(z <= 0.01) else projected_box(uv, camera.width, camera.height)
+        n, e = quad.corners_ned[:, :2].mean(axis=0)
+        out.append({"id": i, "n": _r(n), "e": _r(e), "box": None if box is None else [_r(v, 2) for v in box]})
+    return out
+
+
+def truth_record(
+    t: float,
+    stamp: float,
+    frame: int,
+    drone: DronePose,
+    view: View,
+    distractors: list[dict[str, Any]] | None = None,
+    sensor: dict[str, float] | None = None,
+) -> dict[str, Any]:
     """One truth record (see the module docstring for the fields and units)."""
     tn, te, td = view.target_ned
     return {
@@ -70,6 +99,8 @@ def truth_record(t: float, stamp: float, frame: int, drone: DronePose, view: Vie
         "target_box": None if view.target_box is None else [_r(v, 2) for v in view.target_box],
         "visible": bool(view.visible),
         "visible_fraction": _r(view.visible_fraction, 3),
+        "distractors": distractors or [],
+        "sensor": sensor,
     }
 
 

@@ -202,6 +202,13 @@ class World:
         """The target's quad at time t (s)."""
         return _element_quad(self.scenario.target, self._target_tex, t, "target")
 
+    def distractor_quads(self, t: float) -> list[Quad]:
+        """The distractors' quads at time t (s), in the scenario's order (a distractor's id is its index)."""
+        return [
+            _element_quad(spec, tex, t, "distractor")
+            for spec, tex in zip(self.scenario.distractors, self._distractor_tex, strict=True)
+        ]
+
     def quads(self, t: float, camera_ned: np.ndarray) -> list[Quad]:
         """All quads at time t (s) in painter's order (by height; the target above same-height distractors).
 
@@ -209,10 +216,7 @@ class World:
             t: scenario time, s.
             camera_ned: (3,) camera position NED (m), for occluders anchored on the line of sight.
         """
-        out = [
-            _element_quad(spec, tex, t, "distractor")
-            for spec, tex in zip(self.scenario.distractors, self._distractor_tex, strict=True)
-        ]
+        out = self.distractor_quads(t)
         out.append(self.target_quad(t))
         tn, te, _ = self.target_pose(t)
         for spec, tex in zip(self.scenario.occluders, self._occluder_tex, strict=True):
