@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from server.evaluation.records import RunRecorder
+from server.evaluation.records import RunRecorder, distractor_cell
 from server.flight.offboard import FlightEvent, SessionState
 from server.flight.types import Telemetry
 from server.pipeline.types import TrackStatus
@@ -37,6 +37,7 @@ def truth_row(rec: dict[str, Any], t: float) -> dict[str, Any]:
         "target_n": g.get("n"), "target_e": g.get("e"), "target_d": g.get("d"),
         "visible": int(bool(rec.get("visible"))),
         "box_x0": box[0], "box_y0": box[1], "box_x1": box[2], "box_y1": box[3],
+        "distractors": distractor_cell(rec.get("distractors")),
     }  # fmt: skip
 
 

@@ -4,7 +4,9 @@ Layout of a run folder:
     meta.json        scenario, modality, settings, versions, start time (written at start)
     telemetry.csv    t, n, e, d, vn, ve, vd, yaw_deg, armed, in_air, flight_mode, battery_pct
     truth.csv        t, frame, drone_n, drone_e, drone_d, drone_yaw_deg, target_n, target_e, target_d,
-                     visible, box_x0, box_y0, box_x1, box_y1   (sim truth stream or imported mocap)
+                     visible, box_x0, box_y0, box_x1, box_y1, distractors   (sim truth stream or imported
+                     mocap; distractors: JSON [[id, x0, y0, x1, y1], ...] of the distractors in the image,
+                     XYXY pixels, blank when the scenario has none: see distractor_cell)
     track.csv        t, frame, state, score, x0, y0, x1, y1, track_ms
     commands.csv     t, forward_m_s, right_m_s, down_m_s, yawspeed_deg_s, reason
     events.jsonl     {"t": ..., "kind": "loss|redetection|stop|engage|...", ...}
@@ -63,11 +65,30 @@ STREAMS: dict[str, tuple[str, ...]] = {
         "box_y0",
         "box_x1",
         "box_y1",
+        "distractors",
     ),
     "track": ("t", "frame", "state", "score", "x0", "y0", "x1", "y1", "track_ms"),
     "commands": ("t", "forward_m_s", "right_m_s", "down_m_s", "yawspeed_deg_s", "reason"),
 }
 RUN_ID_RE = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")
+
+
+def distractor_cell(distractors: list[dict[str, Any]] | None) -> str:
+    """A truth record's `distractors` ({id, box} each, box XYXY px or None) as truth.csv's cell: compact JSON
+    [[id, x0, y0, x1, y1], ...] of those with a box; "" when there are none in the image."""
+    rows = [[d["id"], *d["box"]] for d in distractors or [] if d.get("box") is not None]
+    return json.dumps(rows, separators=(",", ":")) if rows else ""
+
+
+def parse_distractor_cell(cell: Any) -> dict[int, tuple[float, float, float, float]]:
+    """truth.csv's distractors cell back to {id: (x0, y0, x1, y1) px}; {} for a blank, NaN or bad cell."""
+    if not isinstance(cell, str) or not cell.strip():
+        return {}
+    try:
+        rows = json.loads(cell)
+        return {int(r[0]): (float(r[1]), float(r[2]), float(r[3]), float(r[4])) for r in rows}
+    except (ValueError, TypeError, IndexError):
+        return {}
 
 
 def new_run_id(prefix: str = "run") -> str:
@@ -259,5 +280,7 @@ def import_mocap_csv(src: str | Path, folder: str | Path) -> int:
         w = csv.DictWriter(f, fieldnames=STREAMS["truth"], extrasaction="ignore")
         w.writeheader()
         for i in range(n):
-            w.writerow({k: _cell(float(cols[k][i])) for k in STREAMS["truth"] if k in cols})
+            w.writerow(
+                {k: _cell(float(cols[k][i])) for k in STREAMS["truth"] if k in cols and k != "distractors"}
+            )
     return n
