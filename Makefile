@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test run lint models bench
+.PHONY: setup test run lint models bench bench-data
 setup: $(STAMP) models
 
 $(STAMP): pyproject.toml scripts/system-deps.sh
@@ -38,3 +38,7 @@ run: setup
 
 bench: setup
 	$(VENV)/bin/tar-gcs bench
+
+# The real-footage benchmark's videos and photos (Debian's opencv-doc, into the user cache dir); not in setup.
+bench-data: $(STAMP)
+	PYTHON=$(PY) bash scripts/bench-data.sh
