@@ -87,7 +87,8 @@ class Bench:
 
 
 def _ws_collect(url: str, seconds: float, out: list[tuple[float, Any]]) -> None:
-    with connect(url, open_timeout=10, max_size=2**24) as ws:
+    protocols = ["tar-gcs", "tar-token." + TOKEN.encode().hex()]  # the token (server.api.deps.ws_accept)
+    with connect(url, open_timeout=10, max_size=2**24, subprotocols=protocols) as ws:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             msg = ws.recv(timeout=5)
@@ -103,8 +104,8 @@ def follow_window(b: Bench, sim: SimProcess, seconds: float) -> dict[str, Any]:
     frames: list[tuple[float, Any]] = []
     base = b.gcs.ws_url
     threads = [
-        threading.Thread(target=_ws_collect, args=(f"{base}/ws/state?token={TOKEN}", seconds, states)),
-        threading.Thread(target=_ws_collect, args=(f"{base}/ws/video?token={TOKEN}", seconds, frames)),
+        threading.Thread(target=_ws_collect, args=(f"{base}/ws/state", seconds, states)),
+        threading.Thread(target=_ws_collect, args=(f"{base}/ws/video", seconds, frames)),
     ]
     gcs_p, sim_p = psutil.Process(b.gcs.proc.pid), psutil.Process(sim.proc.pid)  # type: ignore[union-attr]
     gcs_p.cpu_percent(), sim_p.cpu_percent()

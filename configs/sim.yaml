@@ -2,8 +2,9 @@
 server:
   host: 127.0.0.1
   port: 8000
+  viser_host: 127.0.0.1  # the 3D view has no token: loopback only
   viser_port: 8081
 connection:
   video_url: rtsp://127.0.0.1:8554/live
-  mavlink_url: udpin://0.0.0.0:14540
+  mavlink_url: udpin://127.0.0.1:14540
   truth_url: udp://127.0.0.1:14600

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import secrets
 from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,8 @@ from fastapi.staticfiles import StaticFiles
 
 from server.api import flight, live, runs, status, target
 from server.api import settings as settings_api
-from server.api.limits import BodyLimitMiddleware, validation_error_handler
+from server.api.errors import responses, validation_error_handler
+from server.api.limits import BodyLimitMiddleware
 from server.settings import Settings
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
@@ -46,12 +48,16 @@ def create_app(
         mission = factory(settings)
         await mission.start()
         app.state.mission = mission
+        # uploaded pictures decode here, one at a time, off the event loop (server/api/target.py)
+        app.state.picture_pool = ThreadPoolExecutor(1, thread_name_prefix="pictures")
         try:
             yield
         finally:
+            app.state.picture_pool.shutdown(wait=False, cancel_futures=True)
             await mission.stop()
 
-    app = FastAPI(title="TAR GCS", version="0.1.0", lifespan=lifespan)
+    # every request body is capped (BodyLimitMiddleware): 413 is a possible answer of every route
+    app = FastAPI(title="TAR GCS", version="0.1.0", lifespan=lifespan, responses=responses(413))
     app.state.token = token or operator_token(settings)
     app.state.settings = settings
     for module in (status, target, flight, settings_api, runs, live):

@@ -129,7 +129,7 @@ class Mission:
             from server.viz import Scene3D
 
             s = self.settings.server
-            self.viz = Scene3D(host=s.host, port=s.viser_port)
+            self.viz = Scene3D(host=s.viser_host, port=s.viser_port)  # loopback only (no token)
         except Exception as exc:  # the 3D view is optional: a busy port must not stop the GCS
             self._event("error", f"3D view unavailable: {exc}")
 

@@ -209,7 +209,9 @@ def snapshot(m: Mission) -> dict[str, Any]:
             "models_ready": m.vision.models_ready.is_set() and m.vision.model_error is None,
         },
         "stream": {
-            "connected": bool(st and st.connected), "fps": st.fps if st else 0.0,
+            # a stream that sent nothing for STALE_AFTER_S is not connected, whatever its socket says
+            "connected": bool(st and st.connected and not st.stale), "stale": st.stale if st else True,
+            "fps": st.fps if st else 0.0,
             "latency_ms": m._latency_ms, "dropped": st.dropped if st else 0,
             "reconnects": st.reconnects if st else 0,
             "age_s": st.last_frame_age_s if st else None,

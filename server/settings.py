@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from server.pipeline.types import RedetectLevel
@@ -94,27 +94,51 @@ class FlightSettings(Section):
 
     def model_post_init(self, context: Any, /) -> None:
         """Refuse an empty altitude band and a takeoff altitude outside it."""
+        # the messages name the fields, never their values (the API's errors never echo input)
         if self.min_alt_m >= self.max_alt_m:
-            raise ValueError(f"min_alt_m {self.min_alt_m} must be below max_alt_m {self.max_alt_m}")
+            raise ValueError("min_alt_m must be below max_alt_m")
         if not self.min_alt_m <= self.takeoff_alt_m <= self.max_alt_m:
-            raise ValueError(f"takeoff_alt_m {self.takeoff_alt_m} must lie within the geofence altitude band")
+            raise ValueError("takeoff_alt_m must lie within min_alt_m..max_alt_m (the geofence)")
         if self.hold_after_s <= self.stale_after_s:
-            raise ValueError(f"hold_after_s {self.hold_after_s} must exceed stale_after_s")
+            raise ValueError("hold_after_s must exceed stale_after_s")
+
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
 class ServerSettings(Section):
+    """The web server.
+
+    host: the HTTP bind address (127.0.0.1: this machine only; 0.0.0.0 for an operator elsewhere).
+    viser_host: the 3D view's bind address. viser has no token of its own, so it only ever binds a loopback
+        address; an operator on another machine reaches it through an SSH tunnel.
+    template_max_mpx: an uploaded or `--template` picture's header may declare at most this many megapixels
+        (refused before decoding; server/pictures.py); 40 MP covers any camera's photo.
+    """
+
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
+    viser_host: str = "127.0.0.1"
     viser_port: int = Field(8081, ge=1, le=65535)
     token: str | None = None
     runs_dir: Path = Path("runs")
+    template_max_mpx: float = Field(40.0, gt=0.0, le=100.0)
+
+    @field_validator("viser_host")
+    @classmethod
+    def _loopback_only(cls, v: str) -> str:
+        if v not in LOOPBACK:
+            raise ValueError("the 3D view has no token: it binds only 127.0.0.1, localhost or ::1")
+        return v
 
 
 class ConnectionSettings(Section):
     """Where the drone is: video, MAVLink and (optionally) a ground-truth / mocap stream."""
 
     video_url: str = "rtsp://127.0.0.1:8554/live"
-    mavlink_url: str = "udpin://0.0.0.0:14540"
+    # MAVSDK listens here: loopback by default (anyone who can send to it can pose as the vehicle); a
+    # vehicle on the network needs its interface's address or udpin://0.0.0.0:14540, set per config.
+    mavlink_url: str = "udpin://127.0.0.1:14540"
     truth_url: str | None = None
     connect_timeout_s: float = Field(10.0, gt=0.0, le=120.0)
 

@@ -221,6 +221,11 @@ class GcsProcess:
     def headers(self) -> dict[str, str]:
         return {"Authorization": f"Bearer {self.token}"}
 
+    @property
+    def ws_protocols(self) -> list[str]:
+        """The WebSocket subprotocols that carry the token (server.api.deps.ws_accept)."""
+        return ["tar-gcs", "tar-token." + self.token.encode().hex()]
+
     def start(self, timeout_s: float = 60.0) -> GcsProcess:
         """Start the server; raise SimProcessError (with its output) when /api/status does not answer."""
         import httpx

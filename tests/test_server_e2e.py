@@ -97,7 +97,7 @@ def test_status_needs_no_token_and_reports_the_parts(gcs: GcsProcess) -> None:
 
 @pytest.mark.parametrize(
     ("headers", "code"),
-    [({}, 401), ({"Authorization": "Bearer wrong"}, 403), ({"X-Tar-Token": "wrong"}, 403)],
+    [({}, 401), ({"Authorization": "Bearer wrong"}, 403), ({"X-Tar-Token": TOKEN}, 401)],
 )
 def test_control_needs_the_token(gcs: GcsProcess, headers: dict[str, str], code: int) -> None:
     assert httpx.post(gcs.url + "/api/flight/hold", headers=headers).status_code == code
@@ -106,14 +106,29 @@ def test_control_needs_the_token(gcs: GcsProcess, headers: dict[str, str], code:
 
 
 def test_websockets_refuse_a_missing_or_wrong_token(gcs: GcsProcess) -> None:
-    for path in ("/ws/state", "/ws/video?token=wrong"):
-        with pytest.raises(InvalidStatus), connect(gcs.ws_url + path, open_timeout=10):
+    wrong = ["tar-gcs", "tar-token." + b"wrong".hex()]
+    for path, protocols in (("/ws/state", None), (f"/ws/video?token={TOKEN}", None), ("/ws/state", wrong)):
+        with (
+            pytest.raises(InvalidStatus),
+            connect(gcs.ws_url + path, open_timeout=10, subprotocols=protocols),
+        ):
             pass
+    foreign = {"Origin": "http://evil.example"}
+    with (
+        pytest.raises(InvalidStatus),
+        connect(
+            gcs.ws_url + "/ws/state",
+            open_timeout=10,
+            subprotocols=gcs.ws_protocols,
+            additional_headers=foreign,
+        ),
+    ):
+        pass
 
 
-def _receive(url: str, seconds: float) -> list[tuple[float, Any]]:
+def _receive(url: str, seconds: float, protocols: list[str]) -> list[tuple[float, Any]]:
     out = []
-    with connect(url, open_timeout=10, max_size=2**24) as ws:
+    with connect(url, open_timeout=10, max_size=2**24, subprotocols=protocols) as ws:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             msg = ws.recv(timeout=5)
@@ -122,7 +137,7 @@ def _receive(url: str, seconds: float) -> list[tuple[float, Any]]:
 
 
 def test_state_websocket_at_10_hz_or_more(gcs: GcsProcess) -> None:
-    msgs = _receive(f"{gcs.ws_url}/ws/state?token={TOKEN}", 3.0)
+    msgs = _receive(f"{gcs.ws_url}/ws/state", 3.0, gcs.ws_protocols)
     times = [t for t, _ in msgs[1:]]  # the first one is the latest snapshot, handed over at once
     rate = (len(times) - 1) / (times[-1] - times[0])
     assert rate >= 10.0, f"state at {rate:.1f} Hz"
@@ -132,7 +147,7 @@ def test_state_websocket_at_10_hz_or_more(gcs: GcsProcess) -> None:
 
 
 def test_video_websocket_streams_jpeg_frames(gcs: GcsProcess) -> None:
-    msgs = _receive(f"{gcs.ws_url}/ws/video?token={TOKEN}", 3.0)
+    msgs = _receive(f"{gcs.ws_url}/ws/video", 3.0, gcs.ws_protocols)
     frames, lags = [], []
     for t, data in msgs:
         (n,) = struct.unpack("<I", data[:4])

@@ -19,7 +19,7 @@ def test_a_bad_value_in_the_file_names_the_field_and_the_file(tmp_path: Path) ->
 
 
 def test_an_unsafe_combination_keeps_its_own_reason() -> None:
-    with pytest.raises(ValueError, match=r"flight: .*hold_after_s 0\.1 must exceed stale_after_s"):
+    with pytest.raises(ValueError, match=r"flight: .*hold_after_s must exceed stale_after_s"):
         load_settings(None, flight={"hold_after_s": 0.1})
 
 

@@ -2,8 +2,14 @@
 // Talks to the GCS: REST under /api (token in the Authorization header), state and video over WebSockets.
 "use strict";
 
-const params = new URLSearchParams(location.search);
-if (params.get("token")) sessionStorage.setItem("tar-token", params.get("token"));
+// The token comes in the URL's fragment (#token=..., never sent to the server) or, from older links, its
+// query; it is kept in sessionStorage and taken out of the address bar (history, bookmarks, Referer).
+const given = new URLSearchParams(location.hash.slice(1)).get("token")
+  || new URLSearchParams(location.search).get("token");
+if (given) {
+  sessionStorage.setItem("tar-token", given);
+  history.replaceState(null, "", location.pathname);
+}
 const TOKEN = sessionStorage.getItem("tar-token") || "";
 const $ = (id) => document.getElementById(id);
 const video = $("video");
@@ -12,9 +18,12 @@ const state = { latest: null, frameW: 640, frameH: 480, drag: null, traj: { dron
   dtw: [], dtwT: [], marks: [], lastMarkT: 0, paint: [], lastFrameAt: 0, dashAt: 0 };
 window.tarStats = { paintLatencyMs: state.paint, frames: 0 };
 
-function wsUrl(path) {
+// WebSockets carry the token as a subprotocol ("tar-token." + its UTF-8 bytes in hex), never in the URL;
+// the server answers with "tar-gcs" and refuses any page but its own (Origin).
+function openSocket(path) {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  return `${proto}//${location.host}${path}?token=${encodeURIComponent(TOKEN)}`;
+  const hex = Array.from(new TextEncoder().encode(TOKEN), (b) => b.toString(16).padStart(2, "0")).join("");
+  return new WebSocket(`${proto}//${location.host}${path}`, ["tar-gcs", `tar-token.${hex}`]);
 }
 
 async function api(method, path, body, isForm) {
@@ -120,14 +129,14 @@ function pushTraj(t) {
 }
 
 function connectState() {
-  const ws = new WebSocket(wsUrl("/ws/state"));
+  const ws = openSocket("/ws/state");
   ws.onmessage = (ev) => { try { applyState(JSON.parse(ev.data)); } catch (err) { console.error(err); } };
   ws.onclose = () => { chip("link-state", "link: GCS unreachable", "bad"); setTimeout(connectState, 1000); };
 }
 
 // ---------- video ----------
 function connectVideo() {
-  const ws = new WebSocket(wsUrl("/ws/video"));
+  const ws = openSocket("/ws/video");
   ws.binaryType = "arraybuffer";
   let busy = false;
   ws.onmessage = async (ev) => {
@@ -158,12 +167,13 @@ function connectVideo() {
   ws.onclose = () => setTimeout(connectVideo, 1000);
 }
 
-// A frozen picture must not look live: after 1 s without frames, grey it out and say why.
+// A frozen picture must not look live: after 1 s without frames here, or when the GCS says its stream is
+// stale (no frame from the camera for 1 s), grey it out and say why.
 function watchVideo() {
-  const stale = performance.now() - state.lastFrameAt > 1000;
+  const st = (state.latest && state.latest.stream) || {};
+  const stale = performance.now() - state.lastFrameAt > 1000 || st.stale === true;
   const el = $("video-stale");
   if (stale) {
-    const st = (state.latest && state.latest.stream) || {};
     const text = st.error ? `NO VIDEO: ${st.error}` : "NO VIDEO";
     if (el.textContent !== text) el.textContent = text;
   }
@@ -376,7 +386,7 @@ async function init() {
     else $("viser").hidden = true;
     if (st.stream && st.stream.width) setFrameSize(st.stream.width, st.stream.height);
   } catch (_) { say("GCS unreachable", true); }
-  if (!TOKEN) say("no operator token: open the URL printed by `tar-gcs serve` (…?token=…)", true);
+  if (!TOKEN) say("no operator token: open the URL printed by `tar-gcs serve` (…#token=…)", true);
   connectState();
   connectVideo();
   loadSettings();

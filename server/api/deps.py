@@ -5,8 +5,10 @@ from __future__ import annotations
 import secrets
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Protocol
+from urllib.parse import urlsplit
 
-from fastapi import Depends, Header, HTTPException, Query, Request, WebSocket, status
+from fastapi import Depends, HTTPException, Request, WebSocket, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from server.pipeline.types import Query as TargetQuery
 from server.settings import Settings
@@ -41,27 +43,68 @@ def _token_ok(given: str | None, expected: str) -> bool:
     return given is not None and secrets.compare_digest(given.encode(), expected.encode())
 
 
+bearer = HTTPBearer(auto_error=False, description="the operator token printed by `tar-gcs serve`")
+
+
 def require_token(
-    request: Request,
-    authorization: Annotated[str | None, Header()] = None,
-    x_tar_token: Annotated[str | None, Header()] = None,
-    token: Annotated[str | None, Query()] = None,
+    request: Request, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 ) -> None:
-    """Refuse control requests without the operator token: 401 when absent, 403 when wrong."""
-    given = x_tar_token or token
-    if authorization and authorization.lower().startswith("bearer "):
-        given = authorization[7:].strip()
-    if not given:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "operator token required (Authorization: Bearer)")
-    if not _token_ok(given, request.app.state.token):
+    """Refuse control requests without the operator token: 401 when absent, 403 when wrong.
+
+    Only the `Authorization: Bearer TOKEN` header counts: a token in the URL would land in access logs,
+    browser history and Referer headers.
+    """
+    if credentials is None or not credentials.credentials:
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "operator token required (Authorization: Bearer)",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    if not _token_ok(credentials.credentials, request.app.state.token):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "wrong operator token")
 
 
-async def ws_token_ok(websocket: WebSocket) -> bool:
-    """Check a WebSocket's ?token=; closes it with 1008 (policy violation) when missing or wrong."""
-    if _token_ok(websocket.query_params.get("token"), websocket.app.state.token):
+# WebSockets (browsers cannot set their headers): the client offers two subprotocols, PROTOCOL and
+# TOKEN_PREFIX + the token's UTF-8 bytes in hex (any token fits a subprotocol's allowed characters so);
+# the server accepts with PROTOCOL, so the token never travels back.
+PROTOCOL = "tar-gcs"
+TOKEN_PREFIX = "tar-token."
+
+
+def ws_offered_token(websocket: WebSocket) -> str | None:
+    """The token a WebSocket's client offered as a subprotocol, None when none (or not hex UTF-8)."""
+    for proto in websocket.scope.get("subprotocols") or ():
+        if proto.startswith(TOKEN_PREFIX):
+            try:
+                return bytes.fromhex(proto[len(TOKEN_PREFIX) :]).decode()
+            except ValueError:
+                return None
+    return None
+
+
+def same_origin(websocket: WebSocket) -> bool:
+    """True when the handshake carries no Origin (not a browser) or one naming this server's Host."""
+    origin = websocket.headers.get("origin")
+    if origin is None:
         return True
-    await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="operator token required")
+    host = websocket.headers.get("host", "")
+    return urlsplit(origin).netloc.lower() == host.lower() and bool(host)
+
+
+async def ws_accept(websocket: WebSocket) -> bool:
+    """Accept a WebSocket with the token offered and the page's own Origin; else close it with 1008.
+
+    Returns:
+        True when accepted (with subprotocol PROTOCOL), False when refused (already closed).
+    """
+    if not same_origin(websocket):
+        reason = "foreign Origin"
+    elif not _token_ok(ws_offered_token(websocket), websocket.app.state.token):
+        reason = f"operator token required (subprotocols {PROTOCOL!r} and {TOKEN_PREFIX!r} + hex token)"
+    else:
+        await websocket.accept(subprotocol=PROTOCOL)
+        return True
+    await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason=reason)
     return False
 
 

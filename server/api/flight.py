@@ -7,15 +7,18 @@ from typing import Literal
 from fastapi import APIRouter, HTTPException, status
 
 from server.api.deps import Authorized, MissionDep
+from server.api.errors import responses
 from server.api.schemas import ActionResult
 from server.flight.types import FlightError
 
-router = APIRouter(prefix="/api/flight", tags=["flight"], dependencies=[Authorized])
+router = APIRouter(
+    prefix="/api/flight", tags=["flight"], dependencies=[Authorized], responses=responses(401, 403)
+)
 
 Action = Literal["arm", "disarm", "takeoff", "land", "rtl", "hold", "engage", "disengage"]
 
 
-@router.post("/{action}")
+@router.post("/{action}", responses=responses(409))
 async def flight(action: Action, mission: MissionDep) -> ActionResult:
     """Send one flight action to the vehicle; 409 with the vehicle's reason when refused."""
     try:

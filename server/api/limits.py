@@ -1,12 +1,7 @@
-"""Guards on what a client may send: body size caps and validation errors that never echo the input."""
+"""Guards on what a client may send: body size caps (413 before the body is parsed)."""
 
 from __future__ import annotations
 
-from typing import Any
-
-from fastapi import Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 JSON_LIMIT_BYTES = 64 * 1024
@@ -67,12 +62,3 @@ async def _too_large(send: Send, limit: int) -> None:
         {"type": "http.response.start", "status": 413, "headers": [(b"content-type", b"application/json")]}
     )
     await send({"type": "http.response.body", "body": body})
-
-
-async def validation_error_handler(request: Request, exc: Exception) -> JSONResponse:
-    """422 with where and what, never the offending input (it may be huge, or NaN that JSON cannot hold)."""
-    errors: list[dict[str, Any]] = []
-    if isinstance(exc, RequestValidationError):
-        for e in exc.errors()[:10]:
-            errors.append({"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg", ""))})
-    return JSONResponse(status_code=422, content={"detail": errors or "invalid request"})

@@ -1,4 +1,7 @@
-"""Live WebSockets: state (JSON) and video (binary: u32 LE header length, JSON header, JPEG)."""
+"""Live WebSockets: state (JSON) and video (binary: u32 LE header length, JSON header, JPEG).
+
+Both need the operator token as a subprotocol and the page's own Origin (server.api.deps.ws_accept).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +10,7 @@ import struct
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from server.api.deps import WsMissionDep, ws_token_ok
+from server.api.deps import WsMissionDep, ws_accept
 
 router = APIRouter(tags=["live"])
 
@@ -15,9 +18,8 @@ router = APIRouter(tags=["live"])
 @router.websocket("/ws/state")
 async def state_ws(websocket: WebSocket, mission: WsMissionDep) -> None:
     """Push the state snapshot at the engine's publish rate (>= 10 Hz)."""
-    if not await ws_token_ok(websocket):
+    if not await ws_accept(websocket):
         return
-    await websocket.accept()
     try:
         async for snap in mission.states():
             await websocket.send_text(json.dumps(snap))
@@ -28,9 +30,8 @@ async def state_ws(websocket: WebSocket, mission: WsMissionDep) -> None:
 @router.websocket("/ws/video")
 async def video_ws(websocket: WebSocket, mission: WsMissionDep) -> None:
     """Push each new camera frame as JPEG; a slow client gets the latest frame, never a backlog."""
-    if not await ws_token_ok(websocket):
+    if not await ws_accept(websocket):
         return
-    await websocket.accept()
     try:
         async for header, jpeg in mission.frames():
             head = json.dumps(header).encode()

@@ -8,8 +8,11 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, status
 
 from server.api.deps import Authorized, MissionDep
+from server.api.errors import responses
 
-router = APIRouter(prefix="/api/runs", tags=["runs"], dependencies=[Authorized])
+router = APIRouter(
+    prefix="/api/runs", tags=["runs"], dependencies=[Authorized], responses=responses(401, 403)
+)
 
 
 @router.get("")
@@ -18,13 +21,13 @@ async def list_runs(mission: MissionDep) -> dict[str, Any]:
     return {"runs": mission.list_runs()}
 
 
-@router.get("/{run_id}")
+@router.get("/{run_id}", responses=responses(404))
 async def get_run(run_id: str, mission: MissionDep) -> dict[str, Any]:
     """One run's metadata, summary and trajectories; 404 when unknown."""
     return _known(mission.get_run, run_id)
 
 
-@router.post("/{run_id}/replay")
+@router.post("/{run_id}/replay", responses=responses(404))
 async def replay_run(run_id: str, mission: MissionDep) -> dict[str, Any]:
     """Show a recorded run's drone and target trajectories in the 3D view; 404 when unknown."""
     return _known(mission.replay_run, run_id)
@@ -35,4 +38,4 @@ def _known(action: Callable[[str], dict[str, Any]], run_id: str) -> dict[str, An
     try:
         return action(run_id)
     except KeyError as exc:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from exc
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such run") from exc

@@ -6,13 +6,17 @@ import typing
 from enum import Enum
 from typing import Any
 
-from fastapi import APIRouter, Body, HTTPException, status
-from pydantic import BaseModel, ValidationError
+from fastapi import APIRouter
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from server.api.deps import Authorized, MissionDep
+from server.api.errors import clean_errors, invalid, responses
 from server.settings import Settings
 
-router = APIRouter(prefix="/api/settings", tags=["settings"], dependencies=[Authorized])
+router = APIRouter(
+    prefix="/api/settings", tags=["settings"], dependencies=[Authorized], responses=responses(401, 403)
+)
 
 EDITABLE = ("vision", "flight")
 
@@ -44,22 +48,22 @@ async def get_settings(mission: MissionDep) -> dict[str, Any]:
     return _view(mission.settings)
 
 
+class SettingsPatch(BaseModel):
+    """A partial change of the run-time editable sections; any other section is refused (422)."""
+
+    model_config = ConfigDict(extra="forbid")
+    vision: dict[str, Any] | None = Field(None, description="fields of VisionSettings to change")
+    flight: dict[str, Any] | None = Field(None, description="fields of FlightSettings to change")
+
+
 @router.put("")
-async def put_settings(mission: MissionDep, patch: dict[str, Any] = Body(...)) -> dict[str, Any]:  # noqa: B008
+async def put_settings(mission: MissionDep, patch: SettingsPatch) -> dict[str, Any]:
     """Change some editable settings: {"flight": {"max_horizontal_m_s": 1.5}}. Unsafe values -> 422."""
-    bad = [k for k in patch if k not in EDITABLE]
-    if bad:
-        raise HTTPException(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            f"sections {bad} cannot change at run time (only {list(EDITABLE)})",
-        )
-    if not all(isinstance(v, dict) for v in patch.values()):
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "each section must be an object")
+    changes = patch.model_dump(exclude_none=True)
     try:
-        updated = await mission.update_settings(patch)
+        updated = await mission.update_settings(changes)
     except ValidationError as exc:
-        msgs = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, msgs) from exc
-    except ValueError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+        raise RequestValidationError(clean_errors(exc.errors(), prefix=("body",))) from exc
+    except ValueError as exc:  # a refusal of the mission's own (its message names fields, not values)
+        raise invalid(str(exc).splitlines()[0]) from exc
     return _view(updated)

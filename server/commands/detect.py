@@ -56,9 +56,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _detect(args: argparse.Namespace) -> dict:
+    from server.pictures import read_picture_file
     from server.pipeline.types import Box, Click, Frame, Template
     from server.settings import load_settings
 
+    settings = load_settings(args.config)
     image = read_image(args.image, "image")
     query = None
     if args.click is not None:
@@ -69,9 +71,9 @@ def _detect(args: argparse.Namespace) -> dict:
         query = Box(*parse_numbers(args.box, 4, "--box"))
         query.validate(image.shape[1], image.shape[0])
     else:
-        query = Template(read_image(args.template, "template"))
+        limit = int(settings.server.template_max_mpx * 1e6)  # refused from the header (server/pictures.py)
+        query = Template(read_picture_file(args.template, "template", max_pixels=limit))
         query.validate()
-    settings = load_settings(args.config)
 
     from server.pipeline.detect import build_detector
 

@@ -73,8 +73,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _queries(args: argparse.Namespace) -> list[tuple[str, Any]]:
-    from server.commands.detect import parse_numbers, read_image
+def _queries(args: argparse.Namespace, max_pixels: int) -> list[tuple[str, Any]]:
+    from server.commands.detect import parse_numbers
+    from server.pictures import read_picture_file
     from server.pipeline.types import Box, Click, Template
 
     if not args.queries:
@@ -88,7 +89,7 @@ def _queries(args: argparse.Namespace) -> list[tuple[str, Any]]:
         elif kind == "box":
             out.append(Box(*parse_numbers(text, 4, "--box")))
         else:
-            template = Template(read_image(text, "template"))
+            template = Template(read_picture_file(text, "template", max_pixels=max_pixels))
             template.validate()
             out.append(template)
     return out
@@ -103,9 +104,9 @@ def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
     from server.settings import load_settings
 
     started = time.monotonic()
-    queries = _queries(args)
     overrides = {"vision": {"redetect": args.redetect}} if args.redetect else {}
     settings = load_settings(args.config, **overrides)
+    queries = _queries(args, int(settings.server.template_max_mpx * 1e6))
     source = open_source(args.source, paced=not args.fast)
     with source:
         detector = build_detector(settings)

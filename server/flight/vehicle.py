@@ -24,7 +24,7 @@ from server.flight.types import FlightError, NedVelocityCommand, PositionNed, Te
 
 log = logging.getLogger(__name__)
 
-DEFAULT_URL = "udpin://0.0.0.0:14540"
+DEFAULT_URL = "udpin://127.0.0.1:14540"  # loopback: a vehicle elsewhere needs its address set
 
 
 @runtime_checkable

@@ -25,6 +25,8 @@ from server.pipeline.types import Frame
 BACKOFF_MIN_S = 0.5
 BACKOFF_MAX_S = 5.0
 _FPS_WINDOW_S = 2.0
+# A live camera sends 15-60 frames/s: a second without one is a frozen or stopped stream, not jitter.
+STALE_AFTER_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -32,7 +34,7 @@ class SourceStats:
     """What a source reports about itself.
 
     Attributes:
-        fps: frames received per second over the last 2 s.
+        fps: frames received per second over the last 2 s (0 while stale).
         frames: frames received (live) or returned (file) so far.
         dropped: frames replaced before anyone read them (the consumer fell behind).
         reconnects: connection attempts after the first one (they climb while a stream is down).
@@ -48,6 +50,11 @@ class SourceStats:
     connected: bool
     last_frame_age_s: float | None
     error: str | None
+
+    @property
+    def stale(self) -> bool:
+        """No frame for more than STALE_AFTER_S (or none yet): the picture on screen is not live."""
+        return self.last_frame_age_s is None or self.last_frame_age_s > STALE_AFTER_S
 
 
 @runtime_checkable
@@ -85,7 +92,7 @@ class _Counter:
 
     def fps(self, now: float) -> float:
         recent = [t for t in self._times if now - t <= _FPS_WINDOW_S]
-        if len(recent) < 2:
+        if len(recent) < 2 or now - recent[-1] > STALE_AFTER_S:
             return 0.0
         return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-6)
 

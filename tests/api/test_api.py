@@ -195,14 +195,18 @@ def test_run_replay(client):
     assert client.post("/api/runs/nope/replay", headers=AUTH).status_code == 404
 
 
+WS_PROTOCOLS = ["tar-gcs", "tar-token." + TOKEN.encode().hex()]
+
+
 def test_state_websocket(client):
-    with client.websocket_connect(f"/ws/state?token={TOKEN}") as ws:
+    with client.websocket_connect("/ws/state", subprotocols=WS_PROTOCOLS) as ws:
+        assert ws.accepted_subprotocol == "tar-gcs"  # never the token back
         snap = json.loads(ws.receive_text())
     assert snap["track"]["state"] == "idle"
 
 
 def test_video_websocket_frames(client):
-    with client.websocket_connect(f"/ws/video?token={TOKEN}") as ws:
+    with client.websocket_connect("/ws/video", subprotocols=WS_PROTOCOLS) as ws:
         msg = ws.receive_bytes()
     (hlen,) = struct.unpack("<I", msg[:4])
     header = json.loads(msg[4 : 4 + hlen])
