@@ -1,12 +1,13 @@
 """`tar-gcs eval --scenario NAME [--modality box|template|click] [--perception pipeline|oracle]
-[--duration S] [--out DIR] [--config PATH]` and `tar-gcs eval --suite paper [--duration S] [--out DIR]
+[--duration S] [--out DIR] [--config PATH]` and `tar-gcs eval --suite paper|hard [--duration S] [--out DIR]
 [--results PATH] [--repeat N]`.
 
 One run: starts tar-sim and the mission engine (real RTSP, real MAVSDK, truth over UDP), takes off, gives
 the query, engages, follows for --duration seconds, lands, and writes DIR/summary.json, trajectory.png,
 dtw.png, the run folder (DIR/runs/<id>/), sim.log and gcs.log (see server.evaluation.suite and .report).
 The suite runs the paper's cases into DIR/<case>/, prints a markdown table beside the paper's real-flight
-numbers and writes it to --results (default docs/results.md); --repeat N runs each case N times into
+numbers and writes it to --results (default docs/results.md); `--suite hard` runs the hard scenarios
+(server.evaluation.hard) into docs/results-hard.md by default; --repeat N runs each case N times into
 DIR/<case>/runN/ and reports its median run (runs on a loaded 2-core machine vary a lot).
 
 Exit codes: 0 done (a run that misses the goals still exits 0: the numbers are the result), 1 a run
@@ -31,14 +32,15 @@ def register(parser: argparse.ArgumentParser) -> None:
     """Add the eval command's arguments."""
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--scenario", metavar="NAME", help="scenario name (configs/scenarios) or YAML path")
-    what.add_argument("--suite", choices=["paper"], help="run the paper's cases")
+    what.add_argument("--suite", choices=["paper", "hard"], help="run the paper's cases or the hard ones")
     parser.add_argument("--modality", choices=MODALITIES, default="box", help="query kind (default box)")
     parser.add_argument("--perception", choices=["pipeline", "oracle"], default="pipeline",
                         help="pipeline: the models track; oracle: the servo gets the truth box")  # fmt: skip
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="seconds of following (default 30; suite 40)")  # fmt: skip
     parser.add_argument("--out", metavar="DIR", default=None, help="output folder (default eval/<time>)")
-    parser.add_argument("--results", metavar="PATH", default="docs/results.md", help="suite: markdown out")
+    parser.add_argument("--results", metavar="PATH", default=None,
+                        help="suite: markdown out (docs/results.md; hard: docs/results-hard.md)")  # fmt: skip
     parser.add_argument("--repeat", type=int, default=1, metavar="N",
                         help="suite: run each case N times, report the median run (default 1)")  # fmt: skip
     parser.add_argument("--config", metavar="PATH", help="GCS settings YAML (connection is set by eval)")
@@ -101,10 +103,11 @@ async def _one(args: argparse.Namespace, out: Path) -> int:
 
 
 async def _suite(args: argparse.Namespace, out: Path) -> int:
+    from server.evaluation import hard
     from server.evaluation.suite import median_run, paper_suite, results_markdown, results_table, run_case
 
     duration, t0, rows, failed = args.duration or 40.0, time.monotonic(), [], 0
-    for case in paper_suite():
+    for case in hard.hard_suite() if args.suite == "hard" else paper_suite():
         runs: list[tuple[dict | None, str | None]] = []
         for k in range(args.repeat):
             rep = f", run {k + 1} of {args.repeat}" if args.repeat > 1 else ""
@@ -119,10 +122,11 @@ async def _suite(args: argparse.Namespace, out: Path) -> int:
                 runs.append((None, one_line(exc)))
                 say(f"{case.name} failed: {one_line(exc)}")
         rows.append((case, *median_run(runs)))
-    table = results_table(rows)
+    table = hard.hard_table(rows) if args.suite == "hard" else results_table(rows)
     print(table)
-    path = Path(args.results)
-    text = results_markdown(table, duration, time.monotonic() - t0, args.repeat)
+    path = Path(args.results or ("docs/results-hard.md" if args.suite == "hard" else "docs/results.md"))
+    write_md = hard.hard_markdown if args.suite == "hard" else results_markdown
+    text = write_md(table, duration, time.monotonic() - t0, args.repeat)
     await asyncio.to_thread(_write, path, text)
     print(f"wrote {path}")
     return 1 if failed else 0

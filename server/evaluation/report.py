@@ -15,6 +15,12 @@
     box_iou_mean: mean IoU of the tracked box (state tracking) against the truth box of the newest truth
         record rendered at or before the frame was received (both on the GCS's wall clock), over frames
         where the truth box exists and the target is visible; None when there are no such frames.
+    identity_switch_frames: tracked frames whose box overlaps a distractor's truth box (truth.csv
+        `distractors`, matched to the frame like box_iou_mean) better (IoU) than the target's;
+        identity_switches: the episodes of such frames (runs of consecutive tracked frames).
+    false_adoptions: acquisitions and re-acquisitions (each tracked frame that follows a frame in another
+        state: acquiring, lost, redetecting) whose box does not overlap the target's truth box at all, or
+        overlaps a distractor better: the tracker took something else for the target.
 `write_figures(folder, out_dir)` draws trajectory.png (both trajectories, east right, north up, metres) and
 dtw.png (the two resampled trajectories with the DTW alignment lines between them).
 """
@@ -29,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from server.evaluation.dtw import DTWResult, dtw
-from server.evaluation.records import Run, load_run
+from server.evaluation.records import Run, load_run, parse_distractor_cell
 from server.evaluation.resample import TrajectoryInputError, align_trajectories
 
 LOST_STATES = ("lost", "redetecting")
@@ -144,6 +150,57 @@ def mean_box_iou(run: Run) -> float | None:
     return float(box_iou(boxes[ok], truth_boxes[idx[ok]]).mean())
 
 
+def _frame_truth(run: Run) -> tuple[list[str], np.ndarray, np.ndarray, list[Any]] | None:
+    """Per track row: (states, boxes (n, 4) px, the target's truth box (n, 4; NaN: none), the distractors
+    cell) of the newest truth record at or before the row's time; None without both streams."""
+    tk, tr = run.streams.get("track") or {}, run.streams.get("truth") or {}
+    if any(c not in tk for c in ("t", "x0", "y0", "x1", "y1", "state")) or "box_x0" not in tr:
+        return None
+    if not len(tr.get("t", [])) or not len(tk["t"]):
+        return None
+    order = np.argsort(tr["t"], kind="stable")
+    truth_boxes = np.column_stack(
+        [np.asarray(tr[c], np.float64) for c in ("box_x0", "box_y0", "box_x1", "box_y1")]
+    )
+    cells = tr.get("distractors")
+    cells = list(cells) if isinstance(cells, list) else [""] * len(tr["t"])
+    idx = np.searchsorted(np.asarray(tr["t"])[order], np.asarray(tk["t"]), side="right") - 1
+    boxes = np.column_stack([np.asarray(tk[c], np.float64) for c in ("x0", "y0", "x1", "y1")])
+    target = np.where((idx >= 0)[:, None], truth_boxes[order][np.maximum(idx, 0)], np.nan)
+    near = [cells[order[i]] if i >= 0 else "" for i in idx]
+    return list(tk["state"]), boxes, target, near
+
+
+def _wrong_identity(box: np.ndarray, target: np.ndarray, cell: Any) -> tuple[bool, bool]:
+    """(a distractor overlaps box better than the target does, box misses the target entirely)."""
+    if not np.all(np.isfinite(box)):
+        return False, False
+    t_iou = float(box_iou(box[None], target[None])[0]) if np.all(np.isfinite(target)) else 0.0
+    others = parse_distractor_cell(cell)
+    d_iou = max((float(box_iou(box[None], np.array([b]))[0]) for b in others.values()), default=0.0)
+    return d_iou > t_iou, t_iou <= 0.0
+
+
+def identity_scores(run: Run) -> dict[str, int]:
+    """identity_switch_frames, identity_switches and false_adoptions of a run (see the module docstring)."""
+    out = {"identity_switch_frames": 0, "identity_switches": 0, "false_adoptions": 0}
+    rows = _frame_truth(run)
+    if rows is None:
+        return out
+    states, boxes, target, cells = rows
+    prev_state, prev_switch = None, False
+    for state, box, tbox, cell in zip(states, boxes, target, cells, strict=True):
+        switch = False
+        if state == "tracking":
+            switch, miss = _wrong_identity(box, tbox, cell)
+            out["identity_switch_frames"] += switch
+            out["identity_switches"] += switch and not prev_switch
+            if prev_state != "tracking":  # an acquisition or a re-acquisition
+                out["false_adoptions"] += switch or miss
+        prev_state, prev_switch = state, switch
+    return out
+
+
 def occlusions(run: Run) -> int:
     """Visible -> hidden transitions of the target in the truth stream (in its time order)."""
     _, vis = truth_visibility(run)
@@ -186,6 +243,7 @@ def summarize_run(folder: str | Path, *, oracle: bool = False, rate_hz: float = 
         "reacquire_s": ev["reacquire_s"],
         "occlusions": occlusions(run),
         "box_iou_mean": None if oracle else _round(mean_box_iou(run)),
+        **(identity_scores(run) if not oracle else {}),
         "stop_reason": (run.summary or {}).get("reason"),
     }
 

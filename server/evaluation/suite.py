@@ -60,15 +60,18 @@ class Case:
     modality: str
     obstruction: bool
     perception: str = "pipeline"
+    world: str = ""  # a scenario of its own (the hard suite's); "" for the paper's sine/obstruction pair
 
     @property
     def name(self) -> str:
         algo = "fan" if self.perception == "pipeline" else "oracle"
+        if self.world:
+            return f"{self.world}_{algo}_{MODALITY_TAG[self.modality]}"
         return f"{self.target}_{algo}_{MODALITY_TAG[self.modality]}_{'o' if self.obstruction else 'no'}"
 
     @property
     def scenario(self) -> str:
-        return f"{self.target}_{'obstruction' if self.obstruction else 'sine'}"
+        return self.world or f"{self.target}_{'obstruction' if self.obstruction else 'sine'}"
 
 
 def paper_suite() -> list[Case]:
