@@ -17,7 +17,7 @@ from fastapi.staticfiles import StaticFiles
 
 from server.api import flight, live, runs, status, target
 from server.api import settings as settings_api
-from server.api.errors import responses, validation_error_handler
+from server.api.errors import method_not_allowed_handler, responses, validation_error_handler
 from server.api.limits import BodyLimitMiddleware
 from server.settings import Settings
 
@@ -63,6 +63,7 @@ def create_app(
     for module in (status, target, flight, settings_api, runs, live):
         app.include_router(module.router)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
+    app.add_exception_handler(405, method_not_allowed_handler)
     app.add_middleware(BodyLimitMiddleware)
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
 

@@ -15,6 +15,7 @@ from fastapi import Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
+from starlette.routing import Match
 
 MAX_ERRORS = 10  # a body with a thousand bad items gets the first ten
 
@@ -26,6 +27,7 @@ class ErrorBody(BaseModel):
 
 
 _WHY = {
+    400: "the body is not valid JSON or multipart",
     401: "operator token missing (Authorization: Bearer TOKEN)",
     403: "wrong operator token",
     404: "no such resource",
@@ -59,6 +61,17 @@ def invalid(
 ) -> RequestValidationError:
     """A 422 in the validation-error shape (raise it): `msg` must not hold the client's input."""
     return RequestValidationError([{"loc": tuple(loc), "msg": msg, "type": kind}])
+
+
+async def method_not_allowed_handler(request: Request, exc: Exception) -> JSONResponse:
+    """405 whose `Allow` lists the methods of every route on the path (Starlette names only the first)."""
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        match, _ = route.matches(request.scope)
+        if match is not Match.NONE:
+            methods |= set(getattr(route, "methods", None) or ())
+    allow = ", ".join(sorted(methods))
+    return JSONResponse({"detail": "Method Not Allowed"}, status_code=405, headers={"Allow": allow})
 
 
 async def validation_error_handler(request: Request, exc: Exception) -> JSONResponse:

@@ -6,7 +6,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+# strict: a JSON number only (no true/false or "1" coerced to a coordinate)
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False, strict=True)]
 
 
 class ClickBody(BaseModel):

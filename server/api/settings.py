@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
+import copy
 import typing
 from enum import Enum
-from typing import Any
+from typing import Annotated, Any
 
 from fastapi import APIRouter
 from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Strict, ValidationError, create_model
 
 from server.api.deps import Authorized, MissionDep
 from server.api.errors import clean_errors, invalid, responses
-from server.settings import Settings
+from server.settings import FlightSettings, Settings, VisionSettings
 
 router = APIRouter(
     prefix="/api/settings", tags=["settings"], dependencies=[Authorized], responses=responses(401, 403)
@@ -48,18 +49,35 @@ async def get_settings(mission: MissionDep) -> dict[str, Any]:
     return _view(mission.settings)
 
 
+def _patch_of(section: type[BaseModel]) -> type[BaseModel]:
+    """A model of `section` with every field optional (same types and bounds): a partial change of it."""
+    fields: dict[str, Any] = {}
+    for name, field in section.model_fields.items():
+        info = copy.copy(field)
+        info.default = None
+        kind = field.annotation
+        if kind in (bool, int, float):  # JSON's own type only: no `false` taken for 0.0, no "2" for 2
+            kind = Annotated[kind, Strict()]
+        fields[name] = (kind | None, info)
+    return create_model(f"{section.__name__}Patch", __config__=ConfigDict(extra="forbid"), **fields)
+
+
 class SettingsPatch(BaseModel):
-    """A partial change of the run-time editable sections; any other section is refused (422)."""
+    """A partial change of the run-time editable sections; any other section or field is refused (422).
+
+    The bounds of each field are in the OpenAPI document; rules across fields (min_alt_m < max_alt_m ...)
+    are checked on the merged settings and refused with 422 as well.
+    """
 
     model_config = ConfigDict(extra="forbid")
-    vision: dict[str, Any] | None = Field(None, description="fields of VisionSettings to change")
-    flight: dict[str, Any] | None = Field(None, description="fields of FlightSettings to change")
+    vision: _patch_of(VisionSettings) | None = None  # type: ignore[valid-type]
+    flight: _patch_of(FlightSettings) | None = None  # type: ignore[valid-type]
 
 
-@router.put("")
+@router.put("", responses=responses(400))
 async def put_settings(mission: MissionDep, patch: SettingsPatch) -> dict[str, Any]:
     """Change some editable settings: {"flight": {"max_horizontal_m_s": 1.5}}. Unsafe values -> 422."""
-    changes = patch.model_dump(exclude_none=True)
+    changes = {k: v for k, v in patch.model_dump(exclude_unset=True, exclude_none=True).items() if v}
     try:
         updated = await mission.update_settings(changes)
     except ValidationError as exc:

@@ -49,13 +49,13 @@ async def _apply(mission: MissionDep, query: Click | Box | Template, what: str) 
     return ActionResult(action=what, detail="query queued; watch track.state")
 
 
-@router.post("/click", responses=responses(409))
+@router.post("/click", responses=responses(400, 409))
 async def click(body: ClickBody, mission: MissionDep) -> ActionResult:
     """Select the object under a pixel of the current frame; 409 before the first frame or the models."""
     return await _apply(mission, Click(body.x, body.y), "click")
 
 
-@router.post("/box", responses=responses(409))
+@router.post("/box", responses=responses(400, 409))
 async def box(body: BoxBody, mission: MissionDep) -> ActionResult:
     """Select the object inside a box [x0, y0, x1, y1] of the current frame; 409 as for a click."""
     return await _apply(mission, Box(*body.box), "box")
@@ -83,7 +83,7 @@ async def read_image_upload(request: Request, image: UploadFile, max_pixels: int
         raise HTTPException(status.HTTP_415_UNSUPPORTED_MEDIA_TYPE, f"template is {exc}") from exc
 
 
-@router.post("/template", responses=responses(409, 415))
+@router.post("/template", responses=responses(400, 409, 415))
 async def template(request: Request, image: UploadFile, mission: MissionDep) -> ActionResult:
     """Select the object shown in an uploaded picture (multipart field `image`: PNG, JPEG, WebP or BMP,
     <= 10 MB, <= `server.template_max_mpx` megapixels; GIF and TIFF are refused with 415)."""
