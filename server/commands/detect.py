@@ -7,10 +7,15 @@ What the fields mean:
   prompt (XYXY pixels, x1/y1 exclusive), `mask_area` its size in pixels, and `score` SAM's predicted IoU of
   that mask (0..1: how confident the segmenter is in the mask; 0.0 when SAM found nothing inside a box and
   the box itself stands in).
-- `--template`: the template's object is searched in IMAGE. `score` is the cosine similarity of the best
-  region's DINO descriptor to the template's. When no region passes the threshold and margin
-  (settings.vision), `box` is null, `mask_area` 0, and `score` the best similarity seen (0.0 if no region at
-  all). Not finding the object is a result, not an error: exit code 0.
+- `--template`: the template's object is searched in IMAGE by local-feature geometry (SIFT keypoints and a
+  RANSAC homography) and by DINO appearance (server.pipeline.template_match states the rule). Four more
+  fields: `evidence` ("geometry", "appearance" or "none"), `reason` (one line: what each kind of evidence
+  found), `similarity` (DINO cosine similarity of the answered or best refused region, or null) and `inliers`
+  (geometric inliers, 0 without a placement). `score` is the combined confidence in 0..1: the geometric
+  confidence (a lower bound on the probability that the match is not chance) when geometry answers, else the
+  DINO similarity. `box` is the projected template object (also where it is partly covered) or the
+  region's box; when the object is not found `box` is null, `mask_area` 0, and `score` the best similarity
+  of the regions that could have been answers. Not finding the object is a result, not an error: exit 0.
 
 Without `--json` a short human-readable line also goes to stderr. Bad input (unreadable image or template,
 a click outside the image, an empty box, a bad number, a missing model, a bad config) -> one line on stderr,
@@ -51,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps(result))
     if not args.json:
         found = f"box {result['box']}" if result["box"] is not None else "nothing found"
-        print(f"{found}, score {result['score']:.3f}, mask {result['mask_area']} px", file=sys.stderr)
+        why = f" ({result['reason']})" if "reason" in result else ""
+        print(f"{found}, score {result['score']:.3f}, mask {result['mask_area']} px{why}", file=sys.stderr)
     return 0
 
 
@@ -83,12 +89,16 @@ def _detect(args: argparse.Namespace) -> dict:
         enc = detector.encode(frame, query)
         area = enc.mask.area if enc.mask is not None else 0
         return _result(enc.box, enc.score, area)
-    queries = detector.encode(frame, query).queries()  # one row per template scale
-    found = detector.detect(frame, queries)
-    if found:
-        return _result(found[0].box, found[0].score, found[0].mask.area)
-    cands = detector.candidates(frame, queries)
-    return _result(None, cands[0].score if cands else 0.0, 0)
+    from server.pipeline.geometry import GeometryMatcher
+    from server.pipeline.template_match import TemplateFinder
+
+    # SIFT on the one picture: "auto" would switch to ORB only to keep up with a video's frame rate.
+    finder = TemplateFinder(detector, GeometryMatcher(method="sift"))
+    answer = finder.find(frame, finder.encode(query))
+    out = _result(answer.box, answer.score, answer.mask.area if answer.mask is not None else 0)
+    sim = None if answer.similarity is None else round(float(answer.similarity), 4)
+    n = answer.geo.inliers if answer.geo is not None else 0
+    return {**out, "evidence": answer.evidence, "reason": answer.reason, "similarity": sim, "inliers": n}
 
 
 def _result(box: object, score: float, area: int) -> dict:

@@ -63,6 +63,8 @@ class QueryEncoding:
             empty mask).
         scales: templates: (S, 384) unit rows, the picture described at each of the template sides;
             None otherwise.
+        object_mask: templates: the chosen object mask, HxW bool in template pixels (None when the whole
+            picture was pooled, and for other queries); template_match restricts keypoints to it.
     """
 
     descriptor: np.ndarray
@@ -70,6 +72,7 @@ class QueryEncoding:
     box: Box | None
     score: float
     scales: np.ndarray | None = None
+    object_mask: np.ndarray | None = None
 
     def queries(self) -> np.ndarray:
         """(K, 384) unit rows to detect with: a template's scales, else the descriptor alone."""
@@ -316,7 +319,8 @@ class Detector:
             feats = self.describer.features(img, input_hw=(_round14(h * s), _round14(w * s)))
             descs.append(_unit(feats.pool(chosen)))
         scales = np.stack(descs).astype(np.float32)
-        return QueryEncoding(_unit(scales.mean(axis=0)), None, None, 1.0, scales)
+        obj = best.mask if best is not None else None
+        return QueryEncoding(_unit(scales.mean(axis=0)), None, None, 1.0, scales, obj)
 
     # ---- detection ----------------------------------------------------------------------------------
 

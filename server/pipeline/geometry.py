@@ -4,7 +4,8 @@ A rigid, textured object photographed once (the template) is found in a frame by
 keypoints (OpenCV SIFT; ORB where SIFT is missing or too slow) matched with Lowe's ratio test, a homography
 fitted by RANSAC (USAC MAGSAC++ where OpenCV has it), and sanity checks on the projected template. The
 expensive step (the template's keypoints) is returned as a `TemplateFeatures` object and kept by the caller,
-like `SamPredictor.set_image`; `GeometryMatcher.match` is the cheap repeated step.
+like `SamPredictor.set_image`; `GeometryMatcher.match` is the cheap repeated step (template_match.confirm
+checks one candidate box with it).
 
 What the confidence means (the a-contrario model of ORSA: Moisan & Stival, IJCV 2004; Moisan, Moulon &
 Monasse, IPOL 2012): under the null hypothesis "the object is absent", each tentative match's frame point is
@@ -319,39 +320,6 @@ class GeometryMatcher:
         return cv2.contourArea(hull) >= 0.01 * _signed_area(corners.astype(np.float64))
 
 
-def confirm(
-    matcher: GeometryMatcher, template: TemplateFeatures, image: np.ndarray, box: Box, *, min_iou: float = 0.5
-) -> GeoMatch | None:
-    """Geometric confirmation of a candidate box (a re-detection) of a textured target.
-
-    Searches the box grown by 25 % on each side; the answer counts only when it is `accepted` and its box
-    overlaps `box` by IoU >= `min_iou` (0.5: the VOC rule for "the same object").
-
-    Args:
-        matcher: the matcher that made `template`.
-        template: the target's features (`matcher.features`).
-        image: HxWx3 uint8 RGB frame.
-        box: candidate XYXY pixel box on `image`.
-        min_iou: least IoU of the geometric box with `box`.
-
-    Returns:
-        The geometric match (its `confidence` is the probability-like score) or None when geometry does
-        not confirm the box (which, for an untextured target, is no evidence either way).
-    """
-    found = matcher.match(template, image, roi=box.grown(0.25))
-    if not matcher.accepted(found) or box_iou(found.box, box) < min_iou:  # type: ignore[union-attr]
-        return None
-    return found
-
-
-def box_iou(a: Box, b: Box) -> float:
-    """Intersection over union of two XYXY boxes (0 when either is empty)."""
-    ix = max(0.0, min(a.x1, b.x1) - max(a.x0, b.x0))
-    iy = max(0.0, min(a.y1, b.y1) - max(a.y0, b.y0))
-    union = a.area + b.area - ix * iy
-    return ix * iy / union if union > 0 else 0.0
-
-
 def _check_image(image: np.ndarray, what: str) -> None:
     if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"{what} must be an HxWx3 uint8 RGB image")
@@ -394,17 +362,12 @@ def _nfa(n: int, k: int, alpha: float) -> float:
     """ORSA's number of false alarms of a homography with k inliers among n matches (see module)."""
     if alpha >= 1.0:
         return float(n)
-    log_nfa = (
-        math.log(n - 4)
-        + math.lgamma(n + 1)
-        - math.lgamma(k + 1)
-        - math.lgamma(n - k + 1)
-        + math.lgamma(k + 1)
-        - math.lgamma(5)
-        - math.lgamma(k - 3)
-        + (k - 4) * math.log(alpha)
-    )
+    log_nfa = math.log(n - 4) + _log_comb(n, k) + _log_comb(k, 4) + (k - 4) * math.log(alpha)
     return math.exp(min(log_nfa, 50.0))
+
+
+def _log_comb(n: int, k: int) -> float:
+    return math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1)
 
 
 def _signed_area(quad: np.ndarray) -> float:
@@ -415,11 +378,5 @@ def _signed_area(quad: np.ndarray) -> float:
 
 def _jacobian(hom: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """(2, 2) derivative of the homography's mapping at template point xy."""
-    x, y = float(xy[0]), float(xy[1])
-    u, v, w = hom @ np.array([x, y, 1.0])
-    return np.array(
-        [
-            [(hom[0, 0] * w - u * hom[2, 0]) / w**2, (hom[0, 1] * w - u * hom[2, 1]) / w**2],
-            [(hom[1, 0] * w - v * hom[2, 0]) / w**2, (hom[1, 1] * w - v * hom[2, 1]) / w**2],
-        ]
-    )
+    u, v, w = hom @ np.array([float(xy[0]), float(xy[1]), 1.0])
+    return (hom[:2, :2] * w - np.outer([u, v], hom[2, :2])) / (w * w)

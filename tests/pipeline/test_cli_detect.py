@@ -15,7 +15,7 @@ import skimage.data
 
 from server.pipeline.types import Box
 from server.settings import VisionSettings
-from tests.pipeline import scenes
+from tests.pipeline import opencv_data, scenes
 
 # name -> (height px, left x, top y)
 LAYOUT = {
@@ -82,10 +82,50 @@ def test_detect_prints_the_object(files: dict, query: str) -> None:
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1
     out = json.loads(lines[0])
-    assert set(out) == {"box", "score", "mask_area"}
+    extra = {"evidence", "reason", "similarity", "inliers"} if query == "template" else set()
+    assert set(out) == {"box", "score", "mask_area"} | extra
     assert _iou(cat, out["box"]) >= 0.5
     assert VisionSettings().similarity_threshold <= out["score"] <= 1.0
     assert 0.5 * cat.area <= out["mask_area"] <= 1.2 * cat.area
+
+
+@pytest.fixture(scope="module")
+def opencv_dir() -> Path:
+    return opencv_data.opencv_data_dir()
+
+
+@pytest.mark.slow
+@pytest.mark.models
+def test_template_photo_found_in_a_cluttered_real_scene(opencv_dir: Path) -> None:
+    # box.png lies rotated and partly covered among other boxes in box_in_scene.png (truth: opencv_data).
+    proc = _run(str(opencv_dir / "box_in_scene.png"), "--template", str(opencv_dir / "box.png"), "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    truth = opencv_data.box_truth((324, 223))
+    assert _iou(truth, out["box"]) >= 0.5
+    assert out["evidence"] == "geometry"
+    assert out["inliers"] >= 10
+    assert 0.99 <= out["score"] <= 1.0
+    assert 0 < out["mask_area"] <= truth.area
+
+
+@pytest.mark.slow
+@pytest.mark.models
+@pytest.mark.parametrize("scene", ["building.jpg", "basketball1.png", "graf3.png"])
+def test_template_photo_absent_gives_no_box(opencv_dir: Path, scene: str) -> None:
+    # Before geometry these answered a region (building.jpg: 74 % of the picture at 0.52; basketball1.png
+    # 0.52 and graf3.png 0.53 over the threshold) although no cookie box is in them.
+    proc = _run(str(opencv_dir / scene), "--template", str(opencv_dir / "box.png"))
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["box"] is None
+    assert out["mask_area"] == 0
+    assert out["evidence"] == "none"
+    assert out["reason"].startswith("not found: geometry:")
+    assert "appearance:" in out["reason"]
+    assert 0.0 <= out["score"] <= 1.0
+    assert "nothing found" in proc.stderr
+    assert out["reason"] in proc.stderr
 
 
 @pytest.mark.slow
