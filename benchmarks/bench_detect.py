@@ -3,10 +3,11 @@
 A scenes.sequence (real photos, 640x480): the target (a cat) moves among distractors and is hidden by an
 occluder for a while. The query is a click on the target in frame 0. Each frame after the occlusion is a
 re-detection attempt on a cold frame cache (both encoders run, as on a fresh live frame); a detection
-counts when its similarity reaches vision.redetect_threshold (what TrackSession's search accepts), and a
-hit is a first such detection with IoU >= 0.5 against the target's true box. "first hit" simulates the
-worker loop: from the reappearance, the worker takes the latest 30 fps frame, detects, and repeats until
-a hit.
+counts when its similarity reaches what TrackSession's search would accept after acquiring the target on
+frame 0 (TrackPolicy.accept_similarity of the calibration from frame 0: the clicked region against the
+boxes around and away from it), and a hit is a first such detection with IoU >= 0.5 against the target's
+true box. "first hit" simulates the worker loop: from the reappearance, the worker takes the latest 30 fps
+frame, detects, and repeats until a hit.
 Frames while hidden measure the cost of a miss, how often guided mode still ran SAM (a similarity peak
 above its floor) and false detections.
 
@@ -25,7 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from server.pipeline.calibration import ScoreModel
 from server.pipeline.detect import Detector, build_detector
+from server.pipeline.jobs import negatives
+from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import appearance_crop, quick_find
 from server.pipeline.types import Box, Click, Frame
 from server.settings import load_settings
@@ -84,6 +88,16 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def _calibrated_accept(
+    det: Detector, frame: Frame, box: Box, query: np.ndarray, policy: TrackPolicy
+) -> float:
+    """The search threshold a session has right after acquiring `box` on `frame` (its first samples)."""
+    model = ScoreModel()
+    model.add_positive(float(det.match_in_box(frame, query, box)))
+    model.add_negatives(negatives(det, frame, box, query)[0])
+    return policy.accept_similarity(model.snapshot())
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=12, help="re-detection frames after the occlusion")
@@ -96,10 +110,12 @@ def main() -> int:
     seq = list(scenes.sequence(n, target="cat", occlusion=occl, target_height_px=150, seed=1))
     settings = load_settings(args.config)
     det = build_detector(settings)
-    accept = settings.vision.redetect_threshold
     img0, box0 = seq[0]
     cx, cy = box0.center
     q = det.encode(Frame(img0, 0, 0.0), Click(cx, cy)).descriptor[None, :]
+    accept = _calibrated_accept(
+        det, Frame(img0, 0, 0.0), box0, q[0], TrackPolicy.from_settings(settings.vision)
+    )
 
     rows = []
     stats: dict[str, dict[str, float]] = {}

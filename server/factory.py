@@ -8,6 +8,7 @@ from server.flight.geofence import Geofence
 from server.flight.offboard import FlightEvent, Limits, OffboardSession
 from server.flight.servo import Servo
 from server.flight.vehicle import Vehicle
+from server.pipeline.policy import TrackPolicy
 from server.pipeline.session import TrackSession
 from server.pipeline.source import FrameSource, open_source
 from server.settings import Settings
@@ -24,10 +25,7 @@ def build_track_session(settings: Settings, detector: object | None = None) -> T
         detector,
         redetect=v.redetect,
         tracker=v.tracker,
-        tau_frames=v.tau_frames,
-        loss_threshold=v.loss_threshold,
-        redetect_threshold=v.redetect_threshold,
-        loss_checks=v.loss_checks,
+        policy=TrackPolicy.from_settings(v),
         memory_size=v.memory_size,
         max_side_px=v.tracker_max_side_px,
     )

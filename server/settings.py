@@ -51,10 +51,11 @@ class VisionSettings(Section):
     similarity_threshold: float = Field(0.5, ge=-1.0, le=1.0)
     margin: float = Field(0.02, ge=0.0, le=1.0)
     tracker_max_side_px: int = Field(64, ge=16, le=4096)
-    # Block-9 DINO features on the simulator's scenes: a tracked target's check scores 0.77-0.96 (median
-    # 0.85-0.89), the box slid onto grass beside it <= 0.46.
-    loss_threshold: float = Field(0.6, ge=-1.0, le=1.0)
-    redetect_threshold: float = Field(0.8, ge=-1.0, le=1.0)
+    # Probabilities that a box holds the target, calibrated per target against negatives from its own
+    # frames (server/pipeline/calibration.py; the meaning of each: server/pipeline/policy.py TrackPolicy).
+    loss_confidence: float = Field(0.5, gt=0.0, lt=1.0)
+    accept_confidence: float = Field(0.9, gt=0.0, lt=1.0)
+    floor_similarity: float = Field(0.3, ge=-1.0, le=1.0)
     loss_checks: int = Field(2, ge=1, le=100)
 
 

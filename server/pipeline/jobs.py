@@ -2,6 +2,10 @@
 tracked box, re-centre a drifted tracker) and search (re-detection: quickfind first, then the detector).
 
 Every found object comes with a tracker caught up through the session's frame buffer (worker.catch_up).
+Every box is scored the same way, Detector.match_in_box against the target's (mask-pooled) memory: the
+target at acquisition and at checks, the negatives around and away from it on the same frames
+(server.pipeline.calibration), and a search's candidates, so the session's calibration compares like
+with like. The thresholds come from the session's TrackPolicy (server.pipeline.policy).
 """
 
 from __future__ import annotations
@@ -13,32 +17,57 @@ from typing import Any
 
 import numpy as np
 
+from server.pipeline.calibration import SIGMA_FLOOR, negative_boxes, stands_out
+from server.pipeline.memory import unit_mean
+from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
 from server.pipeline.track import BoxTracker, iou
-from server.pipeline.types import Box, Mask
+from server.pipeline.types import Box, Frame, Mask
 from server.pipeline.worker import FrameBuffer, Job, Result, catch_up
 
 log = logging.getLogger(__name__)
 
-DRIFT_MARGIN = 0.1
-DRIFT_OWN_NCC = 0.45  # the tracked box's correlation with the anchor below this: it may have drifted
-DRIFT_HIT_NCC = 0.7  # ...and quickfind must place the anchor elsewhere at least this well to re-centre
-SIZE_RATIO_MAX = 2.5  # area of a re-detection vs the last good box, either way
+HARD_NEGATIVES = 2  # the hardest negatives of a frame offered to the distractor memory
 
 
 def size_consistent(
-    box: Box, size_refs: tuple[tuple[float, float], ...], ratio_max: float = SIZE_RATIO_MAX
+    box: Box,
+    size_refs: tuple[tuple[float, float], ...],
+    ratio_max: float = TrackPolicy.size_ratio_max,
+    max_area_px: float = float("inf"),
 ) -> bool:
-    """Whether `box`'s area is within ratio_max (either way) of any reference (w, h); True without one."""
+    """Whether `box`'s area is within ratio_max (either way) of any reference (w, h) (True without one) and
+    at most `max_area_px`."""
+    area = max(box.x1 - box.x0, 1.0) * max(box.y1 - box.y0, 1.0)
+    if area > max_area_px:
+        return False
     if not size_refs:
         return True
-    area = max(box.x1 - box.x0, 1.0) * max(box.y1 - box.y0, 1.0)
     ratios = [area / (max(w, 1.0) * max(h, 1.0)) for w, h in size_refs]
     return any(1.0 / ratio_max <= r <= ratio_max for r in ratios)
 
 
+def negatives(
+    detector: Any, frame: Frame, box: Box, query: np.ndarray, hard_above: float = float("inf")
+) -> tuple[np.ndarray, list[tuple[float, np.ndarray]]]:
+    """The calibration's negatives of the target at `box`: similarities (N,) of calibration.negative_boxes
+    to `query` (Detector.match_in_box, as the target is scored), and, of the HARD_NEGATIVES highest, those
+    scoring at least `hard_above` (look-alikes) with their box descriptors."""
+    boxes = negative_boxes(box, frame.width, frame.height, seed=frame.index)
+    if not boxes:
+        return np.zeros(0), []
+    sims = np.array([detector.match_in_box(frame, query, b) for b in boxes], np.float64)
+    hardest = [i for i in np.argsort(sims)[::-1][:HARD_NEGATIVES] if sims[i] >= hard_above]
+    return sims, [(float(sims[i]), detector.describe_box(frame, boxes[i])) for i in hardest]
+
+
 def run_job(
-    job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
+    job: Job,
+    detector: Any,
+    frames: FrameBuffer,
+    new_tracker: Callable[[], BoxTracker],
+    steps: int,
+    policy: TrackPolicy | None = None,
 ) -> Result:
     """Run one job with the detector; trackers for found objects are caught up through `frames`.
 
@@ -49,9 +78,10 @@ def run_job(
         frames: the fast path's frame buffer.
         new_tracker: makes an uninitialised BoxTracker.
         steps: catch-up steps per round (see catch_up).
+        policy: the session's thresholds (TrackPolicy() when None).
     """
     if job.kind == "check":
-        return _check(job, detector, frames, new_tracker, steps)
+        return _check(job, detector, frames, new_tracker, steps, policy or TrackPolicy())
     if job.kind == "acquire":
         return _acquire(job, detector, frames, new_tracker, steps)
     return _search(job, detector, frames, new_tracker, steps)
@@ -60,39 +90,56 @@ def run_job(
 def _search(
     job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
 ) -> Result:
-    """Re-detection: quickfind with the anchor first (no SAM), then, on a full pass, the detector."""
+    """Re-detection: quickfind with the anchor first (no SAM), then, on a full pass, the detector.
+
+    A candidate is taken when its size is plausible (size_consistent), its similarity reaches `job.accept`
+    (the session's calibrated threshold) and it resembles no known look-alike more than the target.
+    """
     assert job.query_vec is not None
     t0 = time.perf_counter()
+    tried: list[str] = []
     if job.appearance is not None:
-        tried: list[str] = []
-        quick = job.accept if job.quick_accept is None else job.quick_accept
-        hit = quick_find(detector, job.frame, job.query_vec, job.appearance, quick, tried=tried)
-        if hit is not None and not size_consistent(hit.box, job.size_refs):
-            tried.append(f"hit {[round(v) for v in hit.box.as_list()]} refused: size")
-            hit = None
-        if hit is not None:
+        hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept, tried=tried)
+        if hit is not None and _acceptable(job, detector, hit.box, hit.score, tried):
             log.debug(
                 "search of frame %d: quick hit %.2f (ncc %.2f) at %s in %.0f ms", job.frame.index, hit.score,
                 hit.ncc, [round(v) for v in hit.box.as_list()], (time.perf_counter() - t0) * 1e3,
             )  # fmt: skip
             return _found("search", job, hit.box, None, hit.score, frames, new_tracker, steps)
         if not job.full:
-            ms = (time.perf_counter() - t0) * 1e3
-            why = "; ".join(tried) or "no DINO peak"
+            ms, why = (time.perf_counter() - t0) * 1e3, "; ".join(tried) or "no DINO peak"
             log.debug("search of frame %d: no quick hit in %.0f ms (accept %.2f: %s)", job.frame.index, ms,
-                      quick, why)  # fmt: skip
+                      job.accept, why)  # fmt: skip
             return Result("search", job.generation, job.frame.index, 0.0)
-    detected = detector.detect(job.frame, job.query_vec[None, :])
-    log.debug(
-        "search of frame %d: best %s (accept %.2f) in %.0f ms", job.frame.index,
-        f"{detected[0].score:.2f} at {[round(v) for v in detected[0].box.as_list()]}" if detected else "none",
-        job.accept, (time.perf_counter() - t0) * 1e3,
-    )  # fmt: skip
-    found = [d for d in detected if d.score >= job.accept and size_consistent(d.box, job.size_refs)]
-    if not found:
-        return Result("search", job.generation, job.frame.index, 0.0)
-    best = found[0]
-    return _found("search", job, best.box, best.mask, best.score, frames, new_tracker, steps)
+    for d in detector.detect(job.frame, job.query_vec[None, :]):
+        score = float(detector.match_in_box(job.frame, job.query_vec, d.box))  # scored as the checks are
+        if score >= job.accept and _acceptable(job, detector, d.box, score, tried):
+            log.debug("search of frame %d: found %.2f at %s in %.0f ms", job.frame.index, score,
+                      [round(v) for v in d.box.as_list()], (time.perf_counter() - t0) * 1e3)  # fmt: skip
+            return _found("search", job, d.box, d.mask, score, frames, new_tracker, steps)
+        tried.append(f"region {[round(v) for v in d.box.as_list()]} {score:.2f}")
+    log.debug("search of frame %d: nothing in %.0f ms (accept %.2f: %s)", job.frame.index,
+              (time.perf_counter() - t0) * 1e3, job.accept, "; ".join(tried) or "no region")  # fmt: skip
+    return Result("search", job.generation, job.frame.index, 0.0)
+
+
+def _acceptable(job: Job, detector: Any, box: Box, score: float, tried: list[str]) -> bool:
+    """Size and distractor tests of a search candidate whose similarity `score` reached job.accept."""
+    where = [round(v) for v in box.as_list()]
+    if not size_consistent(box, job.size_refs, job.size_ratio_max, job.max_area_px):
+        tried.append(f"{where} {score:.2f} refused: size")
+        return False
+    if job.stand_out is not None and job.query_vec is not None:
+        negs, _ = negatives(detector, job.frame, box, job.query_vec)
+        if not stands_out(score, negs, job.stand_out):
+            tried.append(f"{where} {score:.2f} refused: does not stand out of its frame")
+            return False
+    if job.calibration is not None and job.box_query is not None and len(job.calibration.distractors):
+        desc = detector.describe_box(job.frame, box)
+        if job.calibration.resembles_distractor(desc, float(desc @ job.box_query)):
+            tried.append(f"{where} {score:.2f} refused: resembles a known look-alike")
+            return False
+    return True
 
 
 def _found(
@@ -116,7 +163,12 @@ def _found(
 def _acquire(
     job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
 ) -> Result:
-    """Encode the queries on the job's frame; the first click/box gives the region, else detection."""
+    """Encode the queries on the job's frame; the first click/box gives the region, else detection.
+
+    Besides the descriptors, the result carries the calibration's first samples on this frame: the found
+    box's own similarity to the memory it starts (`box_score`) and the negatives around and away from it.
+    A template's best region is the answer only when it is plausible in size (job.max_area_px).
+    """
     encodings = [detector.encode(job.frame, q) for q in job.queries]
     located = [(i, e) for i, e in enumerate(encodings) if e.box is not None]
     if located:
@@ -125,23 +177,34 @@ def _acquire(
     else:
         # every query row (a template has one per scale) with the encoding it came from
         rows = [(i, q) for i, e in enumerate(encodings) for q in e.queries()]
-        found = detector.detect(job.frame, np.stack([q for _, q in rows]))
+        found = [
+            d for d in detector.detect(job.frame, np.stack([q for _, q in rows]))
+            if size_consistent(d.box, (), max_area_px=job.max_area_px)
+        ]  # fmt: skip
         if not found:
             return Result("acquire", job.generation, job.frame.index, 0.0)
         best = found[0]
         (chosen, original), box, mask, score = rows[best.query_index], best.box, best.mask, best.score
         region = detector.describe_region(job.frame, best.box).descriptor
     extras = [e.descriptor for i, e in enumerate(encodings) if i != chosen]
+    if job.box is not None:  # a box query tracked from its own frame: that box is the target
+        box = job.box.clipped(job.frame.width, job.frame.height)
     box_desc = detector.describe_box(job.frame, box)  # the frame's DINO features are cached by now
-    tracker, done = catch_up(new_tracker(), job.frame, box, frames, steps)
+    query = unit_mean([d for d in (original, *extras, region) if d is not None])
+    own = float(detector.match_in_box(job.frame, query, box))
+    negs, hard = negatives(detector, job.frame, box, query, own - 2 * SIGMA_FLOOR)
+    tracker, done = (
+        catch_up(new_tracker(), job.frame, box, frames, steps) if job.catch_up else (None, job.frame.index)
+    )
     return Result(
         "acquire", job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score,
         descriptor=region, box_descriptor=box_desc, original=original, extras=extras, tracker=tracker,
-        tracked_to=done, gap=tracker is None,
+        tracked_to=done, gap=tracker is None and job.catch_up, negatives=negs, hard=hard,
+        box_score=own,
     )  # fmt: skip
 
 
-def _appearance_drift(job: Job, detector: Any, own: float) -> QuickHit | None:
+def _appearance_drift(job: Job, detector: Any, own: float, policy: TrackPolicy) -> QuickHit | None:
     """Where quickfind places the anchor clearly away from the tracked box, when that box (anchor
     correlation `own`) lost the target's look; None when it did not, or the anchor is nowhere better.
 
@@ -152,9 +215,11 @@ def _appearance_drift(job: Job, detector: Any, own: float) -> QuickHit | None:
     assert job.appearance is not None
     assert job.box is not None
     assert job.query_vec is not None
-    if own >= DRIFT_OWN_NCC:
+    if own >= policy.drift_own_ncc:
         return None
-    hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept, min_ncc=DRIFT_HIT_NCC)
+    hit = quick_find(
+        detector, job.frame, job.query_vec, job.appearance, job.accept, min_ncc=policy.drift_hit_ncc
+    )
     if hit is None or iou(hit.box, job.box) >= 0.3:
         log.debug("check of frame %d: box ncc %.2f, no better place for the appearance", job.frame.index, own)
         return None
@@ -181,15 +246,20 @@ def _recentre(
 
 
 def _check(
-    job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
+    job: Job,
+    detector: Any,
+    frames: FrameBuffer,
+    new_tracker: Callable[[], BoxTracker],
+    steps: int,
+    policy: TrackPolicy,
 ) -> Result:
     """DINO-describe the tracked box (no SAM); look for the object elsewhere when the similarity map says so.
 
     The check costs one DINO pass. With `job.drift` (auto level), when the similarity map to it peaks
     away from the tracked box (Detector.peak_elsewhere), a detection runs on the same frame; when its best
     detection (similarity >= job.accept) lies elsewhere than the tracked box (IoU < 0.5) and matches
-    clearly better than the tracked box does (by DRIFT_MARGIN), the result carries it with a caught-up
-    tracker: the tracker drifted (onto the ground beside a small target, typically) and the session
+    clearly better than the tracked box does (by policy.drift_margin), the result carries it with a
+    caught-up tracker: the tracker drifted (onto the ground beside a small target, typically) and the session
     re-centres it there. Without the margin a look-alike patch of ground (0.90-0.93 against a 40 px cup
     that itself scores 0.85-0.93) pulled a tracker that was on the target away from it.
 
@@ -204,22 +274,23 @@ def _check(
     if job.query_vec is None:
         return result
     result.score = detector.match_in_box(job.frame, job.query_vec, job.box)
+    result.negatives, result.hard = negatives(detector, job.frame, job.box, job.query_vec, job.hard_above)
     if not job.drift:
         return result
     anchor = job.appearance
     own = ncc_at(job.frame.image, job.box, anchor) if anchor is not None else -1.0
-    hit = _appearance_drift(job, detector, own) if anchor is not None else None
+    hit = _appearance_drift(job, detector, own, policy) if anchor is not None else None
     if hit is not None:
         return _recentre(result, hit.box, None, hit.score, job, frames, new_tracker, steps)
     if not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
         return result
     found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
-    if found and iou(found[0].box, job.box) < 0.5 and found[0].score >= result.score + DRIFT_MARGIN:
+    if found and iou(found[0].box, job.box) < 0.5 and found[0].score >= result.score + policy.drift_margin:
         best = found[0]
         theirs = ncc_at(job.frame.image, best.box, anchor) if anchor is not None else None
         log.debug("check of frame %d: detection elsewhere %.2f vs %.2f in the box, anchor ncc %s vs %.2f",
                   job.frame.index, best.score, result.score, theirs, own)  # fmt: skip
-        if theirs is not None and theirs < own + DRIFT_MARGIN:
+        if theirs is not None and theirs < own + policy.drift_margin:
             return result  # it does not look more like the target than the tracked box
         return _recentre(result, best.box, best.mask, best.score, job, frames, new_tracker, steps)
     return result

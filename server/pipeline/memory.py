@@ -23,6 +23,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / n
 
 
+def unit_mean(descriptors: list[np.ndarray]) -> np.ndarray:
+    """The unit mean of unit-normalised (384,) descriptors (what DescriptorMemory.query gives for them)."""
+    if not descriptors:
+        raise ValueError("descriptor memory is empty")
+    return _unit(np.mean(np.stack([_unit(d) for d in descriptors]), axis=0))
+
+
 class DescriptorMemory:
     """A bounded set of unit (384,) float32 descriptors of one object.
 
@@ -79,9 +86,7 @@ class DescriptorMemory:
         Raises:
             ValueError: the memory is empty.
         """
-        if not self._items:
-            raise ValueError("descriptor memory is empty")
-        return _unit(np.mean(np.stack(self._items), axis=0))
+        return unit_mean(self._items)
 
     def similarity(self, descriptor: np.ndarray) -> float:
         """Cosine similarity of a descriptor to `query()`, in [-1, 1]."""

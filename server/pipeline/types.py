@@ -180,10 +180,13 @@ class TrackState:
         state: session state after this frame.
         box: tracked box, XYXY pixels, or None.
         mask: the object's mask when a fresh one was applied on this frame, else None.
-        score: cosine similarity of the object to the query/memory when known, else None.
+        score: calibrated confidence (0..1) that the box holds the target (server.pipeline.calibration),
+            None without a box.
         latency_ms: named latencies of this frame (e.g. {"track": 4.1}).
         redetections: how many re-detections the session has made so far.
         error: the session's last worker error (one line), None when its last job succeeded.
+        phase: the session's finer state (server.pipeline.policy.Phase value), None when not known.
+        phase_s: time since the phase began, s of frame time (e.g. how long it has been acquiring).
     """
 
     frame: int
@@ -195,6 +198,8 @@ class TrackState:
     latency_ms: dict[str, float] = field(default_factory=dict)
     redetections: int = 0
     error: str | None = None
+    phase: str | None = None
+    phase_s: float | None = None
 
     def to_json(self) -> dict:
         """JSON-ready dict (the `--jsonl` record)."""
@@ -207,4 +212,6 @@ class TrackState:
             "latency_ms": {k: round(v, 2) for k, v in self.latency_ms.items()},
             "redetections": self.redetections,
             "error": self.error,
+            "phase": self.phase,
+            "phase_s": None if self.phase_s is None else round(self.phase_s, 3),
         }

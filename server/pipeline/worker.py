@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from server.pipeline.calibration import Calibration
 from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Frame, Mask, Query
 
@@ -27,9 +28,6 @@ log = logging.getLogger(__name__)
 
 CATCHUP_MAX_STRIDE = 2  # a catch-up steps the tracker on at least every 2nd buffered frame
 CATCHUP_MAX_STEPS = 60  # ...and at most this many steps (CSRT ~7 ms each: ~0.4 s for a 4 s backlog)
-
-"""A drift check re-centres the tracker only on a detection whose similarity beats the tracked box's
-Detector.match_in_box by this much (both are pooled against the same descriptor)."""
 
 
 @dataclass
@@ -51,11 +49,20 @@ class Job:
             operator's query (the session's anchor). A search first tries server.pipeline.quickfind with it
             (no SAM); a check whose box no longer looks like it moves to where quickfind places it.
         full: search: when the quick try fails, run the detector (SAM) too; False: report nothing found.
-        quick_accept: search: least DINO match of a quick hit (None: `accept`). A quick box is placed by
-            the anchor's correlation, not by the target's own outline, and DINO scores it a little under
-            the tracked box's checks.
+        box_query: search: (384,) unit mean of the box memory (box-pooled descriptors of the target),
+            for the distractor test (Calibration.resembles_distractor).
+        calibration: search: the target's score model; a candidate resembling a known look-alike more
+            than the target is refused.
+        max_area_px: search: a candidate's box larger than this is the background's mask, never the target.
+        catch_up: acquire: False when the fast path already tracks the operator's box (a box query):
+            no tracker is started, only the descriptors and the calibration samples are computed.
+        stand_out: search: when set (a probability), a candidate must also stand out of its own frame's
+            negatives with this confidence (calibration.stands_out): the target has no positives yet.
+        hard_above: check: a negative scoring at least this is a look-alike of the target; its box
+            descriptor comes back in Result.hard for the distractor memory.
+        size_ratio_max: search: see size_refs (TrackPolicy.size_ratio_max).
         size_refs: search: (w, h) pixels of the target's last good box and of the box it was acquired
-            at; a detection whose area differs from all of them by more than SIZE_RATIO_MAX either way is
+            at; a detection whose area differs from all of them by more than size_ratio_max either way is
             refused (a sliver of the target beside an occluder is found at the target's similarity, and a
             tracker started on it loses the rest). Two, because either may be off: a check's re-centring
             gave a 52x69 px last good box to a 35 px robot, and its search refused the robot 5 times.
@@ -72,7 +79,13 @@ class Job:
     size_refs: tuple[tuple[float, float], ...] = ()
     appearance: np.ndarray | None = None
     full: bool = True
-    quick_accept: float | None = None
+    box_query: np.ndarray | None = None
+    calibration: Calibration | None = None
+    max_area_px: float = float("inf")
+    size_ratio_max: float = 2.5
+    catch_up: bool = True
+    stand_out: float | None = None
+    hard_above: float = float("inf")
 
 
 @dataclass
@@ -94,6 +107,10 @@ class Result:
         tracked_to: index of the last frame the tracker saw.
         gap: the catch-up could not bridge from the job's frame to the present (frames left the buffer,
             a stream break, or a failed tracker step): the box is stale.
+        negatives: acquire/check: (N,) similarities of boxes of the target's size clear of it on the same
+            frame (calibration.negative_boxes), scored like the target (Detector.match_in_box).
+        hard: acquire/check: (similarity, box descriptor) of the hardest negatives (distractor memory).
+        box_score: acquire: the acquired box's own similarity, scored like a check (a first positive).
         crop: check: (h, w) uint8 grey crop of the checked box (the session keeps the last one that passed
             as the search's `appearance`).
         error: one line when the job raised.
@@ -114,6 +131,9 @@ class Result:
     tracked_to: int = -1
     gap: bool = False
     crop: np.ndarray | None = None
+    negatives: np.ndarray | None = None
+    hard: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    box_score: float | None = None
     error: str | None = None
 
 

@@ -16,7 +16,7 @@ from server.pipeline.detect import Detection, QueryEncoding
 from server.pipeline.errors import QueryError
 from server.pipeline.session import TrackSession
 from server.pipeline.track import BoxTracker, iou
-from server.pipeline.types import Box, Click, Frame, Mask, RedetectLevel, Template, TrackState, TrackStatus
+from server.pipeline.types import Box, Click, Frame, Mask, RedetectLevel, TrackState, TrackStatus
 from tests.pipeline import scenes
 
 TARGET = np.eye(384, dtype=np.float32)[0]
@@ -130,9 +130,30 @@ def occluded() -> tuple[list[Frame], dict[int, Box | None]]:
     return make_frames(150, occlusion=(45, 85), motion=scenes.ellipse_motion(rx=80, ry=40))
 
 
+def _click(box: Box) -> Click:
+    return Click(*box.center)
+
+
 def _session(detector, level: RedetectLevel, **kw) -> TrackSession:
     kw = {"tau_frames": 5, "loss_checks": 2, **kw}
     return TrackSession(detector, redetect=level, **kw)
+
+
+def test_a_box_query_is_tracked_from_the_frame_it_was_drawn_on() -> None:
+    frames, truth = make_frames(40, motion=scenes.ellipse_motion(rx=60, ry=30))
+    det = FakeDetector(truth, gate=threading.Event())  # the models take as long as the test likes
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        out = [session.update(f) for f in frames[:20]]
+        assert all(s.state == TrackStatus.TRACKING and s.phase == "confirming" for s in out)
+        assert all(iou(s.box, truth[s.frame]) > 0.6 for s in out)
+        assert out[0].score == 1.0  # the operator's own box, until a check says otherwise
+        assert out[-1].phase_s == pytest.approx(19 / 30.0)
+        det.gate.set()
+        rest = feed(session, frames[20:], every=1)
+    assert rest[-1][0].phase == "tracking"  # the first check, after the descriptors came, verified it
+    assert 0.5 <= rest[-1][0].score <= 1.0
+    assert all(iou(s.box, truth[s.frame]) > 0.6 for s, _ in rest)
 
 
 def test_slow_worker_never_stalls_the_fast_path() -> None:
@@ -141,7 +162,7 @@ def test_slow_worker_never_stalls_the_fast_path() -> None:
     out, stamps = [], []
     with _session(det, RedetectLevel.AUTO) as session:
         start = time.monotonic()
-        session.set_queries([truth[0]])
+        session.set_queries([_click(truth[0])])  # a click waits for its acquisition
         for frame in frames:  # live pace (30 fps) until a while after tracking started
             t0 = time.perf_counter()
             out.append(session.update(frame))
@@ -255,9 +276,13 @@ def test_failed_verification_is_loss_except_at_tracker_level(level: RedetectLeve
         session.set_queries([truth[0]])
         out = feed(session, frames)
     states = [s.state for s, _ in out]
-    assert (TrackStatus.LOST in states) is lost
     assert TrackStatus.REDETECTING not in states
-    if not lost:
+    if lost:  # the operator's box never verifies: dropped after its first check, never tracked again
+        dropped = states.index(TrackStatus.ACQUIRING)
+        assert dropped < 10
+        assert all(s.box is None for s, _ in out[dropped:])
+        assert out[dropped][0].phase == "acquire_search"
+    else:
         assert states[-1] == TrackStatus.TRACKING
         assert out[-1][0].score is not None
         assert out[-1][0].score < 0.5
@@ -332,7 +357,7 @@ def test_a_result_older_than_the_buffer_never_starts_a_tracker_at_its_box(moving
     frames, truth = moving
     det = FakeDetector(truth, gate=threading.Event())
     with _session(det, RedetectLevel.AUTO, buffer_frames=10) as session:
-        session.set_queries([truth[0]])
+        session.set_queries([_click(truth[0])])  # a click waits for its acquisition
         waiting = [(session.update(f), 0.0) for f in frames[:30]]  # acquisition blocked for 30 frames
         det.gate.set()
         assert session.wait_worker(30.0)
@@ -353,7 +378,7 @@ def test_mark_lost_during_acquisition_makes_its_box_stale(moving) -> None:
     frames, truth = moving
     det = FakeDetector(truth, gate=threading.Event())
     with _session(det, RedetectLevel.AUTO) as session:
-        session.set_queries([truth[0]])
+        session.set_queries([_click(truth[0])])  # a click waits for its acquisition
         out = [(session.update(f), 0.0) for f in frames[:10]]
         session.mark_lost("the video source reconnected")  # e.g. the stream broke after frame 9
         out += [(session.update(f), 0.0) for f in frames[10:30]]
@@ -372,18 +397,17 @@ def test_a_wrong_lock_is_caught_by_the_first_check_right_after_adoption(moving, 
     frames, truth = moving
     det = FakeDetector(truth, offset=(0.0, 150.0))  # the acquired box lies on grass below the cat
     with _session(det, level, tau_frames=1000) as session:  # no periodic check in this clip
-        session.set_queries([truth[0]])
+        session.set_queries([_click(truth[0])])  # a click waits for its acquisition
         out = feed(session, frames[:40], every=1)
     states = [s.state for s, _ in out]
     first = states.index(TrackStatus.TRACKING)
     assert iou(out[first][0].box, truth[first]) == 0.0  # the wrong lock
     assert det.calls[:2] == ["encode", "describe"]  # the check came right after adoption
-    if level == RedetectLevel.AUTO:  # the check's detection re-centred the tracker within one round
-        assert iou(out[first + 1][0].box, truth[first + 1]) > 0.5
-    else:  # no detection while tracking at this level: the failed first check searches again
-        assert states[first + 1] == TrackStatus.ACQUIRING
-    assert states[-1] == TrackStatus.TRACKING
-    assert all(iou(out[i][0].box, truth[i]) > 0.5 for i in range(first + 5, 40))
+    assert states[first + 1] == TrackStatus.ACQUIRING  # the failed first check searches again...
+    assert out[first + 1][0].phase == "acquire_search"
+    again = first + 1 + states[first + 1 :].index(TrackStatus.TRACKING)
+    assert again < first + 6  # ...and finds the cat on a fresh frame
+    assert all(iou(out[i][0].box, truth[i]) > 0.5 for i in range(again, 40))
     assert out[-1][0].redetections == 0
     assert TrackStatus.LOST not in states
 
@@ -486,36 +510,3 @@ def test_auto_reacquires_the_right_object_with_real_models(segmenter, describer)
     for s, (_, _, distractors) in zip(out, seq, strict=True):  # never a false lock on a distractor
         if s.state == TrackStatus.TRACKING:
             assert max(iou(s.box, d) for d in distractors) < 0.2, s
-
-
-@pytest.mark.parametrize(
-    ("checks", "expected"),
-    [
-        ([], 0.8),  # too few checks: the configured threshold
-        ([0.9, 0.88, 0.86], 0.8),  # a box query's target: unchanged
-        ([0.75, 0.74, 0.75, 0.76], 0.70),  # a template's target scores lower: the search follows it down
-        ([0.55, 0.5, 0.52], 0.6),  # ...but never below the loss threshold
-        ([0.99, 0.99, 0.99], 0.8),  # ...and the slack keeps a 0.99 target's search at 0.8 (0.99 - 0.25 < 0.8)
-    ],
-)
-def test_a_search_accepts_down_to_what_the_targets_own_checks_reached(checks, expected) -> None:
-    _, truth = make_frames(2)
-    with _session(FakeDetector(truth), RedetectLevel.AUTO, redetect_threshold=0.8, loss_threshold=0.6) as s:
-        s._history.extend(checks)  # the passed checks' similarities (what _on_check appends)
-        assert s._search_accept() == pytest.approx(expected)
-
-
-@pytest.mark.parametrize(("template", "checks", "expected"), [
-    (True, [], 0.7),  # a template's target scores 0.72-0.79 before its own checks say better
-    (True, [0.9, 0.88], 0.7),
-    (True, [0.9, 0.88, 0.86], 0.8),  # three checks: they decide, as for any query
-    (False, [], 0.8),
-])  # fmt: skip
-def test_a_template_querys_search_starts_lower(template: bool, checks: list[float], expected: float) -> None:
-    frames, truth = make_frames(2)
-    with _session(FakeDetector(truth), RedetectLevel.AUTO, redetect_threshold=0.8, loss_threshold=0.6) as s:
-        query = Template(frames[0].image[100:200, 100:200]) if template else truth[0]
-        s.set_queries([query])
-        s.update(frames[0])  # the command is taken on the fast path
-        s._history.extend(checks)
-        assert s._search_accept() == pytest.approx(expected)

@@ -187,13 +187,13 @@ class _PeakAt:
         return self.match if iou(box, self.truth) > 0.5 else 0.1
 
 
-@pytest.mark.parametrize(("quick_accept", "found"), [(None, False), (0.66, True), (0.75, False)])
-def test_a_quick_hit_is_held_to_its_own_threshold(quick_accept: float | None, found: bool) -> None:
-    """DINO matches the anchor-placed box at 0.70; the search's threshold is 0.72."""
+@pytest.mark.parametrize(("accept", "found"), [(0.72, False), (0.66, True), (0.75, False)])
+def test_a_quick_hit_is_held_to_the_searchs_threshold(accept: float, found: bool) -> None:
+    """DINO matches the anchor-placed box at 0.70; a search accepts at its (calibrated) threshold."""
     frames, truth, buf = _buffered(12)
     appearance = appearance_crop(frames[0].image, truth[0])
-    job = Job("search", 0, frames[8], query_vec=np.ones(4, np.float32) / 2.0, accept=0.72, full=False,
-              appearance=appearance, quick_accept=quick_accept)  # fmt: skip
+    job = Job("search", 0, frames[8], query_vec=np.ones(4, np.float32) / 2.0, accept=accept, full=False,
+              appearance=appearance)  # fmt: skip
     result = run_job(job, _PeakAt(truth[8], 0.70), buf, lambda: BoxTracker("csrt"), 6)
     assert (result.box is not None) is found
     if found:

@@ -1,0 +1,219 @@
+"""Scores calibrated per target, against its own background; negatives; the distractor memory.
+
+A raw similarity means different things on different targets: a textured box on a plain wall scores
+0.9 and the wall 0.2, a template of a robot scores its live view 0.7 and grass 0.65. So every similarity
+is turned into the probability that a box holds the target, from two samples the session keeps while it
+tracks: positives (the target's own scores at passed checks, and at acquisition) and negatives (the same
+score of boxes of the target's size on the same frames: a ring around the target and boxes away from it).
+The model is linear discriminant analysis of the two samples with a pooled variance: the posterior
+p(target | s) = 1 / (1 + exp(-(s - m) (mu_pos - mu_neg) / sigma^2)), m = (mu_pos + mu_neg) / 2, equal
+priors. It rises with s and is 0.5 half-way between the two means. Besides it, `best_negative` is the
+highest negative of the recent frames: the nearest look-alike the background offered.
+
+The distractor memory (after DaSiamRPN) keeps box descriptors of look-alikes: the hardest negatives and
+regions that a re-detection adopted and the next check refused. A candidate that resembles one of them
+more than it resembles the target is refused, so the same patch of grass cannot win twice.
+
+Pixels: XYXY, x right, y down. Descriptors: (384,) float32 unit rows (box-pooled DINO).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from server.pipeline.types import Box
+
+SIGMA_FLOOR = 0.03
+"""Least spread (cosine) of either sample: a check of the same target on the next frames varies about this
+much, so a tighter fit would be false certainty."""
+RING_OFFSET = 1.25  # ring negatives: centres 1.25 box sides away, clear of the target's own box
+POSITIVES_KEPT = 20
+NEGATIVE_FRAMES_KEPT = 8  # the negatives of this many recent frames make `best_negative`
+DISTRACTORS_KEPT = 8
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A snapshot of a target's score model, safe to hand to the worker thread.
+
+    Attributes:
+        mu_pos, mu_neg: mean similarity of the target and of the negatives.
+        sigma: pooled standard deviation (>= SIGMA_FLOOR).
+        best_negative: highest negative similarity on the recent frames (-1 without negatives).
+        n_pos, n_neg: sample sizes.
+        distractors: (D, 384) float32 unit box descriptors of known look-alikes (D may be 0).
+    """
+
+    mu_pos: float
+    mu_neg: float
+    sigma: float
+    best_negative: float
+    n_pos: int
+    n_neg: int
+    distractors: np.ndarray
+
+    def confidence(self, similarity: float) -> float:
+        """Probability (0..1) that a box of this similarity holds the target (see the module docstring).
+
+        Without both samples, or when the target does not score above its negatives (DINO cannot tell it
+        from its background), the model knows nothing: 0.5.
+        """
+        if not self.separable() or not math.isfinite(similarity):
+            return 0.5
+        gap = self.mu_pos - self.mu_neg
+        z = (similarity - 0.5 * (self.mu_pos + self.mu_neg)) * gap / (self.sigma**2)
+        return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z))))
+
+    def similarity_at(self, confidence: float) -> float:
+        """The similarity at which `confidence()` equals `confidence` (0..1): +inf when the target does not
+        stand out of its negatives, -1 when there are no samples yet."""
+        if not self.separable():
+            return math.inf if self.n_pos and self.n_neg else -1.0
+        mid = 0.5 * (self.mu_pos + self.mu_neg)
+        return mid + math.log(confidence / (1.0 - confidence)) * self.sigma**2 / (self.mu_pos - self.mu_neg)
+
+    def separable(self) -> bool:
+        """Whether the target scores above its background at all (else only geometry can tell it)."""
+        return self.n_pos > 0 and self.n_neg > 0 and self.mu_pos > self.mu_neg
+
+    def resembles_distractor(self, box_descriptor: np.ndarray | None, target_similarity: float) -> bool:
+        """True when a candidate's box descriptor is closer to a known look-alike than to the target.
+
+        Args:
+            box_descriptor: (384,) unit box-pooled descriptor of the candidate, None: not known.
+            target_similarity: the candidate's cosine similarity to the target's box memory.
+        """
+        if box_descriptor is None or not len(self.distractors):
+            return False
+        return float(np.max(self.distractors @ box_descriptor)) >= target_similarity
+
+
+def stands_out(similarity: float, negatives: np.ndarray, confidence: float) -> bool:
+    """Whether a region with no positives to compare with stands out of its own frame's negatives.
+
+    The one-positive case of the model: with mu_pos = similarity, the confidence at it reaches
+    `confidence` when (similarity - mean(negatives)) >= sigma * sqrt(2 logit(confidence)); the region must
+    also beat every negative. (A template's region, whose object has not been seen tracked yet.)
+
+    Args:
+        similarity: the region's similarity (Detector.match_in_box to the query).
+        negatives: (N,) similarities of calibration.negative_boxes around it on the same frame.
+        confidence: the probability asked for (0..1).
+    """
+    neg = np.asarray(negatives, np.float64).ravel()
+    if neg.size == 0:
+        return True
+    sigma = max(SIGMA_FLOOR, float(neg.std()))
+    need = sigma * math.sqrt(2.0 * math.log(confidence / (1.0 - confidence)))
+    return similarity > float(neg.max()) and similarity - float(neg.mean()) >= need
+
+
+def empty_calibration() -> Calibration:
+    return Calibration(0.0, 0.0, SIGMA_FLOOR, -1.0, 0, 0, np.zeros((0, 384), np.float32))
+
+
+class ScoreModel:
+    """The positives, negatives and distractors of one target (owned by the session's fast path thread)."""
+
+    def __init__(self) -> None:
+        self._pos: deque[float] = deque(maxlen=POSITIVES_KEPT)
+        self._neg_frames: deque[np.ndarray] = deque(maxlen=NEGATIVE_FRAMES_KEPT)
+        self._distractors: deque[tuple[float, np.ndarray]] = deque(maxlen=DISTRACTORS_KEPT)
+
+    def reset(self) -> None:
+        """Forget the samples and the look-alikes."""
+        self._pos.clear()
+        self._neg_frames.clear()
+        self._distractors.clear()
+
+    def add_positive(self, similarity: float) -> None:
+        if math.isfinite(similarity):
+            self._pos.append(float(similarity))
+
+    def add_negatives(self, similarities: np.ndarray) -> None:
+        """One frame's negative similarities, (N,) floats."""
+        s = np.asarray(similarities, np.float64).ravel()
+        s = s[np.isfinite(s)]
+        if s.size:
+            self._neg_frames.append(s)
+
+    def add_distractor(self, box_descriptor: np.ndarray, similarity: float) -> None:
+        """A look-alike's (384,) unit box descriptor and its similarity to the target when it was seen."""
+        self._distractors.append((float(similarity), np.asarray(box_descriptor, np.float32).ravel()))
+
+    @property
+    def n_positives(self) -> int:
+        return len(self._pos)
+
+    def snapshot(self) -> Calibration:
+        """The current model as an immutable Calibration."""
+        if not self._pos or not self._neg_frames:
+            base = empty_calibration()
+            dis = self._distractor_rows()
+            return Calibration(base.mu_pos, base.mu_neg, base.sigma, self._best_negative(), len(self._pos),
+                               sum(len(f) for f in self._neg_frames), dis)  # fmt: skip
+        pos = np.asarray(self._pos, np.float64)
+        neg = np.concatenate(list(self._neg_frames))
+        var = (float(np.sum((pos - pos.mean()) ** 2)) + float(np.sum((neg - neg.mean()) ** 2))) / max(
+            1, pos.size + neg.size - 2
+        )
+        sigma = max(SIGMA_FLOOR, math.sqrt(var))
+        return Calibration(float(pos.mean()), float(neg.mean()), sigma, self._best_negative(), int(pos.size),
+                           int(neg.size), self._distractor_rows())  # fmt: skip
+
+    def _best_negative(self) -> float:
+        return max((float(f.max()) for f in self._neg_frames), default=-1.0)
+
+    def _distractor_rows(self) -> np.ndarray:
+        if not self._distractors:
+            return np.zeros((0, 384), np.float32)
+        return np.stack([d for _, d in self._distractors]).astype(np.float32)
+
+
+def negative_boxes(box: Box, width: int, height: int, seed: int, away: int = 8) -> list[Box]:
+    """Boxes of `box`'s size that do not overlap it: a ring of 8 around it and `away` elsewhere.
+
+    Args:
+        box: the target's XYXY box in a width x height frame.
+        seed: makes the `away` boxes repeatable (the frame index).
+        away: how many boxes at random places clear of the target (box grown by half its size).
+
+    Returns:
+        Boxes at least half inside the frame, clipped to it.
+    """
+    bw, bh = max(box.x1 - box.x0, 2.0), max(box.y1 - box.y0, 2.0)
+    cx, cy = box.center
+    centres = [
+        (cx + RING_OFFSET * bw * dx, cy + RING_OFFSET * bh * dy)
+        for dx in (-1, 0, 1)
+        for dy in (-1, 0, 1)
+        if dx or dy
+    ]
+    rng = np.random.default_rng(seed)
+    keep_out = box.grown(0.5)
+    for _ in range(8 * away):
+        if len(centres) >= 8 + away:
+            break
+        x, y = (
+            rng.uniform(bw / 2, max(bw / 2 + 1, width - bw / 2)),
+            rng.uniform(bh / 2, max(bh / 2 + 1, height - bh / 2)),
+        )
+        cand = Box(x - bw / 2, y - bh / 2, x + bw / 2, y + bh / 2)
+        if _overlaps(cand, keep_out):
+            continue
+        centres.append((x, y))
+    out = []
+    for x, y in centres:
+        b = Box(x - bw / 2, y - bh / 2, x + bw / 2, y + bh / 2)
+        c = b.clipped(width, height)
+        if c.x1 - c.x0 >= 2 and c.y1 - c.y0 >= 2 and c.area >= 0.5 * b.area:
+            out.append(c)
+    return out
+
+
+def _overlaps(a: Box, b: Box) -> bool:
+    return min(a.x1, b.x1) > max(a.x0, b.x0) and min(a.y1, b.y1) > max(a.y0, b.y0)

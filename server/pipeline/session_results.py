@@ -1,0 +1,162 @@
+"""The half of TrackSession's fast path that applies the worker's results: acquisitions, checks, searches.
+
+A mixin of server.pipeline.session.TrackSession (it uses that class's state and its `_transition`,
+`_start_tracker`, `_drop_tracker`, `_lose`, `_back_to_search`, `_reset_target`); split out only to keep each
+file readable. Runs on the fast path's thread, like the rest of the session's state changes.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from server.pipeline.calibration import stands_out
+from server.pipeline.policy import TRACKED, Phase
+from server.pipeline.types import Frame, Mask, RedetectLevel
+from server.pipeline.worker import Result
+
+if TYPE_CHECKING:
+    from server.pipeline.session import TrackSession
+
+log = logging.getLogger("server.pipeline.session")
+
+
+class ResultsMixin:
+    """Applies finished jobs (see the module docstring)."""
+
+    def _apply_results(self: TrackSession, frame: Frame) -> Mask | None:
+        mask = None
+        while self._worker.results:
+            r = self._worker.results.popleft()
+            self._worker_ms = r.worker_ms
+            if r.generation != self._generation:
+                continue  # computed for a target or a search that no longer exists
+            if r.error is not None:
+                self._error = r.error
+                log.error("tracking worker: %s", r.error)
+                if r.kind == "acquire":
+                    self._reset_target()
+                    self._transition(Phase.IDLE, f"acquisition failed: {r.error}", frame)
+                continue
+            self._error = None
+            if r.kind == "check":
+                adopted = self._on_check(r, frame)
+            elif r.kind == "acquire":
+                adopted = self._on_acquired(r, frame)
+            else:  # a search: adopt what it found, else it searches again
+                adopted = r.box is not None and r.tracker is not None and self._adopt(r, frame)
+            mask = r.mask if adopted and r.mask is not None else mask
+        return mask
+
+    def _on_acquired(self: TrackSession, r: Result, frame: Frame) -> bool:
+        if r.box is None:
+            self._reset_target()
+            self._error = "acquisition found no object for the query"
+            self._transition(Phase.IDLE, self._error, frame)
+            return False
+        self.memory.reset(r.original)
+        for extra in [*r.extras, r.descriptor]:
+            if extra is not None:
+                self.memory.add(extra)
+        self.box_memory.reset(r.box_descriptor)
+        if r.negatives is not None:
+            self.scores.add_negatives(r.negatives)
+        self._acquired_box = self._acquired_box or r.box
+        if self._phase == Phase.CONFIRMING:  # a box query: the fast path already tracks it
+            self._learn(r)
+            return False
+        found = r.descriptor is not None  # a template's region, found by detection, not shown by the operator
+        if found and not stands_out(
+            r.box_score or -1.0, r.negatives or np.zeros(0), self.policy.accept_confidence
+        ):
+            self._last_good = r.box
+            self._back_to_search(
+                f"the best region ({r.box_score or 0.0:.2f}) does not stand out of its frame", frame
+            )
+            return False
+        self._learn(r)
+        if r.tracker is None:
+            self._last_good = r.box  # the search's size reference
+            self._back_to_search(f"acquisition result of frame {r.frame_index} is stale", frame)
+            return False
+        return self._adopt(r, frame)
+
+    def _learn(self: TrackSession, r: Result) -> None:
+        """The acquired box as the first positive, and the hardest negatives of its frame as look-alikes."""
+        if r.box_score is not None:
+            self.scores.add_positive(r.box_score)
+        for sim, desc in r.hard:
+            self.scores.add_distractor(desc, sim)
+
+    def _adopt(self: TrackSession, r: Result, frame: Frame) -> bool:
+        """Take over a caught-up tracker (acquisition, search, check correction); never one across a gap."""
+        assert r.tracker is not None
+        new, ok, box = r.tracker, True, r.tracker.box
+        if r.tracked_to < frame.index:
+            _, gap = self._frames.since(r.tracked_to)
+            ok, box = (False, None) if gap else new.update(frame.image)
+        if not ok or box is None:
+            if self._phase == Phase.ACQUIRING:
+                self._transition(Phase.ACQUIRE_SEARCH, "acquisition could not be carried to now", frame)
+            return False  # stale or lost during catch-up: search the fresh frames
+        log.info("%s result of frame %d (tracked to %d) adopted at frame %d: box %s, similarity %.2f",
+                 r.kind, r.frame_index, r.tracked_to, frame.index, [round(v) for v in box.as_list()],
+                 r.score or 0.0)  # fmt: skip
+        self._drop_tracker()  # results of the job that found it are done
+        self._start_tracker(frame, box, new)
+        self._tracker_at = frame.index
+        if r.kind == "check":
+            self._transition(self._phase, "check re-centred the tracker", frame)
+        elif r.kind == "acquire" or self._phase == Phase.ACQUIRE_SEARCH:
+            self._transition(Phase.CONFIRMING, f"{r.kind} result carried to now", frame)
+        else:
+            self._redetections += 1
+            self._transition(Phase.VERIFYING, f"re-detected (similarity {r.score or 0.0:.2f})", frame)
+        self._confidence = self.scores.snapshot().confidence(r.score) if r.score is not None else None
+        self.memory.mark(frame.index)
+        return True
+
+    def _on_check(self: TrackSession, r: Result, frame: Frame) -> bool:
+        """Apply a check. Returns True when it re-centred the tracker on a detection."""
+        if self._phase not in TRACKED or r.descriptor is None or r.score is None:
+            return False
+        if r.tracker is not None and self._adopt(r, frame):
+            return True
+        cal = self.scores.snapshot()
+        conf = cal.confidence(r.score)
+        if r.negatives is not None:
+            self.scores.add_negatives(r.negatives)
+        log.debug("check of frame %d: similarity %.3f, confidence %.2f (target %.2f, negatives %.2f +- %.2f)",
+                  r.frame_index, r.score, conf, cal.mu_pos, cal.mu_neg, cal.sigma)  # fmt: skip
+        if conf >= self.policy.loss_confidence and r.score >= self.policy.floor_similarity:
+            self._pass_check(r, conf, frame)
+            return False
+        self._confidence = conf
+        self._fails += 1
+        if self.level == RedetectLevel.TRACKER:
+            return False
+        why = f"check failed {self._fails} time(s) (similarity {r.score:.2f}, confidence {conf:.2f})"
+        if self._phase == Phase.CONFIRMING:
+            self._back_to_search(f"first {why}", frame)
+            self.scores.add_distractor(r.descriptor, r.score)  # what the lock held: not this again
+        elif self._phase == Phase.VERIFYING:
+            self.scores.add_distractor(r.descriptor, r.score)  # a false adoption: never this one again
+            self._lose(f"re-detection refused: {why}", frame)
+        elif self._fails >= self.policy.loss_checks or conf < self.policy.hard_loss_confidence:
+            self._lose(why, frame)
+        return False
+
+    def _pass_check(self: TrackSession, r: Result, conf: float, frame: Frame) -> None:
+        assert r.descriptor is not None
+        assert r.score is not None
+        self._fails, self._confidence = 0, conf
+        if self._appearance is None:  # the anchor: the target as first verified after the query
+            self._appearance = r.crop
+        self.box_memory.add(r.descriptor)
+        self.scores.add_positive(r.score)
+        for sim, desc in r.hard:  # negatives within two spreads of the target (Job.hard_above)
+            self.scores.add_distractor(desc, sim)
+        if self._phase != Phase.TRACKING:
+            self._transition(Phase.TRACKING, f"check passed (confidence {conf:.2f})", frame)
