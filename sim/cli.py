@@ -28,6 +28,7 @@ from typing import Any, Protocol
 import cv2
 
 from sim.camera import DronePose, PinholeCamera, Renderer
+from sim.dynamics import WindGusts
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from sim.sensor import SensorCamera
 from sim.truth import (
@@ -139,6 +140,14 @@ def run_loop(
     return frame
 
 
+def wind_model(scenario: Scenario, seed: int = 0) -> WindGusts | None:
+    """The scenario's wind on the vehicle (its gusts seeded with wind.seed + seed), None for still air."""
+    w = scenario.vehicle.wind
+    if w is None:
+        return None
+    return WindGusts(w.mean_ned_m_s, gust_std_m_s=w.gust_std_m_s, gust_tau_s=w.gust_tau_s, seed=w.seed + seed)
+
+
 def _sensor_state(renderer: Renderer | SensorCamera, video: FrameSink | None) -> dict[str, float] | None:
     if video is None or not isinstance(renderer, SensorCamera):
         return None
@@ -175,17 +184,11 @@ def _check(args: argparse.Namespace) -> tuple[Scenario, tuple[str, int] | None]:
 
 
 def _start_parts(stack: ExitStack, args: argparse.Namespace, scenario: Scenario) -> tuple[Any, Any]:
-    from sim.dynamics import WindGusts
     from sim.vehicle import SimVehicle
 
     v = scenario.vehicle
     home = (v.home_lat_deg, v.home_lon_deg, v.home_alt_m)
-    wind = None
-    if v.wind is not None:
-        w = v.wind
-        wind = WindGusts(
-            w.mean_ned_m_s, gust_std_m_s=w.gust_std_m_s, gust_tau_s=w.gust_tau_s, seed=w.seed + args.seed
-        )
+    wind = wind_model(scenario, args.seed)
     vehicle = SimVehicle(args.mavlink, home=home, params=v.params, wind=wind)
     vehicle.start()
     stack.callback(vehicle.stop)

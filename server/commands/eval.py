@@ -44,6 +44,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=1, metavar="N",
                         help="suite: run each case N times, report the median run (default 1)")  # fmt: skip
     parser.add_argument("--config", metavar="PATH", help="GCS settings YAML (connection is set by eval)")
+    parser.add_argument("--camera", choices=["sensor", "clean"], default="sensor",
+                        help="tar-sim's camera: sensor effects (default) or the clean render")  # fmt: skip
 
 
 def _check(args: argparse.Namespace) -> str | None:
@@ -93,7 +95,7 @@ async def _one(args: argparse.Namespace, out: Path) -> int:
     name, _ = case_for(args.scenario, args.modality, args.perception)
     try:
         summary = await run_case(args.scenario, args.modality, args.perception, args.duration or 30.0, out,
-                                 config=args.config, progress=say, name=name)  # fmt: skip
+                                 config=args.config, progress=say, name=name, camera=args.camera)  # fmt: skip
     except Exception as exc:  # each step's error is one line; the vehicle was landed before this
         print(f"tar-gcs eval: error: {one_line(exc)}", file=sys.stderr)
         return 1
@@ -115,7 +117,8 @@ async def _suite(args: argparse.Namespace, out: Path) -> int:
             folder = out / case.name / f"run{k + 1}" if args.repeat > 1 else out / case.name
             try:
                 s = await run_case(case.scenario, case.modality, case.perception, duration, folder,
-                                   config=args.config, progress=say, name=case.name)  # fmt: skip
+                                   config=args.config, progress=say, name=case.name,
+                                   camera=args.camera)  # fmt: skip
                 runs.append((s, None))
             except Exception as exc:
                 failed += 1

@@ -93,10 +93,13 @@ class SimProcess:
         scenario: scenario name (configs/scenarios) or YAML path.
         log_path: file that gets the simulator's stdout and stderr (default: discarded).
         fps: render and truth rate, Hz.
+        camera: tar-sim's camera: "sensor" (a real camera's effects, its default) or "clean".
     """
 
-    def __init__(self, scenario: str, *, log_path: Path | None = None, fps: float = 30.0) -> None:
-        self.scenario, self.log_path, self.fps = scenario, log_path, fps
+    def __init__(
+        self, scenario: str, *, log_path: Path | None = None, fps: float = 30.0, camera: str = "sensor"
+    ) -> None:
+        self.scenario, self.log_path, self.fps, self.camera = scenario, log_path, fps, camera
         self.proc: subprocess.Popen[str] | None = None
         self.lines: list[str] = []
         self._log: IO[str] | None = None
@@ -107,7 +110,7 @@ class SimProcess:
         mav, truth = free_udp_port(), free_udp_port()
         cmd = [sys.executable, "-m", "sim.cli", "--scenario", self.scenario, "--fps", f"{self.fps:g}",
                "--mavlink", f"udpout:127.0.0.1:{mav}", "--rtsp-port", "0",
-               "--truth-udp", f"127.0.0.1:{truth}"]  # fmt: skip
+               "--truth-udp", f"127.0.0.1:{truth}", "--camera", self.camera]  # fmt: skip
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 (closed in stop())

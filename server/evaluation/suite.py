@@ -211,9 +211,11 @@ async def _fly_case(mission: Any, modality: str, template: Query | None, duratio
 async def run_case(
     scenario: str, modality: str, perception: str, duration_s: float, out_dir: Path, *,
     config: str | None = None, progress: runner.Progress = print, name: str | None = None,
+    camera: str = "sensor",
 ) -> dict[str, Any]:  # fmt: skip
     """One evaluation run into out_dir (summary.json, trajectory.png, dtw.png, runs/, sim.log, and gcs.log:
     the GCS's own log lines, e.g. every loss, re-detection and re-centring of the tracker, with reasons).
+    `camera`: tar-sim's camera, "sensor" (its default: a real camera's effects) or "clean".
 
     Raises:
         runner.EvalError / FlightError / PipelineError: a step failed (the vehicle was landed first).
@@ -224,7 +226,8 @@ async def run_case(
     template = Template(template_image(sc)) if modality == "template" and perception == "pipeline" else None
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
     t0 = time.time()
-    with runner.SimProcess(scenario, log_path=out_dir / "sim.log") as sim, _gcs_log(out_dir / "gcs.log"):
+    sim_process = runner.SimProcess(scenario, log_path=out_dir / "sim.log", camera=camera)
+    with sim_process as sim, _gcs_log(out_dir / "gcs.log"):
         ep = sim.start()
         progress(f"tar-sim up: {ep.video_url}, {ep.mavlink_url}, truth {ep.truth_url}")
         settings = eval_settings(ep, sc, out_dir / "runs", config)
@@ -245,7 +248,7 @@ async def run_case(
             await mission.stop()
     extra = {"case": name or scenario, "scenario": scenario, "modality": modality,
              "started": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0)),
-             "follow_s": duration_s, "ended_early": ended}  # fmt: skip
+             "follow_s": duration_s, "ended_early": ended, "camera": camera}  # fmt: skip
     return write_report(folder, out_dir, oracle=perception == "oracle", extra=extra)
 
 
