@@ -187,9 +187,9 @@ def video_sequences(root: Path) -> list[dict]:
     exiting = follow_person(blobs, 180, [363, 212, 399, 292], 310)
     last = max(i for i, b in enumerate(exiting) if b is not None)
     exiting = interpolate(exiting[: last + 1]) + [None] * (len(exiting) - last - 1)
-    occ_box = occluder(box, 200, 260, (640, 480), seed=11)
+    occ_box = occluder(box, 150, 210, (640, 480), seed=11)
     occ_cup = occluder(cup, 120, 160, (640, 480), seed=12)
-    hidden_box = [None if 200 <= k < 260 else b for k, b in enumerate(box)]
+    hidden_box = [None if 150 <= k < 210 else b for k, b in enumerate(box)]
     hidden_cup = [None if 120 <= k < 160 else b for k, b in enumerate(cup)]
     return [
         _seq("box", "dev", "box.mp4", 0, box, 30.0),
