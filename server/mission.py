@@ -71,7 +71,10 @@ class Mission:
         self.runs_dir = Path(runs_dir or settings.server.runs_dir)
         c = settings.connection
         self.vehicle: Vehicle = vehicle or MavsdkVehicle(
-            c.mavlink_url, c.connect_timeout_s, link_timeout_s=settings.flight.link_timeout_s
+            c.mavlink_url,
+            c.connect_timeout_s,
+            link_timeout_s=settings.flight.link_timeout_s,
+            on_reboot=self._on_vehicle_reboot,
         )
         self.offboard = build_offboard(self.vehicle, settings, on_event=self._on_flight_event)
         self.servo = build_servo(settings)
@@ -229,6 +232,17 @@ class Mission:
                 self.offboard.submit(cmd, stamp, view)
             except FlightError as exc:
                 self._event("refused", str(exc))
+
+    def _on_vehicle_reboot(self, message: str) -> None:
+        """On the flight loop: the vehicle restarted under a live link. An event (the page shows it), and
+        an engaged follow stops: the fresh autopilot is not in offboard and knows nothing of it."""
+        self._event("reboot", message)
+        if self.offboard.state is SessionState.ENGAGED:
+            self._tasks.append(asyncio.create_task(self._stop_after_reboot(), name="reboot-disengage"))
+
+    async def _stop_after_reboot(self) -> None:
+        with contextlib.suppress(FlightError):
+            await self.offboard.stop("vehicle rebooted")
 
     def _on_truth(self, rec: dict[str, Any]) -> None:
         self.run.record_truth(rec)

@@ -15,7 +15,8 @@ const $ = (id) => document.getElementById(id);
 const video = $("video");
 const vctx = video.getContext("2d");
 const state = { latest: null, frameW: 640, frameH: 480, drag: null, traj: { drone: [], target: [] },
-  dtw: [], dtwT: [], marks: [], lastMarkT: 0, paint: [], lastFrameAt: 0, dashAt: 0 };
+  dtw: [], dtwT: [], marks: [], lastMarkT: 0, lastAlarmT: Date.now() / 1000 - 60, paint: [], lastFrameAt: 0,
+  dashAt: 0 };
 window.tarStats = { paintLatencyMs: state.paint, frames: 0 };
 
 // WebSockets carry the token as a subprotocol ("tar-token." + its UTF-8 bytes in hex), never in the URL;
@@ -96,6 +97,10 @@ function applyState(s) {
   if (s.truth) pushTraj(s.truth);
   else if (v.position_ned) pushTraj({ drone: v.position_ned, target: null });
   (s.events || []).forEach((ev) => {
+    if (ev.kind === "reboot" && ev.t > state.lastAlarmT) {  // the vehicle restarted under a live link
+      state.lastAlarmT = ev.t;
+      say(`VEHICLE: ${ev.message}`, true);
+    }
     if ((ev.kind === "loss" || ev.kind === "redetection") && ev.t > state.lastMarkT) {
       state.marks.push({ t: ev.t, kind: ev.kind });
       state.lastMarkT = ev.t;

@@ -20,6 +20,7 @@ import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any, Protocol, runtime_checkable
 
+from server.flight.reboot import RebootDetector
 from server.flight.types import FlightError, NedVelocityCommand, PositionNed, Telemetry, VelocityCommand
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,9 @@ class MavsdkVehicle:
         link_timeout_s: heartbeat age after which the link counts as lost.
         command_timeout_s: how long one command (arm, takeoff, offboard start ...) may take.
         on_link_change: optional callback(alive: bool) on each link loss / recovery.
+        on_reboot: optional callback(message) when the vehicle rebooted under a live link (server.flight.
+            reboot: its boot time went back, or it disarmed in the air without a command); called on the
+            adapter's event loop. `reboots` keeps every (monotonic time, message).
     """
 
     def __init__(
@@ -72,6 +76,7 @@ class MavsdkVehicle:
         link_timeout_s: float = 3.0,
         command_timeout_s: float = 5.0,
         on_link_change: Callable[[bool], None] | None = None,
+        on_reboot: Callable[[str], None] | None = None,
     ) -> None:
         self.url = url
         self.connect_timeout_s = connect_timeout_s
@@ -87,6 +92,9 @@ class MavsdkVehicle:
         self._last_heartbeat = -math.inf
         self._link_alive = False
         self.link_transitions: list[tuple[float, bool]] = []
+        self._on_reboot = on_reboot
+        self._reboot = RebootDetector()
+        self.reboots: list[tuple[float, str]] = []
 
     # ------------------------------------------------------------------ lifecycle
     async def connect(self) -> None:
@@ -150,9 +158,9 @@ class MavsdkVehicle:
             "heartbeat": (lambda: self._direct.subscribe_message("HEARTBEAT"), self._on_heartbeat),
             "position_velocity_ned": (t.subscribe_position_velocity_ned, self._on_pv),
             "attitude": (t.subscribe_attitude_euler, self._on_attitude),
-            "armed": (t.subscribe_armed, lambda v: self._put(armed=bool(v))),
-            "in_air": (t.subscribe_in_air, lambda v: self._put(in_air=bool(v))),
-            "landed_state": (t.subscribe_landed_state, lambda v: self._put(landed_state=v.name)),
+            "armed": (t.subscribe_armed, self._on_armed),
+            "in_air": (t.subscribe_in_air, self._on_in_air),
+            "landed_state": (t.subscribe_landed_state, self._on_landed_state),
             "flight_mode": (t.subscribe_flight_mode, lambda v: self._put(flight_mode=v.name)),
             "health": (t.subscribe_health, self._on_health),
             "battery": (t.subscribe_battery, self._on_battery),
@@ -196,6 +204,27 @@ class MavsdkVehicle:
 
     def _on_attitude(self, e: Any) -> None:
         self._put(roll_deg=e.roll_deg, pitch_deg=e.pitch_deg, yaw_deg=e.yaw_deg)
+        self._alarm(self._reboot.boot_time(int(getattr(e, "timestamp_us", 0) or 0)))
+
+    def _on_armed(self, value: Any) -> None:
+        self._put(armed=bool(value))
+        self._alarm(self._reboot.armed(bool(value), time.monotonic()))
+
+    def _on_in_air(self, value: Any) -> None:
+        self._put(in_air=bool(value))
+        self._reboot.in_air(bool(value), time.monotonic())
+
+    def _on_landed_state(self, value: Any) -> None:
+        self._put(landed_state=value.name)
+        self._reboot.landed_state(value.name, time.monotonic())
+
+    def _alarm(self, message: str | None) -> None:
+        if message is None:
+            return
+        self.reboots.append((time.monotonic(), message))
+        log.error("%s", message)
+        if self._on_reboot is not None:
+            self._on_reboot(message)
 
     def _on_health(self, h: Any) -> None:
         self._put(
@@ -254,6 +283,7 @@ class MavsdkVehicle:
         await self._call("arm", lambda: self._action.arm())
 
     async def disarm(self) -> None:
+        self._reboot.disarm_asked(time.monotonic())
         await self._call("disarm", lambda: self._action.disarm())
 
     async def takeoff(self, alt_m: float) -> None:

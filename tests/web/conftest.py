@@ -83,7 +83,7 @@ class Gcs:
 
     @property
     def page_url(self) -> str:
-        return f"{self.url}/?token={self.token}"
+        return f"{self.url}/#token={self.token}"  # as `tar-gcs serve` prints it: never sent to the server
 
 
 def serve_scripted(**mission_kwargs: Any) -> tuple[ServerThread, Gcs]:

@@ -107,6 +107,7 @@ class ScriptedMission:
         self.actions: list[str] = []
         self.settings_puts: list[dict[str, Any]] = []
         self.refuse: set[str] = set()
+        self.events: list[dict[str, Any]] = []  # what snapshot()["events"] reports (the real engine's log)
         self.link_up = True
         self.stream_up = True
         self.first_frame: np.ndarray | None = None
@@ -150,6 +151,7 @@ class ScriptedMission:
         self.actions.clear()
         self.settings_puts.clear()
         self.refuse.clear()
+        self.events.clear()
         self.link_up = self.stream_up = True
         self._vehicle = {"armed": False, "in_air": False, "flight_mode": "HOLD"}
         self._engaged = False
@@ -249,6 +251,7 @@ class ScriptedMission:
             "truth": truth,
             "dtw": {"mean_m": round(1.0 + 0.2 * math.sin(time.monotonic() - self._t0), 3)},
             "viser_url": self.viser_url,
+            "events": self.events[-15:],
         }
 
     async def states(self) -> AsyncIterator[dict[str, Any]]:

@@ -293,3 +293,20 @@ def test_viser_iframe_comes_from_status(gcs_with_viser: Gcs, open_page: Callable
     expect(page.frame_locator('[data-testid="viser"]').locator("canvas").first).to_be_attached(timeout=20_000)
     page.wait_for_timeout(1500)
     screenshot(page, "with-viser")
+
+
+def test_the_token_leaves_the_address_bar_and_websockets_carry_it(gcs: Gcs, page: Any) -> None:
+    """The page was opened with #token=...; it keeps the token, drops it from the URL, and its
+    WebSockets (subprotocol, no ?token=) still get state and video."""
+    assert "token" not in page.url
+    page.wait_for_function("window.tarStats.frames > 3", timeout=10_000)
+    expect(page.get_by_test_id("track-state")).to_contain_text("idle")
+
+
+def test_a_vehicle_reboot_is_shown(gcs: Gcs, page: Any) -> None:
+    gcs.mission.reset()
+    message = "vehicle rebooted: its boot time went back from 75.2 s to 0.1 s"
+    gcs.mission.events.append({"t": time.time(), "kind": "reboot", "message": message})
+    msg = page.get_by_test_id("message")
+    expect(msg).to_contain_text(f"VEHICLE: {message}", timeout=2_000)
+    expect(msg).to_have_class("msg bad")
