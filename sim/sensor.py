@@ -15,7 +15,9 @@ The truth (View) is the scene's geometry at the frame's time, untouched by the e
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -29,6 +31,21 @@ from sim.world import Quad, World
 _METER_STEP_PX = 8  # auto-exposure meters every 8th pixel of every 8th row
 _BANK_FRAMES = 4  # noise frames drawn once; each frame reads one at a random offset
 _BANK_PAD_PX = 16
+_T = TypeVar("_T")
+
+
+class _StageClock:
+    """Milliseconds spent in each named stage of one frame (`lap` closes the stage since the last lap)."""
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name: str, value: _T) -> _T:
+        now = time.perf_counter()
+        self.ms[name] = self.ms.get(name, 0.0) + (now - self._t) * 1000.0
+        self._t = now
+        return value
 
 
 @dataclass(frozen=True)
@@ -144,6 +161,7 @@ class SensorCamera:
         self._gain3 = np.empty((camera.height, camera.width, 3), np.float32)
         self._prev: tuple[float, CameraPose] | None = None
         self.exposure = Exposure(sensor.exposure_ref_s, 1.0)
+        self.stage_ms: dict[str, float] = {}
 
     def reset(self) -> None:
         """Forget the previous frame (blur, skew and auto-exposure restart)."""
@@ -158,27 +176,38 @@ class SensorCamera:
         return (g / g.sum()).astype(np.float32)
 
     def render(self, drone: DronePose, t: float) -> tuple[np.ndarray, View]:
-        """The frame at scenario time t (s) from a drone pose: (HxWx3 uint8 RGB, the View of the target)."""
+        """The frame at scenario time t (s) from a drone pose: (HxWx3 uint8 RGB, the View of the target).
+
+        `stage_ms` then holds each stage's time for this frame (scene, light, blur, shutter, expose, truth).
+        """
+        clock = _StageClock()
         pose = self.camera.pose(drone)
-        img = self.renderer.radiance(pose, t)
+        img = clock.lap("scene", self.renderer.radiance(pose, t))
         light = self.lighting.image(self.camera, pose, t)
         gain_map = self._vignette if light is None else cv2.multiply(self._vignette, light)
         dt = t - self._prev[0] if self._prev is not None else 0.0
         self.exposure = self.ae.update(self._metered(img, gain_map), dt)
+        clock.lap("light", None)
         if self._prev is not None and dt > 0.0:
             before = self._prev[1]
             if self.spec.motion_blur:
                 img = self.blur.apply(img, pose, before, dt, self.exposure.time_s, self._moving(t))
-            img = self.shutter.apply(img, pose, before, dt)
+            clock.lap("blur", None)
+            img = clock.lap("shutter", self.shutter.apply(img, pose, before, dt))
         self._prev = (t, pose)
+        img = clock.lap("expose", self._expose(img, gain_map))
+        view = clock.lap("truth", self.renderer.observe(drone, t))
+        self.stage_ms = clock.ms
+        return (cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img.copy()), view
+
+    def _expose(self, img: np.ndarray, gain_map: np.ndarray) -> np.ndarray:
+        """The scene x light x vignetting x exposure level, plus noise: uint8, the scene's shape."""
         level = self.exposure.time_s / self.spec.exposure_ref_s * self.exposure.gain
         if img.ndim == 3:
             gain_map = cv2.merge([gain_map] * 3, dst=self._gain3)
         np.copyto(self._signal, img)
         cv2.multiply(self._signal, gain_map, dst=self._signal, scale=level)
-        img = self.noise.apply(self._signal, self.exposure.gain)
-        view = self.renderer.observe(drone, t)
-        return (cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img.copy()), view
+        return self.noise.apply(self._signal, self.exposure.gain)
 
     def observe(self, drone: DronePose, t: float) -> View:
         """The View of the target at time t (s) without rendering an image."""
