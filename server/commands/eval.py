@@ -129,7 +129,7 @@ async def _suite(args: argparse.Namespace, out: Path) -> int:
     print(table)
     path = Path(args.results or ("docs/results-hard.md" if args.suite == "hard" else "docs/results.md"))
     write_md = hard.hard_markdown if args.suite == "hard" else results_markdown
-    text = write_md(table, duration, time.monotonic() - t0, args.repeat)
+    text = write_md(table, duration, time.monotonic() - t0, args.repeat, args.camera)
     await asyncio.to_thread(_write, path, text)
     print(f"wrote {path}")
     return 1 if failed else 0

@@ -15,7 +15,7 @@ import time
 from typing import Any
 
 from server.evaluation.report import CENSOR_VISIBLE_S
-from server.evaluation.suite import EVAL_FLIGHT, Case, machine_line
+from server.evaluation.suite import CAMERA_NOTE, EVAL_FLIGHT, Case, machine_line
 
 HARD_SCENARIOS = ("turtle_lookalikes", "apriltag_shadows", "turtle_fast", "turtle_long_occlusion")
 GOAL_HARD_DTW_M = 0.6  # the paper's real flights reached 0.62-0.98 m without obstruction
@@ -81,9 +81,11 @@ def _fmt(x: Any) -> str:
     return "-" if x is None else f"{x:.2f}" if isinstance(x, float) else str(x)
 
 
-def hard_markdown(table: str, duration_s: float, seconds: float, repeat: int = 1) -> str:
+def hard_markdown(
+    table: str, duration_s: float, seconds: float, repeat: int = 1, camera: str = "sensor"
+) -> str:
     """docs/results-hard.md: the table with date, machine, how it was made and how to read it."""
-    rep = f" --repeat {repeat}" if repeat > 1 else ""
+    rep = (f" --repeat {repeat}" if repeat > 1 else "") + (" --camera clean" if camera == "clean" else "")
     each = (f" Each row is the median of {repeat} runs by mean DTW (every run's in brackets; the other"
             " columns are the median run's).") if repeat > 1 else ""  # fmt: skip
     return "\n".join([
@@ -93,10 +95,7 @@ def hard_markdown(table: str, duration_s: float, seconds: float, repeat: int = 1
         f" {time.strftime('%Y-%m-%d %H:%M')} ({machine_line()}; the suite took {seconds / 60:.1f} min)."
         + each,
         "",
-        "Every run streams tar-sim's default camera (`--camera sensor`: cloud/shade lighting where the"
-        " scenario has it, auto-exposure with a 0.4 s lag, motion blur over the exposure, rolling shutter"
-        " 25 ms,"
-        " vignetting 30 %, shot and read noise, H.264 CBR 2048 kbit/s) and a gusty wind (mean 1.8 m/s, gusts"
+        f"Camera: {CAMERA_NOTE[camera]}. Every hard scenario has a gusty wind (mean 1.8 m/s, gusts"
         " 1 m/s). Goal per row: mean DTW <= 0.6 m, 0 identity switches, 0 unrecovered losses. Identity"
         " switches: episodes of tracked frames whose box overlaps a look-alike's truth box better than the"
         " target's (frames in brackets); false adoptions: (re-)acquisitions whose box misses the target or"

@@ -322,9 +322,20 @@ def machine_line() -> str:
             f" load average {load:.1f} over the last 5 min")  # fmt: skip
 
 
-def results_markdown(table: str, duration_s: float, seconds: float, repeat: int = 1) -> str:
+CAMERA_NOTE = {
+    "sensor": "tar-sim's default camera, with a real camera's effects (sim/sensor.py: lighting, auto-exposure"
+    " with a 0.4 s lag, motion blur, rolling shutter 25 ms, vignetting 30 %, shot and read noise; H.264 CBR"
+    " 2048 kbit/s)",
+    "clean": "tar-sim's clean camera (`--camera clean`: the plain render with 2 grey levels of noise;"
+    " H.264 CBR 2048 kbit/s)",
+}
+
+
+def results_markdown(
+    table: str, duration_s: float, seconds: float, repeat: int = 1, camera: str = "sensor"
+) -> str:
     """docs/results.md: the table with date, machine and how it was made."""
-    rep = f" --repeat {repeat}" if repeat > 1 else ""
+    rep = (f" --repeat {repeat}" if repeat > 1 else "") + (" --camera clean" if camera == "clean" else "")
     each = (f" Each row is the median of {repeat} runs of its case by mean DTW (every run's mean DTW in"
             " brackets; the other columns are the median run's).") if repeat > 1 else ""  # fmt: skip
     return "\n".join([
@@ -341,6 +352,7 @@ def results_markdown(table: str, duration_s: float, seconds: float, repeat: int 
         f" unrecovered, when the truth shows the target visible for less than {CENSOR_VISIBLE_S:g} s after it"
         " (the run ended while the target was hidden or had just come back). Oracle rows feed the servo the"
         " truth box (the controller alone).",
+        f"Camera: {CAMERA_NOTE[camera]}.",
         f"Eval settings beyond the defaults: {EVAL_FLIGHT} (the follow survives a ~3 s occlusion).",
         "",
         table,
