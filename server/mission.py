@@ -93,6 +93,7 @@ class Mission:
         self._want_viz = viz
         self.viz: Any = None
         self._tasks: list[asyncio.Task[None]] = []
+        self._closing: list[asyncio.Task[Any]] = []  # runs whose whole-run score is being computed
         self._flight = LoopThread("flight")
         self._loop: asyncio.AbstractEventLoop | None = None
         self._last_state: TrackStatus | None = None
@@ -150,6 +151,7 @@ class Mission:
             with contextlib.suppress(FlightError):
                 await asyncio.wait_for(self.offboard.stop("GCS shutting down"), 5.0)
         self._close_run("GCS shut down")
+        await asyncio.gather(*self._closing, return_exceptions=True)  # every summary.json written
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -365,9 +367,14 @@ class Mission:
         self._event("run", f"recording {rid}")
 
     def _close_run(self, reason: str) -> None:
-        summary = self.run.close(reason, _live_dtw)
-        if summary is not None:
-            self._event("run", f"run closed ({reason})")
+        """End the run at once; its whole-run DTW and summary.json follow on a worker thread (seconds
+        for an hour's flight: never on this loop, which streams setpoints and telemetry)."""
+        finish = self.run.detach(reason)
+        if finish is None:
+            return
+        self._event("run", f"run closed ({reason})")
+        self._closing = [t for t in self._closing if not t.done()]
+        self._closing.append(asyncio.create_task(asyncio.to_thread(finish, _live_dtw), name="run-summary"))
 
     def list_runs(self) -> list[dict[str, Any]]:
         return list_runs(self.runs_dir)

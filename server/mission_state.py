@@ -15,6 +15,7 @@ from server.evaluation.records import RunRecorder, distractor_cell
 from server.flight.offboard import FlightEvent, SessionState
 from server.flight.types import Telemetry
 from server.pipeline.types import TrackStatus
+from server.trajectory_buffer import TrajectoryBuffer
 
 if TYPE_CHECKING:
     from server.mission import Mission
@@ -23,6 +24,10 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 DtwFn = Callable[..., dict[str, float] | None]
+# The live score covers the last LIVE_WINDOW_S of the run (exact DTW of that window): its cost per update is
+# bounded however long the flight (the whole run's exact DTW grows linearly with it, and ran every 2 s).
+# Two minutes hold several of the scenarios' target laps; the whole run is scored exactly when it ends.
+LIVE_WINDOW_S = 120.0
 
 
 def truth_row(rec: dict[str, Any], t: float) -> dict[str, Any]:
@@ -47,12 +52,13 @@ class RunTracker:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.recorder: RunRecorder | None = None
+        self.finishing: str | None = None  # the id of a detached run whose summary is being written
         self.dtw: dict[str, float] | None = None
         self._reset()
 
     def _reset(self) -> None:
         self._t0 = time.time()
-        self._truth: list[tuple[float, float, float, float, float, float, float]] = []
+        self._truth = TrajectoryBuffer()  # bounded: decimates instead of growing (server/trajectory_buffer)
         self._frames = 0
         self._tracked = 0
         self._redetections0: int | None = None
@@ -145,39 +151,63 @@ class RunTracker:
         else:
             rec.event(ev.kind, message=ev.message)
 
-    def live_dtw(self, dtw_fn: DtwFn) -> dict[str, float] | None:
-        """Mean DTW of the run so far from the truth stream (None without truth)."""
+    def live_dtw(self, dtw_fn: DtwFn, window_s: float = LIVE_WINDOW_S) -> dict[str, float] | None:
+        """Mean DTW of the run's last `window_s` seconds from the truth stream (None without truth)."""
         with self._lock:
-            arr = np.asarray(self._truth, dtype=np.float64)
-        if len(arr) < 2:
-            return None
-        try:
-            return dtw_fn(arr[:, 0], arr[:, 1:4], arr[:, 4:7])
-        except ValueError as exc:
-            log.warning("live DTW: %s", exc)
-            return None
+            arr = self._truth.recent(window_s)
+        score = _score(arr, dtw_fn)
+        return None if score is None else {**score, "window_s": window_s}
 
     def close(self, reason: str, dtw_fn: DtwFn) -> dict[str, Any] | None:
-        """Write summary.json and close the recorder; None when no run is open."""
-        rec = self.recorder
-        if rec is None:
-            return None
-        score = self.live_dtw(dtw_fn)
+        """End the run and write summary.json (`detach` then its `finish`, on this thread)."""
+        finish = self.detach(reason)
+        return None if finish is None else finish(dtw_fn)
+
+    def detach(self, reason: str) -> Callable[[DtwFn], dict[str, Any]] | None:
+        """End the run now (cheap): nothing more is recorded into it. None when no run is open.
+
+        Returns:
+            finish(dtw_fn): scores the whole run (exact DTW over every buffered sample: seconds for an hour)
+            and writes summary.json; run it on any thread. `finishing` holds the run's id until it is done.
+        """
         with self._lock:
-            summary = {
+            rec, self.recorder = self.recorder, None
+            if rec is None:
+                return None
+            self.finishing = rec.folder.name
+            truth = self._truth.all()
+            summary: dict[str, Any] = {
                 "reason": reason,
                 "duration_s": time.time() - self._t0,
-                "mean_dtw_m": score["mean_m"] if score else None,
-                "dtw_distance_m": score["distance_m"] if score else None,
                 "tracked_fraction": self._tracked / self._frames if self._frames else None,
                 "frames": self._frames,
                 "redetections": self._redetections,
                 "unrecovered_losses": int(self._lost_since is not None),
                 "reacquire_s": [round(x, 3) for x in self._reacquire],
             }
-            self.recorder = None
-        rec.close(summary)
-        return summary
+
+        def finish(dtw_fn: DtwFn) -> dict[str, Any]:
+            try:
+                score = _score(truth, dtw_fn)
+                summary["mean_dtw_m"] = score["mean_m"] if score else None
+                summary["dtw_distance_m"] = score["distance_m"] if score else None
+                rec.close(summary)
+            finally:
+                self.finishing = None
+            return summary
+
+        return finish
+
+
+def _score(arr: np.ndarray, dtw_fn: DtwFn) -> dict[str, float] | None:
+    """dtw_fn over (n, 7) truth rows (t, drone NED, target NED); None for < 2 rows or a refusal."""
+    if len(arr) < 2:
+        return None
+    try:
+        return dtw_fn(arr[:, 0], arr[:, 1:4], arr[:, 4:7])
+    except ValueError as exc:
+        log.warning("DTW: %s", exc)
+        return None
 
 
 def snapshot(m: Mission) -> dict[str, Any]:
@@ -230,8 +260,9 @@ def snapshot(m: Mission) -> dict[str, Any]:
             "visible": rec.get("visible"), "target_box": rec.get("target_box"),
         } if rec else None,
         "dtw": m.run.dtw,
-        "run": {"id": m.run.recorder.folder.name if m.run.recorder else None,
-                "recording": m.run.recorder is not None},
+        # a run stays "recording" until its summary.json is written (detach -> finish)
+        "run": {"id": m.run.recorder.folder.name if m.run.recorder else m.run.finishing,
+                "recording": m.run.recorder is not None or m.run.finishing is not None},
         "viser_url": m.viz.url if m.viz is not None else None,
         "events": list(m.events)[-15:],
     }  # fmt: skip
