@@ -6,8 +6,11 @@ Data: Debian's opencv-doc examples (tests/pipeline/opencv_data.py finds or insta
 - Megamind.avi, a later frame of the same shot: the man's head cut from frame 120, looked for in frame 150
   (truth: a head box drawn by hand and checked on the frame); the woman's head from frame 30 in frame 180
   (another shot, closer, another expression).
-- absent: box.png in six other opencv-doc photos; the man's head in frame 45 and the woman's in frame 225
-  (neither is in them).
+- box.mp4 and cup.mp4 (the package's html/ folder, gzipped; the issue's hand-held box and dark bottle): the
+  object cut from frame 0 and looked for in later frames (the box moved and turned; the bottle tilted, and
+  farther away). Truth: colour segmentation checked by eye (opencv_data.BOX_MP4 / CUP_MP4).
+- absent: box.png in six other opencv-doc photos; the man's head in frame 45 and the woman's in frame 225;
+  the box video's box in a bottle frame and the bottle in a box frame (none of them is there).
 
 Table 1: time per call, median of --repeat: the template's keypoints (once per query) and one frame's match
 (frame keypoints + ratio test + RANSAC), per method. Table 2: per pair, geometry alone (SIFT and ORB: IoU
@@ -46,20 +49,6 @@ WOMAN_180 = Box(200, 15, 420, 335)
 GRAF_CROP = (250, 150, 550, 450)
 
 
-def _frames(path: Path, wanted: set[int]) -> dict[int, np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    out, i = {}, 0
-    while len(out) < len(wanted):
-        ok, bgr = cap.read()
-        if not ok:
-            break
-        if i in wanted:
-            out[i] = np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-        i += 1
-    cap.release()
-    return out
-
-
 def _crop(img: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
     x0, y0, x1, y1 = box
     return np.ascontiguousarray(img[y0:y1, x0:x1])
@@ -75,7 +64,7 @@ def pairs(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, Box | None]]:
         np.float32([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])[None], opencv_data.graf_homography(data)
     )[0]
     graf_truth = Box(*quad.min(axis=0).tolist(), *quad.max(axis=0).tolist()).clipped(800, 640)
-    mm = _frames(data / "Megamind.avi", {30, 45, 120, 150, 180, 225})
+    mm = opencv_data.video_frames(data, "Megamind.avi", {30, 45, 120, 150, 180, 225})
     man, woman = _crop(mm[120], MAN_120), _crop(mm[30], WOMAN_30)
     out = [
         ("box -> box_in_scene", box, rd(data / "box_in_scene.png"), opencv_data.box_truth((324, 223))),
@@ -83,11 +72,25 @@ def pairs(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, Box | None]]:
         ("Megamind man f120 -> f150", man, mm[150], MAN_150),
         ("Megamind woman f30 -> f180", woman, mm[180], WOMAN_180),
     ]
+    out += _video_pairs(data)
     out += [(f"box -> {s} (absent)", box, rd(data / s), None) for s in opencv_data.NEGATIVE_SCENES]
     out += [
         ("Megamind man f120 -> f45 (absent)", man, mm[45], None),
         ("Megamind woman f30 -> f225 (absent)", woman, mm[225], None),
     ]
+    return out
+
+
+def _video_pairs(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, Box | None]]:
+    """The hand-held box and bottle videos: frame 0's object in later frames, and in the other video."""
+    out, firsts = [], {}
+    for name, boxes in (("box", opencv_data.BOX_MP4), ("cup", opencv_data.CUP_MP4)):
+        fr = opencv_data.video_frames(data, f"{name}.mp4", set(boxes))
+        tpl = _crop(fr[0], boxes[0])
+        firsts[name] = (tpl, fr)
+        out += [(f"{name}.mp4 f0 -> f{i}", tpl, fr[i], Box(*boxes[i])) for i in sorted(boxes) if i]
+    out.append(("box.mp4 f0 -> cup.mp4 f162 (absent)", firsts["box"][0], firsts["cup"][1][162], None))
+    out.append(("cup.mp4 f0 -> box.mp4 f300 (absent)", firsts["cup"][0], firsts["box"][1][300], None))
     return out
 
 

@@ -7,14 +7,10 @@ expensive step (the template's keypoints) is returned as a `TemplateFeatures` ob
 like `SamPredictor.set_image`; `GeometryMatcher.match` is the cheap repeated step (template_match.confirm
 checks one candidate box with it).
 
-What the confidence means (the a-contrario model of ORSA: Moisan & Stival, IJCV 2004; Moisan, Moulon &
-Monasse, IPOL 2012): under the null hypothesis "the object is absent", each tentative match's frame point is
-a frame keypoint drawn at random, so it lands within `reproj_px` of where the homography sends its template
-point with probability `alpha` (the share of frame keypoints within that radius of the predicted point,
-averaged over the inliers; never below the uniform-area value pi r^2 / area). The number of false alarms
-NFA = (n - 4) C(n, k) C(k, 4) alpha^(k - 4) bounds the expected number of homographies with k of n matches
-this consistent that chance alone would produce in an absent-object frame; `confidence = max(0, 1 - NFA)` is
-then a lower bound on the probability that the match is not chance.
+What the confidence means (server.pipeline.acontrario, the a-contrario model of ORSA): under the null
+hypothesis "the object is absent", NFA bounds the expected number of placements with as many agreeing
+matches as this one that chance alone produces in a frame; `confidence = max(0, 1 - NFA)` is then a lower
+bound on the probability that the match is not chance.
 
 Pixels: x right, y down. Images are HxWx3 uint8 RGB. Homographies map template pixels to frame pixels.
 """
@@ -28,6 +24,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from server.pipeline import acontrario
 from server.pipeline.types import Box
 
 METHODS = ("auto", "sift", "orb")
@@ -83,7 +80,7 @@ class GeoMatch:
     """A geometrically consistent placement of the template in a frame.
 
     Attributes:
-        quad: (4, 2) float32 frame pixels, the template object's corners TL, TR, BR, BL projected.
+        quad: (4, 2) float32 frame pixels, corners TL, TR, BR, BL projected (see `extent`).
         box: the quad's bounding box clipped to the frame, XYXY pixels.
         homography: (3, 3) float64, template pixels -> frame pixels.
         inliers: matches within `reproj_px` of the homography's prediction.
@@ -93,6 +90,9 @@ class GeoMatch:
         confidence: max(0, 1 - nfa), 0..1.
         method: "sift" or "orb".
         ms: time of this match (frame keypoints + matching + RANSAC), milliseconds.
+        extent: "object": `quad` is the whole template object projected; "matched part": that quad was no
+            plausible view (a non-planar object: the homography holds on the matched face only), so `quad`
+            is the box of the inliers' template points projected.
     """
 
     quad: np.ndarray = field(repr=False)
@@ -105,6 +105,7 @@ class GeoMatch:
     confidence: float
     method: str
     ms: float
+    extent: str = "object"
 
 
 class GeometryMatcher:
@@ -126,6 +127,7 @@ class GeometryMatcher:
         max_keypoints: int = 3000,
         frame_budget_ms: float = 150.0,
         max_anisotropy: float = 4.0,
+        max_depth_ratio: float = 2.0,
         min_side_px: float = 12.0,
         accept: float = 0.99,
     ) -> None:
@@ -143,6 +145,9 @@ class GeometryMatcher:
         frame_budget_ms: "auto": a SIFT frame extraction slower than this switches to ORB.
         max_anisotropy: largest ratio of the homography's local stretch in two directions at the object's
             centre (a planar face seen 75 deg off-axis is foreshortened by cos 75 = 0.26, about 1/4).
+        max_depth_ratio: largest ratio of the homography's local scale between two of the object's corners
+            (scale goes as 1 / depth: the far side of the object at most twice as far as the near side;
+            graf1 -> graf3, a whole wall seen 40 deg off-axis, is well inside).
         min_side_px: the projected object's sides must be at least this long (smaller, too few keypoints
             could lie on it to tell it from chance).
         accept: least confidence `accepted` takes (0.99: NFA <= 0.01, fewer than one chance match this good
@@ -163,6 +168,7 @@ class GeometryMatcher:
         self.max_keypoints = int(max_keypoints)
         self.frame_budget_ms = float(frame_budget_ms)
         self.max_anisotropy = float(max_anisotropy)
+        self.max_depth_ratio = float(max_depth_ratio)
         self.min_side_px = float(min_side_px)
         self.accept = float(accept)
         self._detectors: dict[str, cv2.Feature2D] = {}
@@ -243,17 +249,20 @@ class GeometryMatcher:
         found = self._fit(template, template.sets[method], frame_keys, pts_f, area)
         if found is None:
             return None
-        h_crop, inliers, tentative, nfa = found
+        h_crop, corners, inliers, tentative, nfa = found
         back = np.array([[1 / scale, 0, x0], [0, 1 / scale, y0], [0, 0, 1]], np.float64)
         hom = back @ h_crop
-        quad = cv2.perspectiveTransform(template.corners_xy[None], hom)[0].astype(np.float32)
+        extent = "object" if corners is template.corners_xy else "matched part"
+        quad = cv2.perspectiveTransform(corners[None].astype(np.float32), hom)[0].astype(np.float32)
         lo, hi = quad.min(axis=0), quad.max(axis=0)
         box = Box(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])).clipped(fw, fh)
         if box.x1 - box.x0 < 1 or box.y1 - box.y0 < 1:
             return None
         conf = max(0.0, 1.0 - nfa)
         ms = (time.perf_counter() - t0) * 1e3
-        return GeoMatch(quad, box, hom, inliers, tentative, inliers / tentative, nfa, conf, method, ms)
+        return GeoMatch(
+            quad, box, hom, inliers, tentative, inliers / tentative, nfa, conf, method, ms, extent
+        )
 
     def accepted(self, result: GeoMatch | None) -> bool:
         """Whether a match is convincing: its confidence reaches `accept`."""
@@ -276,14 +285,22 @@ class GeometryMatcher:
 
     def _fit(
         self, template: TemplateFeatures, tk: KeySet, fk: KeySet, pts_f: np.ndarray, area: float
-    ) -> tuple[np.ndarray, int, int, float] | None:
-        """Ratio test + RANSAC + refit + checks -> (H template->crop px, inliers, tentative, nfa) or None."""
+    ) -> tuple[np.ndarray, np.ndarray, int, int, float] | None:
+        """Ratio test + RANSAC + refit + checks -> (H template->crop px, corners, inliers, tentative, nfa).
+
+        corners: the template object's (template.corners_xy itself) when the homography is plausible on
+        them, else those of the box of the inliers' template points (the part the homography is measured
+        on; a non-planar object's homography holds on one face only). None: no plausible homography.
+        """
         pairs = _ratio_matches(tk, fk, self.ratio)
         if pairs.shape[0] < 5:
             return None
         src = tk.points_xy[pairs[:, 0]]
         dst = pts_f[pairs[:, 1]]
-        hom, _ = cv2.findHomography(src, dst, _RANSAC, self.reproj_px, maxIters=2000, confidence=0.999)
+        try:
+            hom, _ = cv2.findHomography(src, dst, _RANSAC, self.reproj_px, maxIters=2000, confidence=0.999)
+        except cv2.error:
+            return None  # degenerate samples (all points on a line, repeated points)
         if hom is None:
             return None
         inl = _residuals(hom, src, dst) < self.reproj_px
@@ -294,13 +311,22 @@ class GeometryMatcher:
                 hom = refit
                 inl = _residuals(hom, src, dst) < self.reproj_px
         k, n = int(inl.sum()), int(pairs.shape[0])
-        if k < 5 or not self._plausible(hom, template.corners_xy, src[inl], area):
+        if k < 5:
             return None
-        alpha = _alpha(hom, src[inl], pts_f, self.reproj_px, area)
-        return hom, k, n, _nfa(n, k, alpha)
+        lo, hi = src[inl].min(axis=0), src[inl].max(axis=0)
+        support = np.float32([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+        # Inliers on a line fix only part of a homography: they must span some of the object's area.
+        hull = cv2.contourArea(cv2.convexHull(src[inl].astype(np.float32)))
+        if hull < 0.01 * _signed_area(template.corners_xy.astype(np.float64)):
+            return None
+        if not self._plausible(hom, support, area):
+            return None
+        corners = template.corners_xy if self._plausible(hom, template.corners_xy, area) else support
+        alpha = acontrario.chance_alpha(hom, src[inl], pts_f, self.reproj_px, area)
+        return hom, corners, k, n, acontrario.nfa(n, k, alpha)
 
-    def _plausible(self, hom: np.ndarray, corners: np.ndarray, inlier_src: np.ndarray, area: float) -> bool:
-        """Sanity checks of a homography on the template object's corners (template px -> crop px)."""
+    def _plausible(self, hom: np.ndarray, corners: np.ndarray, area: float) -> bool:
+        """Whether a homography is a possible view of a rigid quad (template px -> crop px)."""
         w = hom[2] @ np.c_[corners, np.ones(4)].T
         if np.any(w <= 1e-9):
             return False  # a corner behind the camera: the quad wraps through infinity
@@ -315,9 +341,9 @@ class GeometryMatcher:
         sv = np.linalg.svd(_jacobian(hom, centre), compute_uv=False)
         if sv[1] <= 1e-9 or sv[0] / sv[1] > self.max_anisotropy:
             return False
-        # Inliers on a line fix only part of a homography: they must span some of the object's area.
-        hull = cv2.convexHull(inlier_src.astype(np.float32))
-        return cv2.contourArea(hull) >= 0.01 * _signed_area(corners.astype(np.float64))
+        scales = [abs(np.linalg.det(_jacobian(hom, c))) ** 0.5 for c in corners]
+        # A perspective no object of this size shows; typically a non-planar fit extrapolated.
+        return max(scales) <= self.max_depth_ratio * min(scales)
 
 
 def _check_image(image: np.ndarray, what: str) -> None:
@@ -347,27 +373,6 @@ def _residuals(hom: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
         proj = p[:, :2] / p[:, 2:3]
         err = np.linalg.norm(proj - dst, axis=1)
     return np.where(p[:, 2] > 0, err, np.inf)
-
-
-def _alpha(hom: np.ndarray, src: np.ndarray, pts_f: np.ndarray, r: float, area: float) -> float:
-    """Chance that a random frame keypoint lies within r px of an inlier's predicted point (see module)."""
-    p = np.c_[src, np.ones(len(src))] @ hom.T
-    pred = p[:, :2] / p[:, 2:3]
-    d2 = ((pred[:, None, :] - pts_f[None, :, :]) ** 2).sum(axis=2)
-    near = float(np.mean((d2 < r * r).sum(axis=1))) / max(1, len(pts_f))
-    return min(1.0, max(near, math.pi * r * r / area))
-
-
-def _nfa(n: int, k: int, alpha: float) -> float:
-    """ORSA's number of false alarms of a homography with k inliers among n matches (see module)."""
-    if alpha >= 1.0:
-        return float(n)
-    log_nfa = math.log(n - 4) + _log_comb(n, k) + _log_comb(k, 4) + (k - 4) * math.log(alpha)
-    return math.exp(min(log_nfa, 50.0))
-
-
-def _log_comb(n: int, k: int) -> float:
-    return math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1)
 
 
 def _signed_area(quad: np.ndarray) -> float:

@@ -8,13 +8,20 @@ photo-window corners, the ends of the "PAN DUCALE" label), read at 6-8x zoom on 
 pictures; the fit's residuals are <= 3.3 px and the warped template's edges were checked by eye to lie on
 the scene's (the box's left edge, its letters and the photo window). Its right part is covered by another
 box, so the truth is the whole front face projected (amodal), as a homography answers.
+
+Videos: the package's html/ folder has box.mp4.gz (a textured box moved by a hand) and cup.mp4.gz (a dark
+bottle turned by a hand before a plain wall). Truth boxes there come from colour segmentation (box: HSV
+hue 12-35, saturation >= 110, value >= 90, the largest component after a 9 px close and a 5 px open;
+bottle: value <= 40, components >= 500 px after a 5 px open), each frame's mask and box checked by eye.
 """
 
 from __future__ import annotations
 
+import gzip
 import os
 import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 
 import cv2
@@ -37,6 +44,11 @@ BOX_CORRESPONDENCES = (
     ((140.0, 57.0), (178.75, 196.25)),  # "PAN DUCALE" label, top end
     ((140.0, 165.0), (165.0, 250.0)),  # "PAN DUCALE" label, bottom end
 )
+
+
+# Object boxes (XYXY px) in frames of box.mp4 and cup.mp4 by that segmentation; frame -> box.
+BOX_MP4 = {0: (298, 13, 595, 240), 300: (134, 113, 488, 364), 400: (302, 76, 578, 236)}
+CUP_MP4 = {0: (313, 125, 414, 383), 72: (23, 178, 300, 414), 162: (285, 144, 367, 347)}
 
 
 def _find() -> Path | None:
@@ -94,3 +106,28 @@ def graf_homography(data: Path) -> np.ndarray:
     hom = fs.getNode("H13").mat()
     fs.release()
     return np.asarray(hom, np.float64)
+
+
+def video_frames(data: Path, name: str, indices: set[int]) -> dict[int, np.ndarray]:
+    """Frames (HxWx3 uint8 RGB) of a video the package ships: "box.mp4" / "cup.mp4" (html/, gzipped) or an
+    examples/data video such as "Megamind.avi"."""
+    gz = data.parents[1] / "opencv4" / "html" / f"{name}.gz"
+    with tempfile.TemporaryDirectory() as tmp:
+        path = data / name
+        if gz.is_file():
+            path = Path(tmp) / name
+            path.write_bytes(gzip.decompress(gz.read_bytes()))
+        cap = cv2.VideoCapture(str(path))
+        out: dict[int, np.ndarray] = {}
+        i = 0
+        while len(out) < len(indices):
+            ok, bgr = cap.read()
+            if not ok:
+                break
+            if i in indices:
+                out[i] = np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+            i += 1
+        cap.release()
+    if len(out) < len(indices):
+        pytest.fail(f"{name}: frames {sorted(indices - set(out))} missing", False)
+    return out

@@ -99,7 +99,8 @@ def test_mirrored_view_is_refused() -> None:
     frame, _ = _warp_into(_clutter(), picture[:, ::-1].copy(), H_TRUE)
     matcher = GeometryMatcher(method="sift")
     feats = matcher.features(picture)
-    assert not matcher._plausible(H_TRUE @ flip, feats.corners_xy, feats.sets["sift"].points_xy, 640 * 480)
+    assert not matcher._plausible(H_TRUE @ flip, feats.corners_xy, 640 * 480)
+    assert matcher._plausible(H_TRUE, feats.corners_xy, 640 * 480)
     assert not matcher.accepted(matcher.match(feats, frame))
 
 
@@ -255,3 +256,16 @@ def test_box_not_found_where_it_is_not(data: Path, scene: str) -> None:
     matcher = GeometryMatcher(method="sift")
     feats = matcher.features(opencv_data.read_rgb(data / "box.png"))
     assert not matcher.accepted(matcher.match(feats, opencv_data.read_rgb(data / scene)))
+
+
+# ---- the a-contrario score -------------------------------------------------------------------------
+
+
+def test_nfa_falls_with_agreeing_matches_and_rises_with_chance() -> None:
+    from server.pipeline.acontrario import nfa
+
+    assert nfa(100, 30, 1e-3) < nfa(100, 10, 1e-3) < nfa(100, 6, 1e-3)
+    assert nfa(100, 10, 1e-4) < nfa(100, 10, 1e-2)
+    # 5 of 100 random matches agreeing is what chance gives: no evidence (NFA far above 1).
+    assert nfa(100, 5, 1e-2) > 1.0
+    assert nfa(50, 20, 1.0) == 50.0
