@@ -68,13 +68,11 @@ class ResultsMixin:
             self._learn(r)
             return False
         found = r.descriptor is not None  # a template's region, found by detection, not shown by the operator
-        if found and not stands_out(
-            r.box_score or -1.0, r.negatives or np.zeros(0), self.policy.accept_confidence
-        ):
+        negs = r.negatives if r.negatives is not None else np.zeros(0)
+        own = r.box_score if r.box_score is not None else -1.0
+        if found and not stands_out(own, negs, self.policy.accept_confidence):
             self._last_good = r.box
-            self._back_to_search(
-                f"the best region ({r.box_score or 0.0:.2f}) does not stand out of its frame", frame
-            )
+            self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
             return False
         self._learn(r)
         if r.tracker is None:

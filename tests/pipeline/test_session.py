@@ -16,7 +16,7 @@ from server.pipeline.detect import Detection, QueryEncoding
 from server.pipeline.errors import QueryError
 from server.pipeline.session import TrackSession
 from server.pipeline.track import BoxTracker, iou
-from server.pipeline.types import Box, Click, Frame, Mask, RedetectLevel, TrackState, TrackStatus
+from server.pipeline.types import Box, Click, Frame, Mask, RedetectLevel, Template, TrackState, TrackStatus
 from tests.pipeline import scenes
 
 TARGET = np.eye(384, dtype=np.float32)[0]
@@ -510,3 +510,35 @@ def test_auto_reacquires_the_right_object_with_real_models(segmenter, describer)
     for s, (_, _, distractors) in zip(out, seq, strict=True):  # never a false lock on a distractor
         if s.state == TrackStatus.TRACKING:
             assert max(iou(s.box, d) for d in distractors) < 0.2, s
+
+
+class _TemplateFake(FakeDetector):
+    """A template query: its descriptor is the target's; detection finds the target's region."""
+
+    def encode(self, frame: Frame, query) -> QueryEncoding:
+        if isinstance(query, Template):
+            self._enter("encode")
+            return QueryEncoding(TARGET, None, None, 1.0, TARGET[None, :])
+        return super().encode(frame, query)
+
+
+@pytest.mark.parametrize("hidden", [False, True])
+def test_a_template_is_acquired_only_where_it_stands_out_of_its_frame(hidden: bool) -> None:
+    frames, truth = make_frames(30, motion=scenes.ellipse_motion(rx=40, ry=20))
+    if hidden:  # the template's object is not in view: detection still offers its best region
+        truth = dict.fromkeys(truth, None)
+    det = _TemplateFake(truth)
+    det.detect = lambda frame, d: [  # type: ignore[method-assign]
+        Detection(b, det._mask(frame, b), 0.9, 0, None) for b in [truth[frame.index] or Box(10, 10, 90, 90)]
+    ]
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([Template(frames[0].image[100:200, 100:200])])
+        out = feed(session, frames, every=1)
+    states = [s.state for s, _ in out]
+    if hidden:  # the region scores like its surround: never a box
+        assert TrackStatus.TRACKING not in states
+        assert out[-1][0].phase == "acquire_search"
+    else:
+        assert states[-1] == TrackStatus.TRACKING
+        assert iou(out[-1][0].box, truth[29]) > 0.5
+        assert out[-1][0].score > 0.9
