@@ -115,6 +115,8 @@ class ServerSettings(Section):
         address; an operator on another machine reaches it through an SSH tunnel.
     template_max_mpx: an uploaded or `--template` picture's header may declare at most this many megapixels
         (refused before decoding; server/pictures.py); 40 MP covers any camera's photo.
+    max_video_clients: /ws/video connections at once (each is ~1 MB/s of sends on the API's event loop: 50
+        of them slowed /api/status to a 221 ms p95); one more is refused with 1013.
     """
 
     host: str = "127.0.0.1"
@@ -124,6 +126,7 @@ class ServerSettings(Section):
     token: str | None = None
     runs_dir: Path = Path("runs")
     template_max_mpx: float = Field(40.0, gt=0.0, le=100.0)
+    max_video_clients: int = Field(8, ge=1, le=100)
 
     @field_validator("viser_host")
     @classmethod

@@ -91,20 +91,24 @@ def same_origin(websocket: WebSocket) -> bool:
     return urlsplit(origin).netloc.lower() == host.lower() and bool(host)
 
 
-async def ws_accept(websocket: WebSocket) -> bool:
-    """Accept a WebSocket with the token offered and the page's own Origin; else close it with 1008.
+async def ws_accept(websocket: WebSocket, *, full: bool = False) -> bool:
+    """Accept a WebSocket with the token offered and the page's own Origin; else close it with 1008
+    (policy violation), or with 1013 (try again later) when `full` and it is otherwise acceptable.
 
     Returns:
         True when accepted (with subprotocol PROTOCOL), False when refused (already closed).
     """
+    code = status.WS_1008_POLICY_VIOLATION
     if not same_origin(websocket):
         reason = "foreign Origin"
     elif not _token_ok(ws_offered_token(websocket), websocket.app.state.token):
         reason = f"operator token required (subprotocols {PROTOCOL!r} and {TOKEN_PREFIX!r} + hex token)"
+    elif full:
+        code, reason = status.WS_1013_TRY_AGAIN_LATER, "too many clients (server.max_video_clients)"
     else:
         await websocket.accept(subprotocol=PROTOCOL)
         return True
-    await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason=reason)
+    await websocket.close(code=code, reason=reason)
     return False
 
 

@@ -183,3 +183,35 @@ def test_websocket_from_the_page_origin(client):
         "/ws/state", subprotocols=WS_PROTOCOLS, headers={"Origin": "http://testserver"}
     ) as ws:
         assert ws.receive_text()
+
+
+class EndlessVideoMission(FakeMission):
+    """Frames every 20 ms until the client goes away (FakeMission's end after two)."""
+
+    async def frames(self):
+        import asyncio
+
+        jpeg = cv2.imencode(".jpg", np.zeros((48, 64, 3), np.uint8))[1].tobytes()
+        i = 0
+        while True:
+            yield {"frame": i, "capture_wall_ms": 0}, jpeg
+            i += 1
+            await asyncio.sleep(0.02)
+
+
+def test_video_clients_are_capped():
+    settings = Settings(server={"max_video_clients": 2})
+    app = create_app(settings, mission_factory=EndlessVideoMission, token=TOKEN)
+    with TestClient(app) as c:
+        with (
+            c.websocket_connect("/ws/video", subprotocols=WS_PROTOCOLS) as a,
+            c.websocket_connect("/ws/video", subprotocols=WS_PROTOCOLS) as b,
+        ):
+            a.receive_bytes()
+            b.receive_bytes()
+            third = c.websocket_connect("/ws/video", subprotocols=WS_PROTOCOLS)
+            with pytest.raises(WebSocketDisconnect) as info, third as ws:
+                ws.receive_bytes()
+            assert info.value.code == 1013
+        with c.websocket_connect("/ws/video", subprotocols=WS_PROTOCOLS) as again:  # slots freed
+            assert again.receive_bytes()
