@@ -3,9 +3,10 @@
 
 The queries (the flags repeat: several queries) apply to the first frame. A file is paced at its own rate
 like a live stream (frames dropped when processing falls behind) unless --fast (every frame, as fast as
-possible; the first frame's acquisition is awaited, the rest of the slow path runs beside it as
-live). --jsonl: one TrackState.to_json() object per processed frame, flushed per line. --out: the
-annotated video (box, state, score), H.264 mp4. A summary goes to stdout.
+possible; a click's or template's acquisition on the first frame is awaited, a box is tracked at
+once, the rest of the slow path runs beside it as live). --jsonl: one TrackState.to_json() object per
+processed frame, flushed per line. --out: the annotated video (box, state, score), H.264 mp4. A summary
+goes to stdout.
 
 Bad input (click outside the frame, empty box, unreadable template or source, missing model, bad config)
 -> one line on stderr, exit code 2. Outputs are written under temporary names and renamed at the end;
@@ -138,14 +139,16 @@ def _loop(
     fast: bool,
 ) -> dict:
     """Feed frames to the session until the end, --max-frames or Ctrl-C; time per state in source s."""
+    from server.pipeline.types import TrackStatus
+
     in_state: Counter[str] = Counter()
     frames, last, state, frame = 0, None, None, first
     t_first = first.t
     try:
         while frame is not None:
             state = session.update(frame)
-            if fast and frames == 0:  # offline: no live clock to keep up with, so await the acquisition
-                session.wait_worker()
+            if fast and frames == 0 and state.state == TrackStatus.ACQUIRING:
+                session.wait_worker()  # offline, a click or template: no live clock, await its acquisition
             outputs.write(frame, state)
             if last is not None:
                 in_state[last.state.value] += max(0.0, state.t - last.t)

@@ -177,12 +177,15 @@ def _acquire(
     else:
         # every query row (a template has one per scale) with the encoding it came from
         rows = [(i, q) for i, e in enumerate(encodings) for q in e.queries()]
-        found = [
-            d for d in detector.detect(job.frame, np.stack([q for _, q in rows]))
-            if size_consistent(d.box, (), max_area_px=job.max_area_px)
-        ]  # fmt: skip
-        if not found:
-            return Result("acquire", job.generation, job.frame.index, 0.0)
+        detected = detector.detect(job.frame, np.stack([q for _, q in rows]))
+        found = [d for d in detected if size_consistent(d.box, (), max_area_px=job.max_area_px)]
+        log.debug("acquisition of frame %d: %s", job.frame.index, "; ".join(
+            f"{d.score:.2f} at {[round(v) for v in d.box.as_list()]}{'' if d in found else ' (too large)'}"
+            for d in detected) or "no region above the detector's threshold")  # fmt: skip
+        if not found:  # nothing in view yet: the descriptors let the session search the next frames
+            extras = [e.descriptor for e in encodings[1:]]
+            return Result("acquire", job.generation, job.frame.index, 0.0, original=encodings[0].descriptor,
+                          extras=extras)  # fmt: skip
         best = found[0]
         (chosen, original), box, mask, score = rows[best.query_index], best.box, best.mask, best.score
         region = detector.describe_region(job.frame, best.box).descriptor

@@ -51,7 +51,7 @@ class ResultsMixin:
         return mask
 
     def _on_acquired(self: TrackSession, r: Result, frame: Frame) -> bool:
-        if r.box is None:
+        if r.box is None and r.original is None:
             self._reset_target()
             self._error = "acquisition found no object for the query"
             self._transition(Phase.IDLE, self._error, frame)
@@ -60,6 +60,9 @@ class ResultsMixin:
         for extra in [*r.extras, r.descriptor]:
             if extra is not None:
                 self.memory.add(extra)
+        if r.box is None:  # a picture whose object is not in view (yet): look for it on the next frames
+            self._back_to_search("no region of the frame matches the picture yet", frame)
+            return False
         self.box_memory.reset(r.box_descriptor)
         if r.negatives is not None:
             self.scores.add_negatives(r.negatives)

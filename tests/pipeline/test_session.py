@@ -531,6 +531,16 @@ def test_a_template_is_acquired_only_where_it_stands_out_of_its_frame(hidden: bo
     det.detect = lambda frame, d: [  # type: ignore[method-assign]
         Detection(b, det._mask(frame, b), 0.9, 0, None) for b in [truth[frame.index] or Box(10, 10, 90, 90)]
     ]
+    _template_run(det, frames, truth, hidden)
+
+
+def test_a_template_whose_object_comes_into_view_later_is_searched_for() -> None:
+    frames, truth = make_frames(30, motion=scenes.ellipse_motion(rx=40, ry=20))
+    seen = {i: (b if i >= 12 else None) for i, b in truth.items()}  # the drone reaches it at frame 12
+    _template_run(_TemplateFake(seen), frames, seen, hidden=False)
+
+
+def _template_run(det: FakeDetector, frames: list[Frame], truth: dict, hidden: bool) -> None:
     with _session(det, RedetectLevel.AUTO) as session:
         session.set_queries([Template(frames[0].image[100:200, 100:200])])
         out = feed(session, frames, every=1)
