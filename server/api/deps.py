@@ -103,11 +103,12 @@ async def ws_accept(websocket: WebSocket, *, full: bool = False) -> bool:
         reason = "foreign Origin"
     elif not _token_ok(ws_offered_token(websocket), websocket.app.state.token):
         reason = f"operator token required (subprotocols {PROTOCOL!r} and {TOKEN_PREFIX!r} + hex token)"
-    elif full:
-        code, reason = status.WS_1013_TRY_AGAIN_LATER, "too many clients (server.max_video_clients)"
     else:
         await websocket.accept(subprotocol=PROTOCOL)
-        return True
+        if not full:
+            return True
+        # accepted first: a close before the handshake is an HTTP 403 to the client, whatever its code
+        code, reason = status.WS_1013_TRY_AGAIN_LATER, "too many clients (server.max_video_clients)"
     await websocket.close(code=code, reason=reason)
     return False
 
