@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 
 from server.pipeline.calibration import SIGMA_FLOOR, negative_boxes, stands_out
+from server.pipeline.geometry import GeoMatch
 from server.pipeline.memory import unit_mean
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
 from server.pipeline.track import BoxTracker, iou
-from server.pipeline.types import Box, Frame, Mask
+from server.pipeline.types import Box, Frame, Mask, Template
 from server.pipeline.worker import FrameBuffer, Job, Result, catch_up
 
 log = logging.getLogger(__name__)
@@ -98,6 +99,14 @@ def _search(
     assert job.query_vec is not None
     t0 = time.perf_counter()
     tried: list[str] = []
+    geo = _geometric(job)
+    if geo is not None and size_consistent(geo.box, job.size_refs, job.size_ratio_max):
+        where = [round(v) for v in geo.box.as_list()]
+        log.debug("search of frame %d: a template's keypoints place it at %s (%d inliers, confidence %.3f)",
+                  job.frame.index, where, geo.inliers, geo.confidence)  # fmt: skip
+        found = _found("search", job, geo.box, None, geo.confidence, frames, new_tracker, steps)
+        found.evidence = "geometry"
+        return found
     if job.appearance is not None:
         hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept, tried=tried)
         if hit is not None and _acceptable(job, detector, hit.box, hit.score, tried):
@@ -142,6 +151,17 @@ def _acceptable(job: Job, detector: Any, box: Box, score: float, tried: list[str
     return True
 
 
+def _geometric(job: Job, templates: tuple[Any, ...] | None = None) -> GeoMatch | None:
+    """The first template placement on the job's frame that the matcher accepts, else None."""
+    if job.geometry is None:
+        return None
+    for feats in job.templates if templates is None else templates:
+        hit = job.geometry.match(feats, job.frame.image)
+        if job.geometry.accepted(hit):
+            return hit
+    return None
+
+
 def _found(
     kind: str,
     job: Job,
@@ -160,6 +180,17 @@ def _found(
     )  # fmt: skip
 
 
+def _template_features(job: Job, encodings: list[Any]) -> tuple[Any, ...]:
+    """The keypoints of the job's template queries (on their object masks), () without a matcher."""
+    if job.geometry is None:
+        return ()
+    return tuple(
+        job.geometry.features(q.image, getattr(e, "object_mask", None))
+        for q, e in zip(job.queries, encodings, strict=True)
+        if isinstance(q, Template)
+    )
+
+
 def _acquire(
     job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
 ) -> Result:
@@ -170,10 +201,16 @@ def _acquire(
     A template's best region is the answer only when it is plausible in size (job.max_area_px).
     """
     encodings = [detector.encode(job.frame, q) for q in job.queries]
+    templates = _template_features(job, encodings)
     located = [(i, e) for i, e in enumerate(encodings) if e.box is not None]
+    geo = None if located else _geometric(job, templates)
+    evidence = "operator" if located else "appearance"
     if located:
         chosen, enc = located[0]
         box, mask, score, original, region = enc.box, enc.mask, 1.0, enc.descriptor, None
+    elif geo is not None:  # a template's keypoints placed it: a probability, whatever DINO says
+        chosen, box, mask, score, evidence = 0, geo.box, None, geo.confidence, "geometry"
+        original, region = encodings[0].descriptor, detector.describe_region(job.frame, geo.box).descriptor
     else:
         # every query row (a template has one per scale) with the encoding it came from
         rows = [(i, q) for i, e in enumerate(encodings) for q in e.queries()]
@@ -185,7 +222,7 @@ def _acquire(
         if not found:  # nothing in view yet: the descriptors let the session search the next frames
             extras = [e.descriptor for e in encodings[1:]]
             return Result("acquire", job.generation, job.frame.index, 0.0, original=encodings[0].descriptor,
-                          extras=extras)  # fmt: skip
+                          extras=extras, templates=templates)  # fmt: skip
         best = found[0]
         (chosen, original), box, mask, score = rows[best.query_index], best.box, best.mask, best.score
         region = detector.describe_region(job.frame, best.box).descriptor
@@ -203,7 +240,7 @@ def _acquire(
         "acquire", job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score,
         descriptor=region, box_descriptor=box_desc, original=original, extras=extras, tracker=tracker,
         tracked_to=done, gap=tracker is None and job.catch_up, negatives=negs, hard=hard,
-        box_score=own,
+        box_score=own, evidence=evidence, templates=templates,
     )  # fmt: skip
 
 

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from server.pipeline.calibration import Calibration, ScoreModel
+from server.pipeline.geometry import GeometryMatcher
 from server.pipeline.jobs import run_job
 from server.pipeline.memory import DescriptorMemory
 from server.pipeline.policy import SEARCHES, TRACKED, Phase, TrackPolicy, allowed, public
@@ -117,6 +118,8 @@ class TrackSession(ResultsMixin):
         self._since = 0.0  # frame time the current phase began, s
         self._worker_ms = 0.0
         self._error: str | None = None
+        self._geometry = GeometryMatcher()  # template keypoints and homographies (worker thread only)
+        self._templates: tuple[Any, ...] = ()  # the template queries' keypoints, for the searches
         self._worker = Worker(self._run_job)
 
     # ---- public -------------------------------------------------------------------------------------
@@ -222,6 +225,7 @@ class TrackSession(ResultsMixin):
     def _reset_target(self) -> None:
         self._drop_tracker()
         self._last_good = self._acquired_box = self._appearance = self._confidence = None
+        self._templates = ()
         self._lost_frames = self._search_passes = 0
         self.memory.reset()
         self.box_memory.reset()
@@ -264,7 +268,8 @@ class TrackSession(ResultsMixin):
             return
         self._reset_target()
         first = pending[0]
-        job = Job("acquire", self._generation, frame, queries=pending, max_area_px=self._max_area(frame))
+        job = Job("acquire", self._generation, frame, queries=pending, max_area_px=self._max_area(frame),
+                  geometry=self._geometry)  # fmt: skip
         if isinstance(first, Box):  # the operator's box is the target on this frame: track it now
             box = first.clipped(frame.width, frame.height)
             self._start_tracker(frame, box)
@@ -354,6 +359,7 @@ class TrackSession(ResultsMixin):
                 box_query=(self.box_memory if len(self.box_memory) else self.memory).query(),
                 max_area_px=self._max_area(frame), size_ratio_max=self.policy.size_ratio_max,
                 stand_out=None if self.scores.n_positives else self.policy.accept_confidence,
+                geometry=self._geometry if self._templates else None, templates=self._templates,
             ))  # fmt: skip
 
     def _accept(self) -> float:

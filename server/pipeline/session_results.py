@@ -56,6 +56,7 @@ class ResultsMixin:
             self._error = "acquisition found no object for the query"
             self._transition(Phase.IDLE, self._error, frame)
             return False
+        self._templates = r.templates
         self.memory.reset(r.original)
         for extra in [*r.extras, r.descriptor]:
             if extra is not None:
@@ -70,7 +71,8 @@ class ResultsMixin:
         if self._phase == Phase.CONFIRMING:  # a box query: the fast path already tracks it
             self._learn(r)
             return False
-        found = r.descriptor is not None  # a template's region, found by detection, not shown by the operator
+        # a template's region found by DINO, not shown by the operator nor placed by keypoints
+        found = r.descriptor is not None and r.evidence == "appearance"
         negs = r.negatives if r.negatives is not None else np.zeros(0)
         own = r.box_score if r.box_score is not None else -1.0
         if found and not stands_out(own, negs, self.policy.accept_confidence):

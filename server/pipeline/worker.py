@@ -17,6 +17,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +61,9 @@ class Job:
             negatives with this confidence (calibration.stands_out): the target has no positives yet.
         hard_above: check: a negative scoring at least this is a look-alike of the target; its box
             descriptor comes back in Result.hard for the distractor memory.
+        geometry: acquire/search: a server.pipeline.geometry.GeometryMatcher (used on the worker thread only).
+        templates: search: the template queries' keypoints (geometry.TemplateFeatures); a placement the
+            matcher accepts is the target, whatever DINO says (its confidence is a probability).
         size_ratio_max: search: see size_refs (TrackPolicy.size_ratio_max).
         size_refs: search: (w, h) pixels of the target's last good box and of the box it was acquired
             at; a detection whose area differs from all of them by more than size_ratio_max either way is
@@ -86,6 +90,8 @@ class Job:
     catch_up: bool = True
     stand_out: float | None = None
     hard_above: float = float("inf")
+    geometry: Any = None
+    templates: tuple[Any, ...] = ()
 
 
 @dataclass
@@ -110,6 +116,9 @@ class Result:
         negatives: acquire/check: (N,) similarities of boxes of the target's size clear of it on the same
             frame (calibration.negative_boxes), scored like the target (Detector.match_in_box).
         hard: acquire/check: (similarity, box descriptor) of the hardest negatives (distractor memory).
+        evidence: acquire/search: "geometry" when a template's keypoints placed the box, "operator" for a
+            click or box, else "appearance" (DINO).
+        templates: acquire: the template queries' keypoints, for the searches (Job.templates).
         box_score: acquire: the acquired box's own similarity, scored like a check (a first positive).
         crop: check: (h, w) uint8 grey crop of the checked box (the session keeps the last one that passed
             as the search's `appearance`).
@@ -134,6 +143,8 @@ class Result:
     negatives: np.ndarray | None = None
     hard: list[tuple[float, np.ndarray]] = field(default_factory=list)
     box_score: float | None = None
+    evidence: str = "appearance"
+    templates: tuple[Any, ...] = ()
     error: str | None = None
 
 

@@ -542,7 +542,7 @@ def test_a_template_whose_object_comes_into_view_later_is_searched_for() -> None
 
 def _template_run(det: FakeDetector, frames: list[Frame], truth: dict, hidden: bool) -> None:
     with _session(det, RedetectLevel.AUTO) as session:
-        session.set_queries([Template(frames[0].image[100:200, 100:200])])
+        session.set_queries([Template(np.full((100, 100, 3), 128, np.uint8))])  # no keypoints: DINO decides
         out = feed(session, frames, every=1)
     states = [s.state for s, _ in out]
     if hidden:  # the region scores like its surround: never a box
@@ -552,3 +552,16 @@ def _template_run(det: FakeDetector, frames: list[Frame], truth: dict, hidden: b
         assert states[-1] == TrackStatus.TRACKING
         assert iou(out[-1][0].box, truth[29]) > 0.5
         assert out[-1][0].score > 0.9
+
+
+def test_a_textured_template_is_placed_by_its_keypoints_when_dino_sees_nothing() -> None:
+    frames, truth = make_frames(20, distractors=(), motion=scenes.ellipse_motion(rx=40, ry=20))
+    t = truth[10]
+    picture = frames[10].image[int(t.y0) : int(t.y1), int(t.x0) : int(t.x1)].copy()  # a photo of the cat
+    det = _TemplateFake(truth)
+    det.detect = lambda frame, d: []  # type: ignore[method-assign]
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([Template(picture)])
+        out = feed(session, frames, every=1)
+    assert out[-1][0].state == TrackStatus.TRACKING
+    assert iou(out[-1][0].box, truth[19]) > 0.5
