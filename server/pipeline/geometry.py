@@ -90,6 +90,7 @@ class GeoMatch:
         confidence: max(0, 1 - nfa), 0..1.
         method: "sift" or "orb".
         ms: time of this match (frame keypoints + matching + RANSAC), milliseconds.
+        part_box: the box of the inliers' frame points (the part of the object seen matching), XYXY px.
         extent: "object": `quad` is the whole template object projected; "matched part": that quad was no
             plausible view (a non-planar object: the homography holds on the matched face only), so `quad`
             is the box of the inliers' template points projected.
@@ -105,6 +106,7 @@ class GeoMatch:
     confidence: float
     method: str
     ms: float
+    part_box: Box | None = None
     extent: str = "object"
 
 
@@ -249,7 +251,8 @@ class GeometryMatcher:
         found = self._fit(template, template.sets[method], frame_keys, pts_f, area)
         if found is None:
             return None
-        h_crop, corners, inliers, tentative, nfa = found
+        h_crop, corners, inl_dst, tentative, nfa = found
+        inliers = len(inl_dst)
         back = np.array([[1 / scale, 0, x0], [0, 1 / scale, y0], [0, 0, 1]], np.float64)
         hom = back @ h_crop
         extent = "object" if corners is template.corners_xy else "matched part"
@@ -258,11 +261,12 @@ class GeometryMatcher:
         box = Box(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])).clipped(fw, fh)
         if box.x1 - box.x0 < 1 or box.y1 - box.y0 < 1:
             return None
+        p_lo, p_hi = inl_dst.min(axis=0) / scale, inl_dst.max(axis=0) / scale
+        part = Box(x0 + float(p_lo[0]), y0 + float(p_lo[1]), x0 + float(p_hi[0]), y0 + float(p_hi[1]))
         conf = max(0.0, 1.0 - nfa)
         ms = (time.perf_counter() - t0) * 1e3
-        return GeoMatch(
-            quad, box, hom, inliers, tentative, inliers / tentative, nfa, conf, method, ms, extent
-        )
+        ratio = inliers / tentative
+        return GeoMatch(quad, box, hom, inliers, tentative, ratio, nfa, conf, method, ms, part, extent)
 
     def accepted(self, result: GeoMatch | None) -> bool:
         """Whether a match is convincing: its confidence reaches `accept`."""
@@ -285,8 +289,10 @@ class GeometryMatcher:
 
     def _fit(
         self, template: TemplateFeatures, tk: KeySet, fk: KeySet, pts_f: np.ndarray, area: float
-    ) -> tuple[np.ndarray, np.ndarray, int, int, float] | None:
-        """Ratio test + RANSAC + refit + checks -> (H template->crop px, corners, inliers, tentative, nfa).
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float] | None:
+        """Ratio test + RANSAC + refit + checks -> (H, corners, inlier points, tentative, nfa) or None.
+
+        H maps template px -> crop px; inlier points are (k, 2) crop px.
 
         corners: the template object's (template.corners_xy itself) when the homography is plausible on
         them, else those of the box of the inliers' template points (the part the homography is measured
@@ -323,7 +329,7 @@ class GeometryMatcher:
             return None
         corners = template.corners_xy if self._plausible(hom, template.corners_xy, area) else support
         alpha = acontrario.chance_alpha(hom, src[inl], pts_f, self.reproj_px, area)
-        return hom, corners, k, n, acontrario.nfa(n, k, alpha)
+        return hom, corners, dst[inl], n, acontrario.nfa(n, k, alpha)
 
     def _plausible(self, hom: np.ndarray, corners: np.ndarray, area: float) -> bool:
         """Whether a homography is a possible view of a rigid quad (template px -> crop px)."""

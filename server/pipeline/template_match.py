@@ -10,9 +10,10 @@ A template (a photo of the object) is looked for in a frame two ways:
   similarity is not a probability and a region scores best even when the object is absent.
 
 The rule, in order:
-1. geometry accepted (confidence >= GeometryMatcher.accept): the answer is the geometric box (the projected
-   template object, also where it is partly covered), `score` = the geometric confidence, evidence
-   "geometry". Any size, up to the whole frame: the homography says how large the object is.
+1. geometry accepted (confidence >= GeometryMatcher.accept): `score` = the geometric confidence, evidence
+   "geometry". The box is the SAM region holding the matched keypoints when the detector proposes one (at
+   most `max_area_frac` of the frame), else the projected object (a planar object: also where it is partly
+   covered; any size, the homography measures it).
 2. else, appearance: the best region whose box (a) covers at most `max_area_frac` of the frame, (b) passes
    the detector's threshold and margin over the runner-up region (settings.vision), and (c) stands out from
    the frame's background: its box-pooled similarity is at least `min_z` standard deviations above that of
@@ -134,50 +135,68 @@ class TemplateFinder:
         geo = self.geometry.match(query.features, frame.image)
         if self.geometry.accepted(geo):
             return self._geometric(frame, query, geo)  # type: ignore[arg-type]
-        geo_note = _geo_note(geo, query.features, self.geometry.current_method)
-        queries = query.encoding.queries()
-        cands = self.detector.candidates(frame, queries)
+        return self._appearance(frame, query, geo)
+
+    def _regions(self, frame: Frame, query: TemplateQuery) -> tuple[list[Detection], list[Detection]]:
+        """The detector's scored regions, best first: all of them and those small enough to be answers."""
+        cands = self.detector.candidates(frame, query.encoding.queries())
         size = float(frame.width * frame.height)
-        small = [c for c in cands if c.box.area <= self.max_area_frac * size]
+        return cands, [c for c in cands if c.box.area <= self.max_area_frac * size]
+
+    def _appearance(self, frame: Frame, query: TemplateQuery, geo: GeoMatch | None) -> TemplateAnswer:
+        """Rule 2 (or 3): the best region that passes threshold, margin and the background test."""
+        geo_note = _geo_note(geo, query.features, self.geometry.current_method)
+        cands, small = self._regions(frame, query)
         d, notes = self.detector, []
         for c in small:
             if not prop.accepted(c.score, c.runner_up, d.threshold, d.margin):
                 continue
-            z = background_z(d, frame, c.box, queries[c.query_index])
+            z = background_z(d, frame, c.box, query.encoding.queries()[c.query_index])
             if z is None or z < self.min_z:
-                notes.append(
-                    f"region {c.score:.2f} "
-                    + (
-                        "has no background to compare"
-                        if z is None
-                        else f"only {z:.1f} sd above the background"
-                    )
-                )
+                why = "has no background to compare" if z is None else f"only {z:.1f} sd above the background"
+                notes.append(f"region {c.score:.2f} {why}")
                 continue
             reason = f"appearance: DINO similarity {c.score:.2f}, {z:.1f} sd above the background; {geo_note}"
             return TemplateAnswer(c.box, _clip01(c.score), "appearance", reason, c.mask, c.score, geo)
-        why = (
-            "appearance: " + "; ".join(notes)
-            if notes
-            else _appearance_note(cands, small, size, d.threshold, d.margin)
-        )
+        size = float(frame.width * frame.height)
+        why = "appearance: " + "; ".join(notes) if notes else _appearance_note(cands, small, size, d)
         best = small[0].score if small else None
-        return TemplateAnswer(
-            None, _clip01(best or 0.0), "none", f"not found: {geo_note}; {why}", None, best, geo
-        )
+        reason = f"not found: {geo_note}; {why}"
+        return TemplateAnswer(None, _clip01(best or 0.0), "none", reason, None, best, geo)
 
     def _geometric(self, frame: Frame, query: TemplateQuery, geo: GeoMatch) -> TemplateAnswer:
-        """Answer from an accepted geometric match; SAM's mask in its box gives the mask and similarity."""
+        """Rule 1: an accepted geometric match.
+
+        Geometry says the object is there; its extent comes from the best-scoring SAM region (at most
+        `max_area_frac` of the frame) that holds the matched part (>= 80 % of the inliers' box inside it),
+        the object as the segmenter sees it, which a homography gets wrong for a non-planar object. Without
+        such a region the answer is the projected object's box (a planar object: also where it is partly
+        covered), or the matched part's when only that is a plausible view.
+        """
+        n, m = geo.inliers, geo.tentative
+        reason = f"geometry: {n} of {m} {geo.method.upper()} matches agree (NFA {geo.nfa:.1e})"
+        _, small = self._regions(frame, query)
+        part = geo.part_box or geo.box
+        holders = [c for c in small if _inside(part, c.box) >= 0.8]
+        if holders:
+            c = holders[0]
+            reason += f"; extent from the SAM region around the matches (similarity {c.score:.2f})"
+            return TemplateAnswer(c.box, geo.confidence, "geometry", reason, c.mask, c.score, geo)
         region = self.detector.describe_region(frame, geo.box)
         sim = float(np.max(query.encoding.queries() @ region.descriptor))
         mask = region.mask if region.mask is not None and region.box is not None else None
         if mask is not None and box_iou(region.box, geo.box) < 0.5:  # type: ignore[arg-type]
             mask = None  # SAM segmented something else in the box (a part, a neighbour): no mask
-        reason = (
-            f"geometry: {geo.inliers} of {geo.tentative} {geo.method.upper()} matches agree "
-            f"(NFA {geo.nfa:.1e})"
+        return TemplateAnswer(
+            geo.box, geo.confidence, "geometry", reason + f"; {geo.extent} projected", mask, sim, geo
         )
-        return TemplateAnswer(geo.box, geo.confidence, "geometry", reason, mask, sim, geo)
+
+
+def _inside(a: Box, b: Box) -> float:
+    """The fraction of box a's area inside box b."""
+    ix = max(0.0, min(a.x1, b.x1) - max(a.x0, b.x0))
+    iy = max(0.0, min(a.y1, b.y1) - max(a.y0, b.y0))
+    return ix * iy / a.area if a.area > 0 else 0.0
 
 
 def _clip01(v: float) -> float:
@@ -194,9 +213,7 @@ def _geo_note(geo: GeoMatch | None, feats: TemplateFeatures, method: str) -> str
     return f"geometry: {geo.inliers} of {geo.tentative} matches agree, not convincing (NFA {geo.nfa:.1e})"
 
 
-def _appearance_note(
-    cands: list[Detection], small: list[Detection], size: float, threshold: float, margin: float
-) -> str:
+def _appearance_note(cands: list[Detection], small: list[Detection], size: float, d: Detector) -> str:
     """Why no region was an appearance answer."""
     if not cands:
         return "appearance: no region resembles the template"
@@ -204,9 +221,9 @@ def _appearance_note(
         frac = cands[0].box.area / size
         return f"appearance: the best region ({cands[0].score:.2f}) covers {frac:.0%} of the frame, too large"
     best = small[0]
-    if best.score < threshold:
-        return f"appearance: best region {best.score:.2f} < threshold {threshold:.2f}"
-    return f"appearance: best region {best.score:.2f} not {margin:.2f} ahead of the runner-up"
+    if best.score < d.threshold:
+        return f"appearance: best region {best.score:.2f} < threshold {d.threshold:.2f}"
+    return f"appearance: best region {best.score:.2f} not {d.margin:.2f} ahead of the runner-up"
 
 
 def background_z(detector: Detector, frame: Frame, box: Box, query: np.ndarray) -> float | None:

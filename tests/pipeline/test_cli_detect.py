@@ -111,6 +111,22 @@ def test_template_photo_found_in_a_cluttered_real_scene(opencv_dir: Path) -> Non
 
 @pytest.mark.slow
 @pytest.mark.models
+def test_template_from_an_early_video_frame_found_in_a_later_one(opencv_dir: Path, tmp_path: Path) -> None:
+    # The hand-held box of opencv-doc's box.mp4, cut from frame 0, moved and turned by frame 300.
+    frames = opencv_data.video_frames(opencv_dir, "box.mp4", {0, 300})
+    x0, y0, x1, y1 = opencv_data.BOX_MP4[0]
+    cv2.imwrite(str(tmp_path / "tpl.png"), frames[0][y0:y1, x0:x1, ::-1])
+    cv2.imwrite(str(tmp_path / "f300.png"), frames[300][:, :, ::-1])
+    proc = _run(str(tmp_path / "f300.png"), "--template", str(tmp_path / "tpl.png"), "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert _iou(Box(*opencv_data.BOX_MP4[300]), out["box"]) >= 0.5
+    assert out["evidence"] == "geometry"
+    assert out["score"] >= 0.99
+
+
+@pytest.mark.slow
+@pytest.mark.models
 @pytest.mark.parametrize("scene", ["building.jpg", "basketball1.png", "graf3.png"])
 def test_template_photo_absent_gives_no_box(opencv_dir: Path, scene: str) -> None:
     # Before geometry these answered a region (building.jpg: 74 % of the picture at 0.52; basketball1.png
