@@ -273,7 +273,7 @@ def _open(settings: ModelSettings, role: str, path: Path, user_file: bool) -> On
             role
         ]
         raise ModelError(f"models.{setting} = {path} does not exist (fix the setting or unset it)")
-    return OnnxModel(path, threads=settings.threads)
+    return OnnxModel(path, threads=settings.threads, nice=settings.nice)
 
 
 def load_segmenter(settings: ModelSettings) -> Segmenter:

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from server.pipeline.errors import ModelError
+from server.pipeline.priority import call_lowered
 
 FIX_HINT = "run `make setup` or `tar-gcs models install`"
 
@@ -49,9 +50,11 @@ class OnnxModel:
     Args:
         path: the .onnx file.
         threads: intra-op threads (CPU cores one inference may use).
+        nice: the intra-op threads run this much nicer than the caller (server.pipeline.priority), so the
+            fast path keeps its frame rate while a model runs; 0 keeps the caller's priority.
     """
 
-    def __init__(self, path: str | Path, *, threads: int = 2) -> None:
+    def __init__(self, path: str | Path, *, threads: int = 2, nice: int = 0) -> None:
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -64,9 +67,12 @@ class OnnxModel:
         # fast path (and the setpoint stream) that share the CPU with the worker.
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         opts.log_severity_level = 3
-        try:
-            self._session = ort.InferenceSession(
-                str(self.path), sess_options=opts, providers=["CPUExecutionProvider"]
+        try:  # created on a lowered thread: onnxruntime's intra-op threads inherit its priority
+            self._session = call_lowered(
+                lambda: ort.InferenceSession(
+                    str(self.path), sess_options=opts, providers=["CPUExecutionProvider"]
+                ),
+                nice,
             )
         except Exception as exc:
             raise ModelError(

@@ -76,6 +76,7 @@ class TrackSession(ResultsMixin):
         max_side_px: int | None = None,
         buffer_frames: int = 90,
         catchup_steps: int = 6,
+        worker_nice: int = 0,
         **policy_fields: Any,
     ) -> None:
         """Args:
@@ -88,6 +89,7 @@ class TrackSession(ResultsMixin):
         max_side_px: BoxTracker's target size bound, px (None: the tracker kind's default).
         buffer_frames: recent frames kept for the worker's catch-up.
         catchup_steps: steps a catch-up round aims to cover the buffered frames in (worker.catch_up).
+        worker_nice: the worker thread runs this much nicer than the caller (server.pipeline.priority).
         """
         base = policy or TrackPolicy()
         self.policy = TrackPolicy(**{**base.__dict__, **policy_fields}) if policy_fields else base
@@ -120,7 +122,7 @@ class TrackSession(ResultsMixin):
         self._error: str | None = None
         self._geometry = GeometryMatcher()  # template keypoints and homographies (worker thread only)
         self._templates: tuple[Any, ...] = ()  # the template queries' keypoints, for the searches
-        self._worker = Worker(self._run_job)
+        self._worker = Worker(self._run_job, nice=worker_nice)
 
     # ---- public -------------------------------------------------------------------------------------
 

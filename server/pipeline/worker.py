@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from server.pipeline.calibration import Calibration
+from server.pipeline.priority import lower_this_thread
 from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Frame, Mask, Query
 
@@ -157,8 +158,14 @@ def one_line(exc: BaseException) -> str:
 class Worker:
     """One daemon thread running jobs from a single slot (a new job replaces a pending one; no backlog)."""
 
-    def __init__(self, run: Callable[[Job], Result], name: str = "track-worker") -> None:
+    def __init__(self, run: Callable[[Job], Result], name: str = "track-worker", nice: int = 0) -> None:
+        """Args:
+        run: runs one job (on this worker's thread).
+        name: the thread's name.
+        nice: the thread lowers its priority by this much before any job (server.pipeline.priority).
+        """
         self._run = run
+        self._nice = int(nice)
         self._cond = threading.Condition()
         self._slot: Job | None = None
         self._busy = False
@@ -195,6 +202,7 @@ class Worker:
         self._thread.join(timeout_s)
 
     def _loop(self) -> None:
+        lower_this_thread(self._nice)
         while True:
             with self._cond:
                 while self._slot is None and not self._stop:

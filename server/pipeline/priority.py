@@ -1,0 +1,70 @@
+"""Model work below the fast path in the OS scheduler: per-thread niceness (Linux).
+
+The fast path (frame reading, the tracker, the setpoint stream) and the models (SAM, DINO, searches) share
+the CPU. A thread's nice value is its own on Linux and a new thread inherits its creator's, so:
+- the session's worker thread lowers itself (`lower_this_thread`) before it runs any job;
+- onnxruntime creates an InferenceSession's intra-op threads when the session is created, so the session
+  is created on a short-lived thread that lowered itself first (`call_lowered`): those threads inherit it.
+With nice +10 against the fast path's 0 the kernel gives a busy model thread about a tenth of the weight
+of a runnable fast-path thread: the models take what the fast path leaves, and all of it when it idles.
+Elsewhere (no per-thread niceness) these are no-ops that say so once at DEBUG.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import threading
+from collections.abc import Callable
+from typing import TypeVar
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+
+def lower_this_thread(nice: int) -> int | None:
+    """Raise the calling thread's nice value by `nice` (>= 0; capped at 19).
+
+    Returns:
+        The thread's new nice value, None when this platform cannot set it per thread.
+    """
+    if nice <= 0 or not sys.platform.startswith("linux"):
+        return None
+    tid = threading.get_native_id()
+    try:
+        value = min(19, os.getpriority(os.PRIO_PROCESS, tid) + int(nice))
+        os.setpriority(os.PRIO_PROCESS, tid, value)
+    except OSError as exc:
+        log.debug("cannot lower thread %d's priority: %s", tid, exc)
+        return None
+    return value
+
+
+def thread_nice() -> int | None:
+    """The calling thread's nice value (Linux), else None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+def call_lowered(fn: Callable[[], T], nice: int) -> T:
+    """`fn()` run on a new thread whose nice value was raised by `nice` first (threads it creates inherit
+    it); its result returned, its exception raised here."""
+    if nice <= 0:
+        return fn()
+    box: dict[str, object] = {}
+
+    def run() -> None:
+        lower_this_thread(nice)
+        try:
+            box["value"] = fn()
+        except BaseException as exc:  # handed to the caller below
+            box["error"] = exc
+
+    t = threading.Thread(target=run, name="lowered-init", daemon=True)
+    t.start()
+    t.join()
+    if "error" in box:
+        raise box["error"]  # type: ignore[misc]
+    return box["value"]  # type: ignore[return-value]
