@@ -12,8 +12,9 @@ Data: Debian's opencv-doc examples (tests/pipeline/opencv_data.py finds or insta
 - absent: box.png in six other opencv-doc photos; the man's head in frame 45 and the woman's in frame 225;
   the box video's box in a bottle frame and the bottle in a box frame (none of them is there).
 
-Table 1: time per call, median of --repeat: the template's keypoints (once per query) and one frame's match
-(frame keypoints + ratio test + RANSAC), per method. Table 2: per pair, geometry alone (SIFT and ORB: IoU
+Table 1: time per call, median of --repeat: the template's keypoints (once per query), one whole frame's
+match (frame keypoints + ratio test + RANSAC) and template_match.confirm on the true box (the box grown by
+25 % searched), per method. Table 2: per pair, geometry alone (SIFT and ORB: IoU
 with the truth, inliers, confidence; "-" = no accepted match), the full template query
 (template_match.TemplateFinder with the real models: evidence, IoU, score) and the rule before issue 11
 (Detector.detect: the best region over threshold and margin). A pair with truth "absent" is right when there
@@ -37,7 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.pipeline.geometry import GeometryMatcher
-from server.pipeline.template_match import TemplateFinder, box_iou
+from server.pipeline.template_match import TemplateFinder, box_iou, confirm
 from server.pipeline.types import Box, Frame, Template
 from tests.pipeline import opencv_data
 
@@ -103,23 +104,27 @@ def _median_ms(fn: Callable[[], object], repeat: int) -> float:
     return statistics.median(times)
 
 
+COST_PAIRS = ("box -> box_in_scene", "graf1 crop -> graf3", "box.mp4 f0 -> f300")
+
+
 def cost_table(items: list, repeat: int) -> list[str]:
-    """Table 1 rows: template keypoints and per-frame match, ms, per method and pair."""
+    """Table 1 rows: template keypoints, a whole-frame match and a confirm() on the true box, ms."""
     rows = [
-        "| pair | frame px | method | template kp | template ms | frame match ms | inliers |",
-        "|---|---|---|---|---|---|---|",
+        "| pair | frame px | method | template kp | template ms | frame match ms | confirm ms | inliers |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, tpl, scene, _ in items[:3]:
+    for name, tpl, scene, truth in (it for it in items if it[0] in COST_PAIRS):
         for method in ("sift", "orb"):
             m = GeometryMatcher(method=method)
             feats = m.features(tpl)
             t_ms = _median_ms(lambda m=m, t=tpl: m.features(t), repeat)
             f_ms = _median_ms(lambda m=m, f=feats, s=scene: m.match(f, s), repeat)
+            c_ms = _median_ms(lambda m=m, f=feats, s=scene, b=truth: confirm(m, f, s, b), repeat)
             r = m.match(feats, scene)
             size = f"{scene.shape[1]}x{scene.shape[0]}"
             rows.append(
                 f"| {name} | {size} | {method} | {feats.keypoints(method)} | {t_ms:.1f} | {f_ms:.1f} "
-                f"| {r.inliers if r else 0} |"
+                f"| {c_ms:.1f} | {r.inliers if r else 0} |"
             )
     return rows
 
