@@ -5,8 +5,9 @@ the CPU. A thread's nice value is its own on Linux and a new thread inherits its
 - the session's worker thread lowers itself (`lower_this_thread`) before it runs any job;
 - onnxruntime creates an InferenceSession's intra-op threads when the session is created, so the session
   is created on a short-lived thread that lowered itself first (`call_lowered`): those threads inherit it.
-With nice +10 against the fast path's 0 the kernel gives a busy model thread about a tenth of the weight
-of a runnable fast-path thread: the models take what the fast path leaves, and all of it when it idles.
+With nice +5 against the fast path's 0 the kernel gives a busy model thread about a third of the weight
+of a runnable fast-path thread (+10: a tenth): the models take what the fast path leaves, and all of it
+when it idles.
 Elsewhere (no per-thread niceness) these are no-ops that say so once at DEBUG.
 """
 

@@ -1,0 +1,126 @@
+"""The fast path's frame rate and the model jobs' latency, with the models busy, with and without a CPU hog.
+
+A live 30 fps camera is simulated over rendered simulator frames (tests.pipeline.sim_scenes, apriltag_sine
+as a following drone sees it): frame i becomes available at i / 30 s and the loop always takes the newest
+one (older ones are dropped, as a live reader keeps only the latest frame). A TrackSession with the real
+models tracks the tag from a box query, with checks back to back (tau 1 frame: the worker is never idle, the
+worst case of the slow path). Measured per condition: the fast path's processed frames per second, its
+update() time (median, p95), frames tracked, and the worker's job time (median, p95, from Result.worker_ms).
+
+Conditions, each in the same run: the worker and onnxruntime's threads at nice 0 (what the station did
+before) and at the models.nice default (+10), each alone and beside one busy-loop process per core at the
+GCS's own priority (an operator's laptop that also runs other things).
+
+Prints a markdown table. Usage: python benchmarks/bench_load.py [--seconds S] [--nice N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from server.factory import build_track_session
+from server.pipeline.types import Frame, TrackStatus
+from server.settings import load_settings
+from tests.pipeline.sim_scenes import sim_sequence
+
+FPS = 30.0
+
+
+def _hog(stop: mp.Event) -> None:  # type: ignore[valid-type]
+    while not stop.is_set():  # type: ignore[attr-defined]
+        sum(i * i for i in range(10_000))
+
+
+def _pct(values: list[float], q: float) -> float:
+    s = sorted(values)
+    return s[min(len(s) - 1, round(q / 100.0 * (len(s) - 1)))] if s else float("nan")
+
+
+def run_condition(frames: list, nice: int, seconds: float) -> dict[str, float]:
+    """One live run of `seconds`: the session at worker/model niceness `nice`."""
+    settings = load_settings(None, vision={"tau_frames": 1}, models={"nice": nice})
+    session = build_track_session(settings)
+    images = [img for img, _ in frames]
+    first_box = next(b for _, b in frames if b is not None)
+    update_ms, worker_ms, tracked, processed = [], [], 0, 0
+    with session:
+        start = time.perf_counter()
+        session.set_queries([first_box])
+        last = -1
+        while (now := time.perf_counter() - start) < seconds:
+            i = int(now * FPS)
+            if i == last:
+                time.sleep(max(0.0, (i + 1) / FPS - now))
+                continue
+            last = i
+            frame = Frame(images[i % len(images)], i, i / FPS)
+            t0 = time.perf_counter()
+            state = session.update(frame)
+            update_ms.append((time.perf_counter() - t0) * 1e3)
+            processed += 1
+            tracked += state.state == TrackStatus.TRACKING
+            w = state.latency_ms.get("worker", 0.0)
+            if w and (not worker_ms or w != worker_ms[-1]):
+                worker_ms.append(w)
+        elapsed = time.perf_counter() - start
+    return {
+        "fps": processed / elapsed,
+        "update_p50": statistics.median(update_ms),
+        "update_p95": _pct(update_ms, 95),
+        "tracked": tracked / max(1, processed),
+        "worker_p50": statistics.median(worker_ms) if worker_ms else float("nan"),
+        "worker_p95": _pct(worker_ms, 95),
+        "jobs": float(len(worker_ms)),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=12.0, help="seconds per condition")
+    ap.add_argument("--nice", type=int, default=None, help="the lowered niceness (default: models.nice)")
+    args = ap.parse_args()
+    nice = load_settings(None).models.nice if args.nice is None else args.nice
+    frames = list(sim_sequence("apriltag_sine", int(FPS * 8)))
+    rows = []
+    for hog in (False, True):
+        stop = mp.Event()
+        hogs = (
+            [mp.Process(target=_hog, args=(stop,), daemon=True) for _ in range(os.cpu_count() or 1)]
+            if hog
+            else []
+        )
+        for p in hogs:
+            p.start()
+        try:
+            for n in (0, nice):
+                r = run_condition(frames, n, args.seconds)
+                rows.append((hog, n, r))
+        finally:
+            stop.set()
+            for p in hogs:
+                p.join(5.0)
+    print(f"bench_load: {args.seconds:.0f} s per condition, 30 fps live source, checks back to back, "
+          f"{os.cpu_count()} cores")  # fmt: skip
+    print()
+    head = "| busy loops | model nice | fast path fps | update p50 / p95 ms | tracked | job p50 / p95 ms"
+    print(head + " | jobs |")
+    print("|---|---|---|---|---|---|---|")
+    for hog, n, r in rows:
+        print(
+            f"| {'1 per core' if hog else 'none'} | {n} | {r['fps']:.1f} | {r['update_p50']:.1f} / "
+            f"{r['update_p95']:.1f} | {r['tracked']:.2f} | {r['worker_p50']:.0f} / {r['worker_p95']:.0f} | "
+            f"{r['jobs']:.0f} |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
