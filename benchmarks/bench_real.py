@@ -7,10 +7,12 @@ two splits are reported separately.
 
 Trackers (one interface, benchmarks/real_trackers.py): csrt, kcf, mil (plain OpenCV at full resolution,
 every frame, offline: their answers do not depend on timing), ours (the working tree's TrackSession with
-the real models, box query, --redetect auto, frames fed at the source's rate like a live camera, none
-dropped) and ours-before (the same adapter on a `git worktree` of BEFORE_REV, the last commit before
-issue 11's work, in a subprocess with that checkout first on PYTHONPATH), all in the same run.
-`--ours-rev REV` runs ours from a checkout of REV instead of the working tree.
+the real models, box query, --redetect auto) and ours-before (the same adapter on a `git worktree` of
+BEFORE_REV, the last commit before issue 11's work, in a subprocess with that checkout first on
+PYTHONPATH), all in the same run. `--ours-rev REV` runs ours from a checkout of REV instead. How ours is
+fed: --pace fast (default, as `tar-gcs track --fast`: the first acquisition awaited, then every frame as
+fast as possible with the models beside it, so other load on the machine matters little) or realtime
+(frames at the source's rate like a live camera, none dropped, nothing awaited).
 
 Per sequence and per split: OTB success AUC and precision at 20 px (%), VOT-LT F with its Pr/Re (from
 the per-frame confidence), re-detection time after each absence, false adoptions (episodes and frames),
@@ -20,7 +22,8 @@ is the init frame (the truth box is given) and is not scored. Template pairs: `t
 answered right by no box.
 
 Usage: python benchmarks/bench_real.py [--trackers csrt,kcf,mil,ours,ours-before] [--sequences a,b]
-    [--max-frames N] [--no-pairs] [--json OUT] [--sheets DIR] [--ours-rev REV] [--before-rev REV]
+    [--max-frames N] [--pace fast|realtime] [--no-pairs] [--json OUT] [--sheets DIR] [--ours-rev REV]
+    [--before-rev REV]
 --max-frames (default 300) caps each sequence to keep a run to minutes on 2 cores; --sheets DIR only
 writes the truth's contact sheets.
 """
@@ -44,7 +47,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(1, str(ROOT / "benchmarks"))
 
 from real_footage import DataError, check_files, data_dir, load_truth, sequences, write_sheets  # noqa: E402
-from real_trackers import OPENCV_KINDS, make, run_sequence  # noqa: E402
+from real_trackers import OPENCV_KINDS, PACES, make, run_sequence  # noqa: E402
 
 from server.evaluation.longterm import SequenceRecord, Summary, box_iou, summarise  # noqa: E402
 
@@ -68,13 +71,13 @@ def checkout(rev: str) -> Path:
     return path
 
 
-def run_worker(tracker: str, code: Path, names: list[str], max_frames: int, pairs: bool) -> dict:
+def run_worker(tracker: str, code: Path, names: list[str], args: argparse.Namespace) -> dict:
     """The tracker in benchmarks/real_worker.py with `code` first on PYTHONPATH; its JSON result."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "result.json"
         cmd = [sys.executable, str(ROOT / "benchmarks" / "real_worker.py"), "--tracker", tracker]
-        cmd += ["--sequences", ",".join(names), "--max-frames", str(max_frames), "--out", str(out)]
-        cmd += ["--pairs"] if pairs else []
+        cmd += ["--sequences", ",".join(names), "--max-frames", str(args.max_frames), "--out", str(out)]
+        cmd += ["--pace", args.pace] + (["--pairs"] if not args.no_pairs else [])
         env = {**os.environ, "PYTHONPATH": str(code)}
         rc = subprocess.call(cmd, env=env, cwd=str(code))
         if rc != 0 or not out.is_file():
@@ -199,6 +202,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--sequences", default="", help="comma-separated sequence names (default all)")
     p.add_argument("--max-frames", type=int, default=DEFAULT_MAX_FRAMES, help="frames per sequence at most")
+    p.add_argument("--pace", choices=PACES, default="fast", help="how ours is fed (default fast)")
     p.add_argument("--no-pairs", action="store_true", help="skip the template pairs")
     p.add_argument("--json", metavar="OUT", help="write every record and score as JSON")
     p.add_argument("--sheets", metavar="DIR", help="only write contact sheets of the truth into DIR")
@@ -225,7 +229,7 @@ def run_all(args: argparse.Namespace, truth: dict, seqs: list, root: Path) -> di
         else:
             rev = args.before_rev if name == "ours-before" else args.ours_rev
             code = ROOT if rev is None else checkout(rev)
-            results[name] = run_worker(name, code, names, args.max_frames, not args.no_pairs)
+            results[name] = run_worker(name, code, names, args)
         print(f"  {name}: {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
     return results
 
@@ -250,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     results = run_all(args, truth, seqs, root)
     state = f"commit {commit}{' (+ uncommitted changes)' if dirty else ''}"
     print(f"Real footage, {started}, {state}, {os.cpu_count()} cores, load {load:.1f} at start, "
-          f"max {args.max_frames} frames per sequence\n")  # fmt: skip
+          f"max {args.max_frames} frames per sequence, ours paced {args.pace}\n")  # fmt: skip
     print("\n".join(sequence_table(seqs, results)) + "\n")
     lines, overall = split_table(seqs, results)
     print("\n".join(lines) + "\n")

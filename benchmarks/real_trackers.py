@@ -7,9 +7,12 @@ no score). Images are HxWx3 uint8 RGB, boxes XYXY pixels.
 - csrt / kcf / mil: plain OpenCV trackers at full resolution, what a user would write; a failed update is
   "not found", they have no confidence.
 - ours: `server.pipeline.session.TrackSession` with the real models, built as `tar-gcs track --redetect
-  auto` builds it, fed at the source's frame rate like a live camera (a frame is never dropped: when the
-  fast path falls behind, the next frame is fed at once); the first frame's acquisition is not awaited
-  (live behaviour). Its confidence is the session's per-frame score. `server` is whatever is first on the
+  auto` builds it. Pacing `fast` (as `tar-gcs track --fast`): the first frame's acquisition is awaited,
+  then every frame as fast as possible while the slow path runs beside it as live; the fast path and the
+  models share the CPU, so the result depends little on other load on the machine. Pacing `realtime`:
+  frames fed at the source's rate like a live camera, nothing awaited (a frame is never dropped: when the
+  fast path falls behind, the next frame is fed at once); on a loaded machine the models fall behind the
+  camera. Its confidence is the session's per-frame score. `server` is whatever is first on the
   import path: the ours-before run puts an older checkout there (benchmarks/real_worker.py).
 """
 
@@ -22,6 +25,7 @@ import cv2
 import numpy as np
 
 BoxList = list[float]
+PACES = ("fast", "realtime")
 OPENCV_KINDS = {"csrt": cv2.TrackerCSRT.create, "kcf": cv2.TrackerKCF.create, "mil": cv2.TrackerMIL.create}
 
 
@@ -60,13 +64,15 @@ class OpenCVTracker:
 
 
 class SessionTracker:
-    """The project's TrackSession (box query, --redetect auto), paced at `fps` frames per wall second."""
+    """The project's TrackSession (box query, --redetect auto), paced `fast` or `realtime` (module doc)."""
 
-    def __init__(self, name: str = "ours") -> None:
+    def __init__(self, name: str = "ours", pace: str = "fast") -> None:
         from server.pipeline.detect import build_detector
         from server.settings import load_settings
 
-        self.name = name
+        if pace not in PACES:
+            raise ValueError(f"unknown pacing {pace!r}; choose one of {PACES}")
+        self.name, self.pace = name, pace
         self.settings = load_settings(None, vision={"redetect": "auto"})
         self.detector = build_detector(self.settings)
         self.fps = 30.0
@@ -90,12 +96,14 @@ class SessionTracker:
         self._session.set_queries([Box(*box)])
         self._k, self._t0 = 0, time.monotonic()
         self._step(image)
+        if self.pace == "fast":
+            self._session.wait_worker()
 
     def _step(self, image: np.ndarray) -> Any:
         from server.pipeline.types import Frame
 
         delay = self._t0 + self._k / self.fps - time.monotonic()
-        if delay > 0:
+        if self.pace == "realtime" and delay > 0:
             time.sleep(delay)
         t0 = time.perf_counter()
         state = self._session.update(Frame(image, self._k, self._k / self.fps, time.monotonic()))
@@ -114,12 +122,12 @@ class SessionTracker:
             self._session = None
 
 
-def make(name: str) -> Tracker:
-    """A tracker by name: csrt, kcf, mil, or ours (the session of whatever `server` is importable)."""
+def make(name: str, pace: str = "fast") -> Tracker:
+    """A tracker by name: csrt, kcf, mil, or ours* (the session of whatever `server` is importable)."""
     if name in OPENCV_KINDS:
         return OpenCVTracker(name)
     if name.startswith("ours"):
-        return SessionTracker(name)
+        return SessionTracker(name, pace)
     raise ValueError(f"unknown tracker {name!r}; choose from {[*sorted(OPENCV_KINDS), 'ours']}")
 
 

@@ -50,6 +50,7 @@ def main() -> int:
     parser.add_argument("--tracker", required=True)
     parser.add_argument("--sequences", default="", help="comma-separated names (default all)")
     parser.add_argument("--max-frames", type=int, default=None)
+    parser.add_argument("--pace", default="fast", help="ours: fast or realtime (real_trackers.py)")
     parser.add_argument("--pairs", action="store_true", help="also run the template pairs")
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
@@ -59,7 +60,7 @@ def main() -> int:
     root = check_files(truth)
     names = [n for n in args.sequences.split(",") if n]
     result: dict = {"server": str(Path(server.__file__).parent), "sequences": {}, "pairs": []}
-    tracker = make(args.tracker)
+    tracker = make(args.tracker, args.pace)
     try:
         for seq in sequences(truth, names):
             print(f"  {args.tracker}: {seq.name}", file=sys.stderr, flush=True)
