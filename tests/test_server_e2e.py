@@ -89,7 +89,7 @@ def test_status_needs_no_token_and_reports_the_parts(gcs: GcsProcess) -> None:
         "vehicle and stream up",
     )  # fmt: skip
     assert set(s["vehicle"]) >= {"connected", "armed", "flight_mode", "in_air", "position_ned", "battery"}
-    assert set(s["track"]) >= {"state", "box", "score"}
+    assert set(s["track"]) >= {"state", "box", "score", "phase", "phase_s"}
     assert set(s["stream"]) >= {"fps", "latency_ms"}
     assert (s["stream"]["width"], s["stream"]["height"]) == (640, 480)
     assert s["truth"] is not None
@@ -217,9 +217,12 @@ def test_box_query_from_the_truth_box_tracks_the_target(gcs: GcsProcess) -> None
     s = wait_status(gcs, lambda s: s["track"]["models_ready"] and s["truth"]["visible"], 60, "models loaded")
     r = httpx.post(gcs.url + "/api/target/box", headers=gcs.headers, json={"box": s["truth"]["target_box"]})
     assert r.status_code == 200, r.text
-    wait_status(gcs, lambda s: s["track"]["state"] == "tracking", 60, "tracking")
-    # Verification may first have to catch a tracker that started on a stale box, and re-detect.
+    # The operator's box is tracked from the frame it was drawn on, before the models have looked at it.
+    first = wait_status(gcs, lambda s: s["track"]["state"] == "tracking", 60, "tracking")
+    assert first["track"]["phase"] in ("confirming", "tracking")
     wait_status(gcs, on_target, 60, "tracking the target (box within 40 px of the truth)")
+    verified = wait_status(gcs, lambda s: s["track"]["phase"] == "tracking", 60, "the first check passed")
+    assert 0.5 <= verified["track"]["score"] <= 1.0  # the calibrated confidence
 
 
 def setpoint_times(g: GcsProcess, run_id: str, t0: float, t1: float) -> np.ndarray:
