@@ -8,6 +8,7 @@ Pure functions of time and the seed: the same scenario gives the same shadows at
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -16,7 +17,7 @@ import numpy as np
 from sim.camera import CameraPose, PinholeCamera
 from sim.scenario import CloudSpec, LightingSpec, ShadeSpec
 
-GRID_STEP_PX = 8  # light is evaluated on a grid this coarse and interpolated (shadows are soft)
+GRID_STEP_PX = 16  # light is evaluated on a grid this coarse and interpolated (penumbrae span >= 40 px)
 
 
 def _triangle(s: float, length: float) -> float:
@@ -63,12 +64,18 @@ class Lighting:
         if not self.active:
             return None
         w, h = camera.width, camera.height
-        xs = np.linspace(0.0, w - 1.0, math.ceil(w / GRID_STEP_PX) + 1)
-        ys = np.linspace(0.0, h - 1.0, math.ceil(h / GRID_STEP_PX) + 1)
-        gx, gy = np.meshgrid(xs, ys)
-        pts, ok = camera.back_project(pose, np.column_stack([gx.ravel(), gy.ravel()]))
-        light = np.where(ok, self.at(pts[:, :2], t), 1.0).astype(np.float32).reshape(gx.shape)
+        grid = _grid(w, h)
+        pts, ok = camera.back_project(pose, grid.reshape(-1, 2))
+        light = np.where(ok, self.at(pts[:, :2], t), 1.0).astype(np.float32).reshape(grid.shape[:2])
         return cv2.resize(light, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+@functools.cache
+def _grid(width: int, height: int) -> np.ndarray:
+    """R x C x 2 pixel positions (x, y) of the coarse lighting grid, corners included."""
+    xs = np.linspace(0.0, width - 1.0, math.ceil(width / GRID_STEP_PX) + 1)
+    ys = np.linspace(0.0, height - 1.0, math.ceil(height / GRID_STEP_PX) + 1)
+    return np.stack(np.meshgrid(xs, ys), axis=-1)
 
 
 def _clouds(spec: CloudSpec, centres: np.ndarray, ne: np.ndarray, t: float) -> np.ndarray:

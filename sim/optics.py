@@ -8,7 +8,7 @@ Motion blur: the image is smeared along the vehicle's image motion during the ex
 (3x3 tiles, each with its own line kernel: rotation and tilt make the motion differ across the image);
 each moving element (target, distractors) is smeared again along its own motion plus the vehicle's, over
 its footprint. Rolling shutter: row y is read `readout_s * (y / (H - 1) - 1/2)` after the centre row, so
-each row sees the ground through the camera of that instant (a per-row homography, on a coarse grid).
+each row sees the ground through the camera of that instant (a per-row homography, in 24 bands).
 Element motion during the readout is not modelled (a target at 1.5 m/s moves < 3 px in 25 ms at 5 m).
 """
 
@@ -24,7 +24,7 @@ from sim.world import Quad
 
 MAX_KERNEL_PX = 11  # blur kernel side cap, px: 13 and more cost cv2.filter2D 5-10x more (0.5 -> 3-18 ms)
 TILES = 3  # blur tiles per image side
-_RS_STEP_PX = 16  # rolling-shutter map grid, px (the per-row homography varies slowly)
+RS_BANDS = 24  # rolling-shutter bands, each warped by its centre row's homography
 
 
 def line_kernel(motion_px: np.ndarray) -> np.ndarray | None:
@@ -157,6 +157,10 @@ class MotionBlur:
 class RollingShutter:
     """Skews a frame as a rolling shutter reading rows from top to bottom over `readout_s`.
 
+    The frame is warped in RS_BANDS horizontal bands, each by the ground homography of its centre row's
+    instant (adjacent bands are readout_s / RS_BANDS apart: under 0.3 px of difference at 200 px/s of
+    image motion), which costs one warp of the frame instead of a per-pixel remap.
+
     Args:
         camera: the camera.
         readout_s: time from the first row to the last, s (the centre row is the frame's time).
@@ -164,32 +168,33 @@ class RollingShutter:
 
     def __init__(self, camera: PinholeCamera, readout_s: float) -> None:
         self.camera, self.readout_s = camera, readout_s
-        w, h = camera.width, camera.height
-        xs = np.linspace(0.0, w - 1.0, math.ceil(w / _RS_STEP_PX) + 1)
-        ys = np.linspace(0.0, h - 1.0, math.ceil(h / _RS_STEP_PX) + 1)
-        gx, gy = np.meshgrid(xs, ys)
-        self._grid = np.stack([gx, gy, np.ones_like(gx)], axis=-1)  # R x C x 3 homogeneous pixels
-        self._row_s = readout_s * (ys / (h - 1.0) - 0.5)  # each grid row's delay after the centre row
-        self._ident = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        h = camera.height
+        self._edges = np.linspace(0, h, RS_BANDS + 1).round().astype(int)
+        centres = (self._edges[:-1] + self._edges[1:] - 1) / 2.0
+        self._band_s = readout_s * (centres / (h - 1.0) - 0.5)  # each band's delay after the centre row
+        w = camera.width - 1.0
+        self._probe = np.array([[0.0, 0.0, 1.0], [w, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w, h - 1.0, 1.0]])
 
     def apply(self, img: np.ndarray, now: CameraPose, before: CameraPose, frame_dt_s: float) -> np.ndarray:
-        """The skewed frame (img unchanged; returned as is when no row moves by 0.25 px or more)."""
+        """The skewed frame (img unchanged; returned as is when no corner moves by 0.25 px or more)."""
         if self.readout_s <= 0.0 or frame_dt_s <= 0.0 or now.C[2] >= -0.05:
             return img
         h_now = self.camera.plane_homography(now)
         h_dot = (h_now - self.camera.plane_homography(before)) / frame_dt_s
-        rows = h_now[None] + self._row_s[:, None, None] * h_dot[None]  # ground -> pixel at each row's time
+        rows = h_now[None] + self._band_s[:, None, None] * h_dot[None]  # ground -> pixel at a band's time
         try:
-            back = h_now[None] @ np.linalg.inv(rows)  # pixel at a row's time -> pixel at the frame's time
+            back = h_now[None] @ np.linalg.inv(rows)  # pixel at a band's time -> pixel at the frame's time
         except np.linalg.LinAlgError:
             return img
-        src = np.einsum("rij,rcj->rci", back, self._grid)
-        shift = (src[..., :2] / src[..., 2:3] - self._grid[..., :2]).astype(np.float32)
-        if np.abs(shift).max() < 0.25:
+        ends = np.stack([back[0] @ self._probe[:2].T, back[-1] @ self._probe[2:].T])  # 2 x 3 x 2
+        moved = ends[:, :2] / ends[:, 2:3] - np.stack([self._probe[:2, :2].T, self._probe[2:, :2].T])
+        if np.abs(moved).max() < 0.25:
             return img
-        size = (self.camera.width, self.camera.height)  # the shift is smooth: interpolate it, not the map
-        map_x = cv2.add(self._ident[0], cv2.resize(shift[..., 0], size, interpolation=cv2.INTER_LINEAR))
-        map_y = cv2.add(self._ident[1], cv2.resize(shift[..., 1], size, interpolation=cv2.INTER_LINEAR))
-        if img.ndim == 3:  # fixed-point maps halve remap's time on three channels (not on one)
-            map_x, map_y = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
-        return cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out = np.empty_like(img)
+        w = self.camera.width
+        for k, m in enumerate(back):
+            y0, y1 = self._edges[k], self._edges[k + 1]
+            band = m @ np.array([[1.0, 0.0, 0.0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])  # band-local dst -> src
+            cv2.warpPerspective(img, band, (w, y1 - y0), out[y0:y1], cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                cv2.BORDER_REPLICATE)  # fmt: skip
+        return out
