@@ -421,14 +421,14 @@ class Mission:
         for section, values in patch.items():
             merged[section].update(values)
         new = Settings(**merged)  # raises ValidationError: nothing changes
+        if self.vision.session is not None:  # every vision field live, or a ValueError (422): nothing changes
+            self.vision.session.apply_vision(new.vision)
         self.settings = new
         self.offboard.limits = build_offboard(self.vehicle, new).limits
         self.offboard.geofence = build_geofence(new)
         self.offboard.stale_after_s = new.flight.stale_after_s
         self.offboard.hold_after_s = new.flight.hold_after_s
         self.servo = build_servo(new)
-        if self.vision.session is not None:
-            self.vision.session.level = new.vision.redetect
         self._event("settings", f"settings changed: {sorted(patch)}")
         return new
 

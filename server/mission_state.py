@@ -234,6 +234,7 @@ def snapshot(m: Mission) -> dict[str, Any]:
             "state": tr.state.value if tr else "idle", "box": tr.box.as_list() if tr and tr.box else None,
             "score": tr.score if tr else None, "frame": tr.frame if tr else None,
             "phase": tr.phase if tr else "idle", "phase_s": tr.phase_s if tr else None,
+            "settings": m.vision.session.live_settings() if m.vision.session else None,
             "redetections": tr.redetections if tr else 0, "outline": out.outline if out else None,
             "latency_ms": tr.latency_ms if tr else {},
             "error": m.vision.model_error or (m.vision.session.error if m.vision.session else None),

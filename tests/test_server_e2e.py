@@ -225,6 +225,20 @@ def test_box_query_from_the_truth_box_tracks_the_target(gcs: GcsProcess) -> None
     assert 0.5 <= verified["track"]["score"] <= 1.0  # the calibrated confidence
 
 
+def test_vision_settings_change_live_or_are_refused(gcs: GcsProcess) -> None:
+    wait_status(gcs, lambda s: s["track"]["settings"] is not None, 60, "a tracking session")
+    r = httpx.put(gcs.url + "/api/settings", headers=gcs.headers, json={"vision": {"tau_frames": 30}})
+    assert r.status_code == 200, r.text
+    s = wait_status(gcs, lambda s: s["track"]["settings"]["tau_frames"] == 30, 5, "tau_frames 30 live")
+    assert s["track"]["settings"]["redetect"] == "auto"
+    r = httpx.put(gcs.url + "/api/settings", headers=gcs.headers, json={"vision": {"memory_size": 8}})
+    assert r.status_code == 422, r.text
+    assert "memory_size cannot change" in r.text
+    assert status(gcs)["track"]["settings"]["memory_size"] == 32  # nothing changed
+    r = httpx.put(gcs.url + "/api/settings", headers=gcs.headers, json={"vision": {"tau_frames": 10}})
+    assert r.status_code == 200, r.text
+
+
 def setpoint_times(g: GcsProcess, run_id: str, t0: float, t1: float) -> np.ndarray:
     """Send times (GCS wall clock, s) of the setpoints the run recorded between t0 and t1."""
     time.sleep(0.7)  # the recorder flushes every 0.5 s

@@ -1,37 +1,26 @@
-"""TrackSession: one target tracked through a frame stream, on two rates.
+"""TrackSession: one target tracked through a frame stream, on two rates (docs/tracking.md).
 
 Fast path: `update(frame)` runs the box tracker on every frame, applies whatever the worker has finished
-and returns a TrackState; it never waits for the worker. Slow path: ONE worker thread with a single-slot
-job queue (server.pipeline.worker: a new job replaces a pending one, never a backlog) runs the models
+(server.pipeline.session_results) and returns a TrackState; it never waits for the worker. Slow path:
+ONE worker thread with a single-slot job queue (server.pipeline.worker) runs the models
 (server.pipeline.jobs): acquisition, checks of the tracked box, searches.
 
-The states, their transitions and every threshold are in server.pipeline.policy (Phase, TRANSITIONS,
-TrackPolicy); this class changes phase only through `_transition(to, reason)`, which logs the reason.
-Scores are calibrated per target (server.pipeline.calibration): each check and the acquisition add the
-target's similarity (a positive) and those of boxes around and away from it on the same frame (negatives)
-to a ScoreModel; the reported `score` is the probability that the box holds the target; a check fails
-under `loss_confidence`; a search accepts a candidate only above `accept_confidence` AND above the best
-negative of the recent frames, and never one that resembles a known look-alike more than the target.
+The states, their transitions and every threshold are in server.pipeline.policy; this class changes phase
+only through `_transition(to, reason)`, which logs the reason. Scores are calibrated per target
+(server.pipeline.calibration): the reported `score` is the probability that the box holds the target.
 
-A box query is tracked from the frame it was drawn on, at once (CONFIRMING); its descriptors and the
-first calibration samples follow from the worker. A click or a template waits for its acquisition, whose
-result is carried forward to the present by a tracker caught up through the buffered frames
-(worker.catch_up); a result that cannot be carried (frames left the buffer, a stream break) searches the
-fresh frames instead (ACQUIRE_SEARCH): a tracker is never started at a stale box.
+A box query is tracked from the frame it was drawn on (CONFIRMING); a click or a template waits for its
+acquisition, carried to the present by a tracker caught up through the buffered frames, or, when that is
+not possible, searched for on fresh frames: a tracker is never started at a stale box.
 
-Memories: `memory` holds mask-pooled descriptors (the queries', the acquired region's) and is what every
-box is scored against (Detector.match_in_box); `box_memory` holds box-pooled descriptors of the verified
-target (the distractor test compares a candidate with it and with the look-alikes).
+Memories: `memory` holds mask-pooled descriptors (the queries', the acquired region's): every box is
+scored against it (Detector.match_in_box); `box_memory` holds box-pooled descriptors of the verified target
+(the distractor test compares a candidate with it and with the look-alikes).
 
-Re-detection levels: tracker (only the tracker; a failure is LOST until the tracker reports success
-again, re-initialised from its last good box every `reinit_frames`; checks give the score, never a loss),
-operator (a loss waits for new queries), auto (a tracker failure first looks for the anchor beside the
-last box, quickfind.refind_near; a loss searches: quickfind passes, one in `full_search_every` with SAM).
-
-Drift (auto level): a check whose similarity map peaks elsewhere, or whose box no longer correlates with
-the anchor (a grey crop of the first verified box), may re-centre the tracker (jobs._check).
-
-`mark_lost(reason)` (any thread; e.g. the video source reconnected) drops the track on the next frame.
+Re-detection levels: tracker (only the tracker; checks give the score, never a loss), operator (a loss
+waits for new queries), auto (a tracker failure first looks for the anchor beside the last box; a loss
+searches: quickfind passes, one in `full_search_every` with SAM). `mark_lost(reason)` (any thread; e.g.
+the video source reconnected) drops the track on the next frame.
 """
 
 from __future__ import annotations
@@ -51,6 +40,7 @@ from server.pipeline.memory import DescriptorMemory
 from server.pipeline.policy import SEARCHES, TRACKED, Phase, TrackPolicy, allowed, public
 from server.pipeline.quickfind import refind_near
 from server.pipeline.session_results import ResultsMixin
+from server.pipeline.session_settings import apply_vision, live_settings
 from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Frame, Query, RedetectLevel, TrackState, TrackStatus
 from server.pipeline.worker import FrameBuffer, Job, Result, Worker
@@ -142,6 +132,14 @@ class TrackSession(ResultsMixin):
     @property
     def redetections(self) -> int:
         return self._redetections
+
+    def apply_vision(self, vision: Any) -> None:
+        """Apply a `server.settings.VisionSettings` now (server.pipeline.session_settings.apply_vision)."""
+        apply_vision(self, vision)
+
+    def live_settings(self) -> dict[str, Any]:
+        """The vision settings this session runs with now (`/api/status` track.settings)."""
+        return live_settings(self)
 
     def calibration(self) -> Calibration:
         """The target's current score model (a snapshot)."""

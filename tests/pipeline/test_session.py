@@ -565,3 +565,19 @@ def test_a_textured_template_is_placed_by_its_keypoints_when_dino_sees_nothing()
         out = feed(session, frames, every=1)
     assert out[-1][0].state == TrackStatus.TRACKING
     assert iou(out[-1][0].box, truth[19]) > 0.5
+
+
+def test_vision_settings_apply_to_a_running_session_or_are_refused() -> None:
+    from server.settings import load_settings
+
+    _, truth = make_frames(2)
+    with _session(FakeDetector(truth), RedetectLevel.AUTO, memory_size=32) as session:
+        change = {"tau_frames": 30, "redetect": "operator", "loss_confidence": 0.4}
+        session.apply_vision(load_settings(None, vision=change).vision)
+        live = session.live_settings()
+        assert (live["tau_frames"], live["redetect"], live["loss_confidence"]) == (30, "operator", 0.4)
+        assert session.memory.tau_frames == 30
+        assert session.level == RedetectLevel.OPERATOR
+        with pytest.raises(ValueError, match="memory_size cannot change"):
+            session.apply_vision(load_settings(None, vision={"memory_size": 8, "tau_frames": 5}).vision)
+        assert session.live_settings()["tau_frames"] == 30  # nothing changed
