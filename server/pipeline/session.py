@@ -246,6 +246,12 @@ class TrackSession(ResultsMixin):
         self.scores.reset()  # its samples and look-alikes were of the wrong box's surround
         self._transition(Phase.ACQUIRE_SEARCH, reason, frame)
 
+    def _await_acquisition(self, reason: str, frame: Frame) -> None:
+        """A box query's tracker failed before its descriptors came: drop it, keep the acquisition in flight
+        (same generation), which then searches the fresh frames."""
+        self._tracker, self._box = None, None
+        self._transition(Phase.ACQUIRING, reason, frame)
+
     def _start_tracker(self, frame: Frame, box: Box, tracker: BoxTracker | None = None) -> None:
         """Track from `box` on `frame` (a new tracker unless a caught-up one is given)."""
         if tracker is None:
@@ -288,6 +294,9 @@ class TrackSession(ResultsMixin):
         self._frames.mark_break(frame.index)  # nothing computed before this frame carries over
         if self._phase in (Phase.IDLE, Phase.ACQUIRING, Phase.ACQUIRE_SEARCH):
             return  # an acquisition in flight now finds its box stale and searches
+        if self._phase == Phase.CONFIRMING and not len(self.memory):
+            self._await_acquisition(f"track dropped before the descriptors came: {reason}", frame)
+            return
         if self.level != RedetectLevel.TRACKER:
             self._lose(f"track dropped: {reason}", frame)
             return
@@ -317,8 +326,7 @@ class TrackSession(ResultsMixin):
             self._transition(Phase.LOST, f"tracker failed: {why}", frame)
         elif not self._refind(frame, why):
             if self._phase == Phase.CONFIRMING and not len(self.memory):
-                self._drop_tracker()  # the acquisition's own caught-up tracker will take over
-                self._transition(Phase.ACQUIRING, f"tracker failed before the descriptors came: {why}", frame)
+                self._await_acquisition(f"tracker failed before the descriptors came: {why}", frame)
             else:
                 self._lose(f"tracker failed: {why}", frame)
 

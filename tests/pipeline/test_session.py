@@ -581,3 +581,21 @@ def test_vision_settings_apply_to_a_running_session_or_are_refused() -> None:
         with pytest.raises(ValueError, match="memory_size cannot change"):
             session.apply_vision(load_settings(None, vision={"memory_size": 8, "tau_frames": 5}).vision)
         assert session.live_settings()["tau_frames"] == 30  # nothing changed
+
+
+def test_a_box_dropped_before_its_descriptors_came_is_still_acquired(moving) -> None:
+    frames, truth = moving
+    det = FakeDetector(truth, gate=threading.Event())
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        out = [(session.update(f), 0.0) for f in frames[:10]]
+        assert out[-1][0].phase == "confirming"
+        session.mark_lost("the video source reconnected")
+        out += [(session.update(f), 0.0) for f in frames[10:20]]
+        assert out[-1][0].phase == "acquiring"  # the acquisition is still in flight, not thrown away
+        det.gate.set()
+        assert session.wait_worker(30.0)
+        out += feed(session, frames[20:])
+    assert out[-1][0].state == TrackStatus.TRACKING
+    assert iou(out[-1][0].box, truth[89]) > 0.5
+    assert TrackStatus.LOST not in [s.state for s, _ in out]
