@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import skimage.data
 
-from server.pipeline.detect import Detection
+from server.pipeline.detect import Detection, QueryEncoding
 from server.pipeline.geometry import GeometryMatcher
 from server.pipeline.template_match import TemplateFinder, TemplateQuery, box_iou, confirm
 from server.pipeline.types import Box, Frame, Mask
@@ -177,6 +177,10 @@ class _FakeDetector:
         s = self.box_sim.get(tuple(round(v) for v in box.as_list()), 0.3)
         return np.array([s, np.sqrt(1 - s * s)], np.float32)
 
+    def describe_region(self, frame: Frame, box: Box) -> QueryEncoding:
+        mask = Mask(box.mask(frame.width, frame.height), 0.9)
+        return QueryEncoding(np.array([0.6, 0.8], np.float32), mask, mask.box(), 0.9)
+
     def reset(self) -> None:
         pass
 
@@ -216,6 +220,27 @@ def test_finder_rule_without_geometry(cands: list[Detection], box_sim: dict, evi
     assert "too plain" in answer.reason
     if evidence == "none":
         assert answer.reason.startswith("not found")
+
+
+@pytest.mark.parametrize("with_region", [True, False])
+def test_finder_geometric_answer_takes_the_region_holding_the_matches(with_region: bool) -> None:
+    frame, truth = _warp_into(_clutter(), _textured(), H_TRUE)
+    region = Box(truth.x0 - 4, truth.y0 - 6, truth.x1 + 5, truth.y1 + 3)
+    cands = [_det(Box(20, 280, 200, 450), 0.8), _det(region, 0.6)] if with_region else []
+    matcher = GeometryMatcher(method="sift")
+    finder = TemplateFinder(_FakeDetector(cands, {}), matcher)  # type: ignore[arg-type]
+    answer = finder.find(Frame(frame, 0, 0.0), _query(_textured(), matcher))
+    assert answer.evidence == "geometry"
+    assert answer.score >= matcher.accept
+    assert answer.geo is not None
+    assert answer.reason.startswith("geometry: ")
+    if with_region:  # the SAM region around the matches, not the better-scoring cat
+        assert answer.box == region
+        assert answer.similarity == pytest.approx(0.6)
+    else:  # the projected picture, SAM's mask in it
+        assert box_iou(answer.box, truth) >= 0.8
+        assert answer.mask is not None
+        assert answer.similarity == pytest.approx(0.6)
 
 
 # ---- real photos (opencv-doc) ----------------------------------------------------------------------
