@@ -208,10 +208,8 @@ class TrackSession(ResultsMixin):
 
     def _transition(self, to: Phase, reason: str, frame: Frame | None = None) -> None:
         """Go to phase `to` (one of the table's transitions), logging why."""
-        if not allowed(self._phase, to):
-            raise RuntimeError(
-                f"tracking state machine: {self._phase} -> {to} is not a transition ({reason})"
-            )
+        if not allowed(self._phase, to):  # a bug: said loudly, but it never stops the fast path
+            log.error("tracking state machine: %s -> %s is not a transition (%s)", self._phase, to, reason)
         if to != self._phase:
             at = f" at frame {frame.index}" if frame is not None else ""
             log.info("track %s -> %s%s: %s", self._phase.value, to.value, at, reason)

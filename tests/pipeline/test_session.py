@@ -599,3 +599,30 @@ def test_a_box_dropped_before_its_descriptors_came_is_still_acquired(moving) -> 
     assert out[-1][0].state == TrackStatus.TRACKING
     assert iou(out[-1][0].box, truth[89]) > 0.5
     assert TrackStatus.LOST not in [s.state for s, _ in out]
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_any_sequence_of_operator_actions_and_faults_stays_inside_the_state_table(
+    seed: int, caplog: pytest.LogCaptureFixture
+) -> None:
+    frames, truth = make_frames(120, occlusion=(50, 70), motion=scenes.ellipse_motion(rx=80, ry=40))
+    rng = np.random.default_rng(seed)
+    det = FakeDetector(truth)
+    level = [RedetectLevel.AUTO, RedetectLevel.OPERATOR, RedetectLevel.TRACKER][seed % 3]
+    with caplog.at_level("INFO", logger="server.pipeline.session"), _session(det, level) as session:
+        for k, frame in enumerate(frames):
+            act = rng.random()
+            t = truth[frame.index]
+            if act < 0.04 and t is not None:
+                session.set_queries([t if rng.random() < 0.5 else _click(t)])
+            elif act < 0.06:
+                session.mark_lost("a fault")
+            elif act < 0.07:
+                session.clear()
+            elif act < 0.1:
+                det.blind = not det.blind
+            session.update(frame)
+            if k % int(rng.integers(1, 4)) == 0:
+                assert session.wait_worker(30.0)
+    assert not [r for r in caplog.records if "not a transition" in r.getMessage()]
+    assert any("->" in r.getMessage() for r in caplog.records)  # it did go through the machine
