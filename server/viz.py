@@ -6,18 +6,26 @@ the operator page embeds it in an iframe.
 Frames: the scene's world is ENU (x east, y north, z up, metres) so viser's +Z-up default holds; inputs
 are NED (north, east, down) and converted here. The camera frustum uses viser's OpenCV convention
 (+Z forward, +X right, +Y down).
+
+Cost: viser's page renders on demand (a frame, then a short settle window of frames, for each change it
+receives), so every message sent to it costs the operator's browser a burst of WebGL frames, on the CPU
+where WebGL is software (SwiftShader, llvmpipe). `Scene3D.update()` may be called at any rate; it sends
+to viser at most `max_hz` times a second, and only when the scene changed by more than can be seen.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import viser
 import viser.transforms as vtf
 
 MAX_TRAIL_POINTS = 2000
+TRAIL_STEP_M = 0.05  # a trail point every 5 cm: finer is invisible at the view's scale
 
 
 def ned_to_enu(ned: Sequence[float]) -> np.ndarray:
@@ -47,19 +55,73 @@ def _segments(points: np.ndarray) -> np.ndarray:
     return np.stack([points[:-1], points[1:]], axis=1).astype(np.float32)
 
 
+@dataclass(frozen=True)
+class Pose:
+    """What the scene shows of the vehicle and the target: ENU metres, degrees; target None = unknown."""
+
+    drone_enu: np.ndarray
+    yaw_deg: float
+    tilt_deg: float
+    target_enu: np.ndarray | None
+
+    def differs(self, other: Pose | None, move_m: float, turn_deg: float) -> bool:
+        """True when `other` is None or any part moved more than move_m or turned more than turn_deg."""
+        if other is None or (self.target_enu is None) != (other.target_enu is None):
+            return True
+        moved = float(np.linalg.norm(self.drone_enu - other.drone_enu)) > move_m
+        if self.target_enu is not None and other.target_enu is not None:
+            moved = moved or float(np.linalg.norm(self.target_enu - other.target_enu)) > move_m
+        turned = abs((self.yaw_deg - other.yaw_deg + 180.0) % 360.0 - 180.0) > turn_deg
+        return moved or turned or abs(self.tilt_deg - other.tilt_deg) > turn_deg
+
+
 class Scene3D:
-    """The live 3D view. Create once, call `update()` each tick (cheap), `stop()` at shutdown."""
+    """The live 3D view. Create once, call `update()` at any rate (cheap), `stop()` at shutdown.
+
+    Args:
+        host, port: viser's bind address (loopback: viser has no token) and port (0: a free one).
+        fov_deg, aspect: the camera frustum's vertical field of view (degrees) and width / height.
+        max_hz: at most this many sends to viser a second (each costs the browser a burst of frames).
+        move_m, turn_deg: a change smaller than this (metres, degrees) is not sent: at the view's scale
+            (a 60 m grid in a panel ~400 px wide, ~7 px a metre) it is below a pixel.
+        clock: seconds, monotonic (tests pass their own).
+    """
 
     def __init__(
-        self, *, host: str = "127.0.0.1", port: int = 8081, fov_deg: float = 70.0, aspect: float = 4 / 3
+        self,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8081,
+        fov_deg: float = 70.0,
+        aspect: float = 4 / 3,
+        max_hz: float = 2.0,
+        move_m: float = 0.1,
+        turn_deg: float = 2.0,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        if not max_hz > 0.0:
+            raise ValueError("max_hz must be > 0")
+        self.period_s, self.move_m, self.turn_deg, self._clock = 1.0 / max_hz, move_m, turn_deg, clock
         self.server = viser.ViserServer(host=host, port=port, label="TAR GCS", verbose=False)
         self.port = self.server.get_port()
         self.host = host
         self.server.gui.configure_theme(
             control_width="small", dark_mode=True, show_logo=False, show_share_button=False
         )
-        self.server.gui.main_panel.minimize()  # the embedded view is small: keep the scene uncovered
+        # Minimised to its title bar so the scene fills the panel; viser honours this only in its desktop
+        # layout (>= 576 CSS px wide), which is why the page lays the iframe out at least that wide.
+        self.server.gui.main_panel.minimize()
+        self.server.initial_camera.position = (-14.0, -14.0, 12.0)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self._build(fov_deg, aspect)
+        self._trails: dict[str, list[np.ndarray]] = {"drone": [], "target": []}
+        self._sent: Pose | None = None
+        self._sent_at = -math.inf
+        self._appended = {"drone": 0, "target": 0}  # points ever appended (a full trail keeps its length)
+        self._sent_appended = {"drone": 0, "target": 0}
+        self.sends = 0  # batches of messages sent to viser (tests and benchmarks read it)
+
+    def _build(self, fov_deg: float, aspect: float) -> None:
         scene = self.server.scene
         scene.set_up_direction("+z")
         scene.add_grid("/ground", width=60.0, height=60.0, cell_size=1.0, section_size=5.0, plane="xy")
@@ -74,7 +136,6 @@ class Scene3D:
         self._target_trail = scene.add_line_segments(
             "/trails/target", _segments(np.zeros((1, 3))), colors=(210, 153, 34), thickness=0.05
         )
-        self._trails: dict[str, list[np.ndarray]] = {"drone": [], "target": []}
 
     @property
     def url(self) -> str:
@@ -87,37 +148,65 @@ class Scene3D:
         target_ned: Sequence[float] | None = None,
         *,
         camera_tilt_deg: float = -90.0,
-    ) -> None:
-        """Move the drone (NED m, yaw deg) and the target (NED m or None = unknown); extend the trails."""
-        p = ned_to_enu(drone_ned)
-        self._append("drone", p)
+    ) -> bool:
+        """Move the drone (NED m, yaw deg) and the target (NED m or None = unknown); extend the trails.
+
+        The trails take every call; viser gets the scene only when `max_hz` allows and it changed.
+
+        Returns:
+            True when this call sent the scene to viser.
+        """
+        pose = Pose(
+            ned_to_enu(drone_ned),
+            float(yaw_deg),
+            float(camera_tilt_deg),
+            None if target_ned is None else ned_to_enu(target_ned),
+        )
+        self._append("drone", pose.drone_enu)
+        if pose.target_enu is not None:
+            self._append("target", pose.target_enu)
+        now = self._clock()
+        if now - self._sent_at < self.period_s or not pose.differs(self._sent, self.move_m, self.turn_deg):
+            return False
+        self._send(pose)
+        self._sent, self._sent_at = pose, now
+        return True
+
+    def _send(self, pose: Pose) -> None:
         with self.server.atomic():
-            self._drone.position = p
-            self._drone.wxyz = body_wxyz(yaw_deg)
-            self._camera.wxyz = camera_wxyz(camera_tilt_deg)
-            self._drone_trail.points = _segments(np.asarray(self._trails["drone"]))
-            if target_ned is not None:
-                q = ned_to_enu(target_ned)
-                self._append("target", q)
-                self._target.position = q
+            self._drone.position = pose.drone_enu
+            self._drone.wxyz = body_wxyz(pose.yaw_deg)
+            self._camera.wxyz = camera_wxyz(pose.tilt_deg)
+            if pose.target_enu is not None:
+                self._target.position = pose.target_enu
                 self._target.visible = True
-                self._target_trail.points = _segments(np.asarray(self._trails["target"]))
+            self._send_trails()
+        self.sends += 1
+
+    def _send_trails(self) -> None:
+        """Send a trail only when it has points viser has not seen."""
+        for which, handle in (("drone", self._drone_trail), ("target", self._target_trail)):
+            trail = self._trails[which]
+            if trail and self._appended[which] != self._sent_appended[which]:
+                handle.points = _segments(np.asarray(trail))
+                self._sent_appended[which] = self._appended[which]
 
     def replay(self, drone_ned: np.ndarray, target_ned: np.ndarray | None) -> None:
         """Show a recorded run: (N, 3) NED drone and (M, 3) NED target trajectories."""
         self._trails = {"drone": [ned_to_enu(p) for p in drone_ned[-MAX_TRAIL_POINTS:]], "target": []}
         if target_ned is not None and len(target_ned):
             self._trails["target"] = [ned_to_enu(p) for p in target_ned[-MAX_TRAIL_POINTS:]]
+        self._appended = {k: v + 1 for k, v in self._appended.items()}  # new trails: send both
         with self.server.atomic():
-            self._drone_trail.points = _segments(np.asarray(self._trails["drone"]))
-            if self._trails["target"]:
-                self._target_trail.points = _segments(np.asarray(self._trails["target"]))
+            self._send_trails()
+        self.sends += 1
 
     def _append(self, which: str, p: np.ndarray) -> None:
         trail = self._trails[which]
-        if trail and np.linalg.norm(trail[-1] - p) < 0.05:
+        if trail and np.linalg.norm(trail[-1] - p) < TRAIL_STEP_M:
             return
         trail.append(p)
+        self._appended[which] += 1
         if len(trail) > MAX_TRAIL_POINTS:
             del trail[: len(trail) - MAX_TRAIL_POINTS]
 

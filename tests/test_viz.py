@@ -56,3 +56,45 @@ def test_scene_serves_and_updates():
         assert len(scene._trails["drone"]) == 3
     finally:
         scene.stop()
+
+
+class FakeClock:
+    """Seconds that advance only when a test says so."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@pytest.mark.slow
+def test_scene_sends_at_most_max_hz_and_only_changes():
+    clock = FakeClock()
+    scene = Scene3D(port=0, max_hz=2.0, clock=clock)
+    try:
+        sent = []
+        for i in range(45):  # 3 s of a 15 Hz caller, the drone flying north at 1 m/s
+            clock.t = i / 15.0
+            sent.append(scene.update((clock.t, 0.0, -5.0), 0.0, (clock.t + 1.0, 0.0, 0.0)))
+        assert sent[0], "the first update is shown"
+        assert sum(sent) == 6, sent  # t = 0, 0.53, 1.0, 1.53, 2.0, 2.53: 2 Hz, no faster
+        assert len(scene._trails["drone"]) == 45  # the trails keep every 6.7 cm step all the same
+        clock.t = 3.2
+        assert scene.update((3.0, 0.0, -5.0), 0.0, (4.0, 0.0, 0.0)), "where it stopped is shown"
+        before = scene.sends
+        rng = np.random.default_rng(0)
+        for i in range(45):  # 3 s hovering with 1 cm of telemetry noise and the target parked
+            clock.t = 3.3 + i / 15.0
+            jitter = rng.normal(0.0, 0.01, 3)
+            scene.update((3.0 + jitter[0], jitter[1], -5.0 + jitter[2]), 0.5 * jitter[0], (4.0, 0.0, 0.0))
+        assert scene.sends == before, "an unchanged scene was sent again"
+        clock.t = 7.0
+        assert scene.update((3.0, 0.0, -5.0), 10.0, (4.0, 0.0, 0.0)), "a 10 degree turn is a change"
+    finally:
+        scene.stop()
+
+
+def test_scene_refuses_a_zero_rate():
+    with pytest.raises(ValueError, match="max_hz"):
+        Scene3D(port=0, max_hz=0.0)
