@@ -178,7 +178,8 @@ class SensorCamera:
     def render(self, drone: DronePose, t: float) -> tuple[np.ndarray, View]:
         """The frame at scenario time t (s) from a drone pose: (HxWx3 uint8 RGB, the View of the target).
 
-        `stage_ms` then holds each stage's time for this frame (scene, light, blur, shutter, expose, truth).
+        `stage_ms` then holds each stage's time for this frame (scene, light, blur, shutter, expose, truth,
+        out: the RGB copy handed to the stream).
         """
         clock = _StageClock()
         pose = self.camera.pose(drone)
@@ -197,8 +198,9 @@ class SensorCamera:
         self._prev = (t, pose)
         img = clock.lap("expose", self._expose(img, gain_map))
         view = clock.lap("truth", self.renderer.observe(drone, t))
+        out = clock.lap("out", cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img.copy())
         self.stage_ms = clock.ms
-        return (cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img.copy()), view
+        return out, view
 
     def _expose(self, img: np.ndarray, gain_map: np.ndarray) -> np.ndarray:
         """The scene x light x vignetting x exposure level, plus noise: uint8, the scene's shape."""
