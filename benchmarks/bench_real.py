@@ -52,13 +52,20 @@ from real_trackers import OPENCV_KINDS, PACES, make, run_sequence  # noqa: E402
 from server.evaluation.longterm import SequenceRecord, Summary, box_iou, summarise  # noqa: E402
 
 BEFORE_REV = "8b80a8b"  # the last commit before issue 11's work
-DEFAULT_TRACKERS = "csrt,kcf,mil,ours,ours-before"
+DEFAULT_TRACKERS = "ours,ours-before,csrt,kcf,mil"  # ours first: the tree may change during a run
 DEFAULT_MAX_FRAMES = 300
 FOUND_IOU = 0.5  # a template answer overlapping the truth this much found the object
 
 
-def _git(*args: str) -> str:
-    return subprocess.run(["git", "-C", str(ROOT), *args], check=True, capture_output=True, text=True).stdout
+def _git(*args: str, where: Path = ROOT) -> str:
+    return subprocess.run(["git", "-C", str(where), *args], check=True, capture_output=True, text=True).stdout
+
+
+def code_state(where: Path = ROOT) -> str:
+    """The checkout's short commit, '+ uncommitted changes' when tracked files differ from it."""
+    commit = _git("rev-parse", "--short", "HEAD", where=where).strip()
+    dirty = bool(_git("status", "--porcelain", "--untracked-files=no", where=where).strip())
+    return f"{commit}{' + uncommitted changes' if dirty else ''}"
 
 
 def checkout(rev: str) -> Path:
@@ -229,7 +236,9 @@ def run_all(args: argparse.Namespace, truth: dict, seqs: list, root: Path) -> di
         else:
             rev = args.before_rev if name == "ours-before" else args.ours_rev
             code = ROOT if rev is None else checkout(rev)
-            results[name] = run_worker(name, code, names, args)
+            state = code_state(code)  # the code this worker imports, as it is when it starts
+            results[name] = {**run_worker(name, code, names, args), "code": state}
+            print(f"  {name}: code at {state}", file=sys.stderr, flush=True)
         print(f"  {name}: {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
     return results
 
@@ -247,14 +256,14 @@ def main(argv: list[str] | None = None) -> int:
         for p in write_sheets(truth, root, Path(args.sheets)):
             print(p)
         return 0
-    commit = _git("rev-parse", "--short", "HEAD").strip()
-    dirty = bool(_git("status", "--porcelain", "--untracked-files=no").strip())
+    state = code_state()
     load = os.getloadavg()[0]
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     results = run_all(args, truth, seqs, root)
-    state = f"commit {commit}{' (+ uncommitted changes)' if dirty else ''}"
-    print(f"Real footage, {started}, {state}, {os.cpu_count()} cores, load {load:.1f} at start, "
-          f"max {args.max_frames} frames per sequence, ours paced {args.pace}\n")  # fmt: skip
+    codes = ", ".join(f"{k} at {v['code']}" for k, v in results.items() if "code" in v)
+    cap = f"max {args.max_frames} frames per sequence, ours paced {args.pace}"
+    print(f"Real footage, {started}, tree at {state} ({codes}), {os.cpu_count()} cores, "
+          f"load {load:.1f} at start, {cap}\n")  # fmt: skip
     print("\n".join(sequence_table(seqs, results)) + "\n")
     lines, overall = split_table(seqs, results)
     print("\n".join(lines) + "\n")
@@ -264,8 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         meta = {
             "date": started,
-            "commit": commit,
-            "dirty": dirty,
+            "tree": state,
+            "pace": args.pace,
             "machine": platform.platform(),
             "load": load,
         }
