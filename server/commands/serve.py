@@ -52,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"TAR GCS: open http://{shown}:{settings.server.port}/#token={token}", flush=True)
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: listening on {host}: anyone who can reach it and has the token can fly", flush=True)
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
+    # No permessage-deflate: zlib over every JPEG of /ws/video (already compressed) cost the server ~8 % of a
+    # core per video client and held /api/status at ~300 ms with 8 of them (docs/benchmarks.md).
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", ws_per_message_deflate=False))
     server.run(sockets=[http])
     if not server.started:
         print("tar-gcs serve: start-up failed (the reason is above)", file=sys.stderr)
