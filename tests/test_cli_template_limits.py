@@ -26,7 +26,9 @@ def test_a_bomb_template_is_exit_2_from_its_header(files, command, capsys):
     bomb, frame = files
     t0 = time.monotonic()
     assert main([command, str(frame), "--template", str(bomb)]) == 2
-    assert time.monotonic() - t0 < 0.5  # refused before any decoding or model loading
+    # refused before any decoding (the 1.2 GB decode alone took 4.5-4.9 s) or model loading (seconds); the
+    # bound leaves room for imports on a loaded machine
+    assert time.monotonic() - t0 < 2.0
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "megapixel limit" in err
