@@ -157,7 +157,7 @@ def test_a_box_query_is_tracked_from_the_frame_it_was_drawn_on() -> None:
 
 
 def test_slow_worker_never_stalls_the_fast_path() -> None:
-    frames, truth = make_frames(150, motion=scenes.ellipse_motion(rx=60, ry=30))
+    frames, truth = make_frames(300, motion=scenes.ellipse_motion(rx=60, ry=30))  # 10 s of room
     det = FakeDetector(truth, delay_s=1.0)
     out, stamps = [], []
     with _session(det, RedetectLevel.AUTO) as session:
