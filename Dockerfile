@@ -17,4 +17,8 @@ COPY configs ./configs
 RUN pip install -e . && tar-gcs models install && tar-gcs models verify
 
 EXPOSE 8000 8081 14540/udp
+# Inside the container the published ports decide who can reach it; the vehicle sends from outside, so
+# MAVLink listens on every container interface (the built-in default is loopback only). The viser view
+# stays on loopback (it has no token): port 8081 is reachable only from inside the container.
+ENV TAR_GCS_CONNECTION__MAVLINK_URL=udpin://0.0.0.0:14540
 CMD ["tar-gcs", "serve", "--host", "0.0.0.0", "--config", "configs/default.yaml"]
