@@ -16,7 +16,7 @@ const video = $("video");
 const vctx = video.getContext("2d");
 const state = { latest: null, frameW: 640, frameH: 480, drag: null, traj: { drone: [], target: [] },
   dtw: [], dtwT: [], marks: [], lastMarkT: 0, lastAlarmT: Date.now() / 1000 - 60, paint: [], lastFrameAt: 0,
-  dashAt: 0 };
+  dashAt: 0, clockSkew: [], skewMs: null, g2g: [] };
 window.tarStats = { paintLatencyMs: state.paint, frames: 0 };
 
 // WebSockets carry the token as a subprotocol ("tar-token." + its UTF-8 bytes in hex), never in the URL;
@@ -74,11 +74,11 @@ function applyState(s) {
   state.latest = s;
   const v = s.vehicle || {};
   chip("link-state", v.connected ? "link: connected" : "link: LOST", v.connected ? "ok" : "bad");
+  if (typeof s.t === "number") noteServerTime(s.t);
   const tr = (s.track && s.track.state) || "idle";
-  const score = s.track && s.track.score != null ? ` ${s.track.score.toFixed(2)}` : "";
   // Without frames the tracker's last word is stale: never show it green as if it were live.
   const blind = tr !== "idle" && performance.now() - state.lastFrameAt > 1000;
-  chip("track-state", `track: ${tr}${score}${blind ? " (no video)" : ""}`,
+  chip("track-state", `${trackText(s.track || {})}${blind ? " (no video)" : ""}`,
     tr === "lost" ? "bad" : blind ? "warn" : tr === "tracking" ? "ok" : tr === "idle" ? "" : "warn");
   chip("armed-state", v.armed ? "ARMED" : "disarmed", v.armed ? "warn" : "");
   chip("flight-mode", `mode: ${v.flight_mode || "-"}`, v.flight_mode === "OFFBOARD" ? "ok" : "");
@@ -88,7 +88,8 @@ function applyState(s) {
   chip("battery", `batt: ${batt != null ? Math.round(batt) + "%" : "-"}`, batt != null && batt < 25 ? "bad" : "");
   chip("gps", `gps: ${v.gps_fix || "-"}${v.local_position_ok ? " ok" : ""}`, v.local_position_ok ? "ok" : "warn");
   const st = s.stream || {};
-  chip("stream-state", st.connected ? `video: ${(st.fps || 0).toFixed(0)} fps ${Math.round(st.latency_ms || 0)} ms`
+  const g2g = glassToGlassMs();
+  chip("stream-state", st.connected ? `video: ${(st.fps || 0).toFixed(0)} fps${g2g != null ? ` ${g2g} ms` : ""}`
     : `video: ${st.error ? "down" : "-"}`, st.connected ? "ok" : "bad");
   const ob = s.offboard || {};
   chip("offboard-state", `offboard: ${ob.engaged ? "engaged" : "off"}${ob.reason ? " (" + ob.reason + ")" : ""}`,
@@ -163,6 +164,7 @@ function connectVideo() {
           state.paint.push(Date.now() - header.capture_wall_ms);
           if (state.paint.length > 2000) state.paint.shift();
         }
+        notePaint(header);
         window.tarStats.frames += 1;
         window.tarStats.lastHeader = header;
         if (window.tarOnPaint) window.tarOnPaint(header);  // measurement hook (benchmarks/bench_browser.py)
@@ -209,7 +211,7 @@ function drawOverlay(header) {
   }
   if (!tr.box && tr.state && tr.state !== "idle") {
     // No box to label (acquiring, lost, redetecting): say it in the corner, where it never covers the target.
-    const label = tr.state.toUpperCase();
+    const label = s && s.track && s.track.state === tr.state ? trackText(s.track) : tr.state.toUpperCase();
     vctx.font = `600 ${Math.round(16 * k)}px system-ui`;
     vctx.fillStyle = "rgba(0,0,0,0.6)";
     vctx.fillRect(8 * k, 8 * k, vctx.measureText(label).width + 12 * k, 24 * k);
@@ -387,8 +389,7 @@ async function init() {
   window.addEventListener("resize", fitLayout);
   try {
     const st = await (await fetch("/api/status")).json();
-    if (st.viser_url) { $("viser").src = st.viser_url; $("viser-none").hidden = true; }
-    else $("viser").hidden = true;
+    setupViser(st.viser_url);
     if (st.stream && st.stream.width) setFrameSize(st.stream.width, st.stream.height);
   } catch (_) { say("GCS unreachable", true); }
   if (!TOKEN) say("no operator token: open the URL printed by `tar-gcs serve` (…#token=…)", true);

@@ -74,9 +74,15 @@ async function loadRuns() {
     body.innerHTML = "";
     (runs.runs || []).slice(0, 20).forEach((r) => {
       const tr = document.createElement("tr");
-      const cells = [r.id, (r.started || "").replace("T", " ").slice(0, 16), r.duration_s != null ? r.duration_s.toFixed(0) : "",
+      // start as MM-DD HH:MM (the year is in the run id, and in the cell's title)
+      const cells = [r.id, (r.started || "").replace("T", " ").slice(5, 16), r.duration_s != null ? r.duration_s.toFixed(0) : "",
         r.mean_dtw_m != null ? r.mean_dtw_m.toFixed(2) : "-", r.redetections != null ? r.redetections : "-"];
-      cells.forEach((c) => { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); });
+      cells.forEach((c, i) => {
+        const td = document.createElement("td");
+        td.textContent = c;
+        td.title = i === 1 ? (r.started || "") : String(c);  // a cell cut by the fixed layout shows it whole
+        tr.appendChild(td);
+      });
       const td = document.createElement("td");
       const btn = document.createElement("button");
       btn.textContent = "3D"; btn.className = "small"; btn.title = "replay this run in the 3D view";

@@ -108,6 +108,7 @@ class ScriptedMission:
         self.settings_puts: list[dict[str, Any]] = []
         self.refuse: set[str] = set()
         self.events: list[dict[str, Any]] = []  # what snapshot()["events"] reports (the real engine's log)
+        self.runs: list[dict[str, Any]] | None = None  # what list_runs() reports (None: its two defaults)
         self.link_up = True
         self.stream_up = True
         self.first_frame: np.ndarray | None = None
@@ -152,6 +153,7 @@ class ScriptedMission:
         self.settings_puts.clear()
         self.refuse.clear()
         self.events.clear()
+        self.runs = None
         self.link_up = self.stream_up = True
         self._vehicle = {"armed": False, "in_air": False, "flight_mode": "HOLD"}
         self._engaged = False
@@ -208,13 +210,17 @@ class ScriptedMission:
     def _track(self, i: int | None = None) -> dict[str, Any]:
         if self._target_since is None:
             return {"state": "idle", "box": None, "score": None}
-        if time.monotonic() - self._target_since < self.acquire_s:
-            return {"state": "acquiring", "box": None, "score": None}
+        since = time.monotonic() - self._target_since
+        if since < self.acquire_s:
+            return {"state": "acquiring", "box": None, "score": None, "phase": "acquiring", "phase_s": since}
         i = self._index % self.loop_frames if i is None else i
         box = self.boxes[i] if self.boxes else None
         if box is None or not self.stream_up:
-            return {"state": "lost", "box": None, "score": None}
-        return {"state": "tracking", "box": box.as_list(), "score": 0.82, "outline": _outline(box)}
+            return {"state": "lost", "box": None, "score": None, "phase": "lost", "phase_s": None}
+        return {
+            "state": "tracking", "box": box.as_list(), "score": 0.82, "outline": _outline(box),
+            "phase": "tracking", "phase_s": since - self.acquire_s,
+        }  # fmt: skip
 
     def _truth(self) -> dict[str, list[float]]:
         t = time.monotonic() - self._t0
@@ -227,6 +233,7 @@ class ScriptedMission:
         truth = self._truth()
         v = self._vehicle
         return {
+            "t": time.time(),  # the GCS's clock, as the real engine's (the page estimates its offset)
             "vehicle": {
                 "connected": self.link_up,
                 "armed": v["armed"],
@@ -294,7 +301,8 @@ class ScriptedMission:
         return self.settings
 
     def list_runs(self) -> list[dict[str, Any]]:
-        return [
+        """What GET /api/runs lists: `runs` when a test set it, else two short-id runs."""
+        return self.runs if self.runs is not None else [
             {
                 "id": "run-0002",
                 "started": "2026-01-02T10:00:00",
@@ -303,7 +311,7 @@ class ScriptedMission:
                 "redetections": 2,
             },
             {"id": "run-0001", "started": "2026-01-01T09:00:00", "duration_s": 30.0},
-        ]
+        ]  # fmt: skip
 
     def get_run(self, run_id: str) -> dict[str, Any]:
         for run in self.list_runs():

@@ -7,6 +7,7 @@ Screenshots land in artifacts/web/. Every test fails on an uncaught JS error or 
 from __future__ import annotations
 
 import base64
+import re
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -195,8 +196,7 @@ def test_track_state_and_overlay(gcs: Gcs, page: Any) -> None:
     expect(track).to_contain_text("idle")
     c = canvas(page)
     page.mouse.click(c["x"] + c["w"] / 2, c["y"] + c["h"] / 2)
-    expect(track).to_contain_text("tracking", timeout=5_000)
-    expect(track).to_contain_text("0.82")
+    expect(track).to_have_text("TRACKING 0.82", timeout=5_000)  # the calibrated confidence
     page.wait_for_timeout(300)
     c = canvas(page)
     box = gcs.mission.boxes[c["index"] % gcs.mission.loop_frames]
@@ -208,7 +208,7 @@ def test_track_state_and_overlay(gcs: Gcs, page: Any) -> None:
     assert ((patch[:, 2] > 180) & (patch[:, 2] - patch[:, 0] > 80)).any(), patch
     screenshot(page, "tracking")
     gcs.mission.set_stream(False)
-    expect(track).to_contain_text("lost", timeout=5_000)
+    expect(track).to_contain_text("LOST", timeout=5_000)
 
 
 def test_settings_change_is_put_and_unsafe_value_refused(
@@ -289,10 +289,34 @@ def gcs_with_viser() -> Iterator[Gcs]:
 def test_viser_iframe_comes_from_status(gcs_with_viser: Gcs, open_page: Callable[..., Any]) -> None:
     page = open_page(gcs_with_viser)
     frame = page.get_by_test_id("viser")
-    expect(frame).to_have_attribute("src", gcs_with_viser.mission.viser_url or "")
-    expect(page.frame_locator('[data-testid="viser"]').locator("canvas").first).to_be_attached(timeout=20_000)
+    # Headless Chromium's WebGL is SwiftShader: the page sees it and starts the 3D view paused, unloaded.
+    gl = page.wait_for_function("window.tarStats.view3d", timeout=10_000).json_value()
+    assert gl["software"] is True, gl
+    assert "SwiftShader" in gl["renderer"], gl
+    expect(frame).to_be_hidden()
+    expect(frame).not_to_have_attribute("src", re.compile("."))
+    expect(page.get_by_test_id("viser-placeholder")).to_contain_text("paused: WebGL is software")
+    screenshot(page, "viser-paused")
+    page.get_by_test_id("viser-run").click()
+    expect(frame).to_be_visible()
+    url = gcs_with_viser.mission.viser_url or "-"
+    expect(frame).to_have_attribute("src", re.compile("^" + re.escape(f"{url}/?")))
+    inner = page.frame_locator('[data-testid="viser"]')
+    expect(inner.locator("canvas").first).to_be_attached(timeout=20_000)
+    viser = next(f for f in page.frames if f.url.startswith(url))
+    # viser's desktop layout (its control panel minimised to a bar) needs >= 576 CSS px; the box is narrower
+    assert viser.evaluate("window.innerWidth") >= 576
+    assert page.evaluate("document.getElementById('viser').getBoundingClientRect().width") < 576
     page.wait_for_timeout(1500)
     screenshot(page, "with-viser")
+    # Pause and run again: the same viser page (not reloaded, so its notices do not come back).
+    viser.evaluate("window.tarSamePage = true")
+    page.get_by_test_id("viser-toggle").click()
+    expect(frame).to_be_hidden()
+    expect(page.get_by_test_id("viser-run")).to_be_visible()
+    page.get_by_test_id("viser-run").click()
+    expect(frame).to_be_visible()
+    assert viser.evaluate("window.tarSamePage === true"), "the 3D view was reloaded"
 
 
 def test_the_token_leaves_the_address_bar_and_websockets_carry_it(gcs: Gcs, page: Any) -> None:
@@ -310,3 +334,53 @@ def test_a_vehicle_reboot_is_shown(gcs: Gcs, page: Any) -> None:
     msg = page.get_by_test_id("message")
     expect(msg).to_contain_text(f"VEHICLE: {message}", timeout=2_000)
     expect(msg).to_have_class("msg bad")
+
+
+def test_video_chip_shows_a_measured_delay_and_track_chip_how_long(
+    gcs: Gcs, page: Any, open_page: Callable[..., Any]
+) -> None:
+    chip = page.get_by_test_id("stream-state")
+    expect(chip).to_have_text(re.compile(r"^video: \d+ fps \d+ ms$"), timeout=5_000)
+    ms = int(re.search(r"(\d+) ms", chip.inner_text()).group(1))
+    # ScriptedMission stamps capture_wall_ms as it sends: WebSocket + JPEG decode + paint, never 0
+    assert 1 <= ms < 500, chip.inner_text()
+    server, slow = serve_scripted(acquire_s=30.0)  # an acquisition that takes its time
+    try:
+        p = open_page(slow)
+        p.wait_for_function("window.tarStats.frames >= 3", timeout=20_000)
+        c = canvas(p)
+        p.mouse.click(c["x"] + c["w"] / 2, c["y"] + c["h"] / 2)
+        track = p.get_by_test_id("track-state")
+        expect(track).to_have_text(re.compile(r"^ACQUIRING \d+\.\d s$"), timeout=5_000)
+        expect(track).to_have_text(re.compile(r"^ACQUIRING [2-9]\.\d s$"), timeout=5_000)  # it counts
+        screenshot(p, "acquiring")
+        p.context.close()  # before its server goes: a refused reconnect would be a console error
+    finally:
+        server.stop()
+
+
+@pytest.mark.parametrize("viewport", [{"width": 1400, "height": 900}, {"width": 1920, "height": 1080}])
+def test_runs_table_fits_its_panel(gcs: Gcs, open_page: Callable[..., Any], viewport: dict[str, int]) -> None:
+    gcs.mission.reset()
+    gcs.mission.runs = [  # ids as the real engine names them (server.evaluation.records.new_run_id)
+        {"id": f"run-20261217-0{i}5901-123", "started": f"2026-12-17 0{i}:59:01", "duration_s": 125.0 + i,
+         "mean_dtw_m": 1.23, "redetections": 12}
+        for i in range(9, 3, -1)
+    ]  # fmt: skip
+    page = open_page(gcs, viewport=viewport)
+    rows = page.locator('[data-testid="runs"] tbody tr')
+    expect(rows).to_have_count(6, timeout=10_000)
+    page.locator('[data-testid="runs"]').scroll_into_view_if_needed()
+    fit = page.evaluate(
+        """() => { const t = document.querySelector('[data-testid="runs"]'), p = t.closest('.panel');
+        const pr = p.getBoundingClientRect(), cells = [...t.querySelectorAll('th, td')];
+        return {overflow: t.scrollWidth - t.clientWidth, panelRight: pr.right,
+                maxRight: Math.max(...cells.map((c) => c.getBoundingClientRect().right)),
+                cut: cells.filter((c) => c.cellIndex > 0 && c.scrollWidth > c.clientWidth)
+                  .map((c) => c.textContent)}; }"""
+    )
+    assert fit["overflow"] <= 0, fit
+    assert fit["maxRight"] <= fit["panelRight"], fit
+    assert fit["cut"] == [], f"cells cut off (only the run id may be): {fit}"
+    expect(rows.first.get_by_test_id("replay")).to_be_in_viewport()
+    screenshot(page, f"runs-{viewport['width']}x{viewport['height']}")
