@@ -81,8 +81,34 @@ def run_job(
         steps: catch-up steps per round (see catch_up).
         policy: the session's thresholds (TrackPolicy() when None).
     """
+    try:
+        return _run(job, detector, frames, new_tracker, steps, policy or TrackPolicy())
+    except JobCancelledError:
+        log.info("%s job of frame %d cancelled (a new query or a clear)", job.kind, job.frame.index)
+        return Result(job.kind, job.generation, job.frame.index, 0.0)
+
+
+class JobCancelledError(Exception):
+    """The job's `cancelled` event was set: stop at this stage."""
+
+
+def checkpoint(job: Job) -> None:
+    """Raise JobCancelledError when the job was cancelled (called between model stages)."""
+    if job.cancelled.is_set():
+        raise JobCancelledError
+
+
+def _run(
+    job: Job,
+    detector: Any,
+    frames: FrameBuffer,
+    new_tracker: Callable[[], BoxTracker],
+    steps: int,
+    policy: TrackPolicy,
+) -> Result:
+    checkpoint(job)
     if job.kind == "check":
-        return _check(job, detector, frames, new_tracker, steps, policy or TrackPolicy())
+        return _check(job, detector, frames, new_tracker, steps, policy)
     if job.kind == "acquire":
         return _acquire(job, detector, frames, new_tracker, steps)
     return _search(job, detector, frames, new_tracker, steps)
@@ -120,6 +146,7 @@ def _search(
             log.debug("search of frame %d: no quick hit in %.0f ms (accept %.2f: %s)", job.frame.index, ms,
                       job.accept, why)  # fmt: skip
             return Result("search", job.generation, job.frame.index, 0.0)
+    checkpoint(job)
     for d in detector.detect(job.frame, job.query_vec[None, :]):
         score = float(detector.match_in_box(job.frame, job.query_vec, d.box))  # scored as the checks are
         if score >= job.accept and _acceptable(job, detector, d.box, score, tried):
@@ -200,8 +227,12 @@ def _acquire(
     box's own similarity to the memory it starts (`box_score`) and the negatives around and away from it.
     A template's best region is the answer only when it is plausible in size (job.max_area_px).
     """
-    encodings = [detector.encode(job.frame, q) for q in job.queries]
+    encodings = []
+    for q in job.queries:
+        encodings.append(detector.encode(job.frame, q))
+        checkpoint(job)
     templates = _template_features(job, encodings)
+    checkpoint(job)
     located = [(i, e) for i, e in enumerate(encodings) if e.box is not None]
     geo = None if located else _geometric(job, templates)
     evidence = "operator" if located else "appearance"
@@ -214,6 +245,7 @@ def _acquire(
     else:
         # every query row (a template has one per scale) with the encoding it came from
         rows = [(i, q) for i, e in enumerate(encodings) for q in e.queries()]
+        checkpoint(job)
         detected = detector.detect(job.frame, np.stack([q for _, q in rows]))
         found = [d for d in detected if size_consistent(d.box, (), max_area_px=job.max_area_px)]
         log.debug("acquisition of frame %d: %s", job.frame.index, "; ".join(

@@ -152,12 +152,14 @@ class TrackSession(ResultsMixin):
         with self._lock:
             self._pending = list(queries)
             self._clear_pending = False
+        self._worker.cancel()  # whatever runs is for the target being replaced
 
     def clear(self) -> None:
         """Stop tracking; back to IDLE on the next frame."""
         with self._lock:
             self._pending = None
             self._clear_pending = True
+        self._worker.cancel()
 
     def mark_lost(self, reason: str) -> None:
         """Drop the current track on the next frame (any thread), e.g. after a break in the video."""

@@ -62,6 +62,8 @@ class Job:
             negatives with this confidence (calibration.stands_out): the target has no positives yet.
         hard_above: check: a negative scoring at least this is a look-alike of the target; its box
             descriptor comes back in Result.hard for the distractor memory.
+        cancelled: set by Worker.cancel (a new query or a clear): the job stops at its next stage and
+            returns an empty result, so the worker is free at once (a large picture's acquisition).
         geometry: acquire/search: a server.pipeline.geometry.GeometryMatcher (used on the worker thread only).
         templates: search: the template queries' keypoints (geometry.TemplateFeatures); a placement the
             matcher accepts is the target, whatever DINO says (its confidence is a probability).
@@ -93,6 +95,7 @@ class Job:
     hard_above: float = float("inf")
     geometry: Any = None
     templates: tuple[Any, ...] = ()
+    cancelled: threading.Event = field(default_factory=threading.Event)
 
 
 @dataclass
@@ -168,6 +171,7 @@ class Worker:
         self._nice = int(nice)
         self._cond = threading.Condition()
         self._slot: Job | None = None
+        self._running: Job | None = None
         self._busy = False
         self._stop = False
         self.results: deque[Result] = deque()
@@ -178,6 +182,13 @@ class Worker:
     def idle(self) -> bool:
         with self._cond:
             return self._slot is None and not self._busy
+
+    def cancel(self) -> None:
+        """Drop the pending job and tell the running one to stop at its next stage (Job.cancelled)."""
+        with self._cond:
+            self._slot = None
+            if self._running is not None:
+                self._running.cancelled.set()
 
     def submit(self, job: Job) -> None:
         with self._cond:
@@ -210,6 +221,7 @@ class Worker:
                 if self._stop:
                     return
                 job, self._slot, self._busy = self._slot, None, True
+                self._running = job
             t0 = time.perf_counter()
             try:
                 result = self._run(job)
@@ -219,7 +231,7 @@ class Worker:
             result.worker_ms = (time.perf_counter() - t0) * 1e3
             self.results.append(result)
             with self._cond:
-                self._busy = False
+                self._busy, self._running = False, None
                 self._cond.notify_all()
 
 

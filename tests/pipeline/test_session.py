@@ -626,3 +626,18 @@ def test_any_sequence_of_operator_actions_and_faults_stays_inside_the_state_tabl
                 assert session.wait_worker(30.0)
     assert not [r for r in caplog.records if "not a transition" in r.getMessage()]
     assert any("->" in r.getMessage() for r in caplog.records)  # it did go through the machine
+
+
+def test_a_clear_cancels_a_running_acquisition_at_its_next_stage() -> None:
+    frames, truth = make_frames(10, motion=scenes.ellipse_motion(rx=40, ry=20))
+    det = FakeDetector(truth, gate=threading.Event())  # encode blocks: a huge picture being encoded
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([_click(truth[0]), _click(truth[0])])
+        session.update(frames[0])
+        time.sleep(0.2)  # the worker is inside the first encode
+        session.clear()
+        det.gate.set()
+        assert session.wait_worker(10.0)
+        assert det.calls == ["encode"]  # the second query was never encoded, nothing described
+        out = feed(session, frames[1:])
+    assert all(s.state == TrackStatus.IDLE for s, _ in out)
