@@ -70,7 +70,10 @@ def code_state(where: Path = ROOT) -> str:
 
 def checkout(rev: str) -> Path:
     """A `git worktree` of rev under the data dir (made once, reused)."""
-    sha = _git("rev-parse", "--verify", f"{rev}^{{commit}}").strip()
+    try:
+        sha = _git("rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}").strip()
+    except subprocess.CalledProcessError:
+        raise RuntimeError(f"{rev!r} is not a commit of this repository") from None
     path = data_dir() / "checkouts" / sha[:12]
     if not (path / "server").is_dir():
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -259,7 +262,11 @@ def main(argv: list[str] | None = None) -> int:
     state = code_state()
     load = os.getloadavg()[0]
     started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    results = run_all(args, truth, seqs, root)
+    try:
+        results = run_all(args, truth, seqs, root)
+    except (RuntimeError, subprocess.CalledProcessError) as exc:  # a worker or git failed
+        print(f"bench_real: error: {exc}", file=sys.stderr)
+        return 1
     codes = ", ".join(f"{k} at {v['code']}" for k, v in results.items() if "code" in v)
     cap = f"max {args.max_frames} frames per sequence, ours paced {args.pace}"
     print(f"Real footage, {started}, tree at {state} ({codes}), {os.cpu_count()} cores, "
