@@ -38,7 +38,7 @@ from server.pipeline.geometry import GeometryMatcher
 from server.pipeline.jobs import run_job
 from server.pipeline.memory import DescriptorMemory
 from server.pipeline.policy import SEARCHES, TRACKED, Phase, TrackPolicy, allowed, public
-from server.pipeline.quickfind import refind_near
+from server.pipeline.quickfind import appearance_crop, refind_near
 from server.pipeline.session_results import ResultsMixin
 from server.pipeline.session_settings import apply_vision, live_settings
 from server.pipeline.track import BoxTracker
@@ -280,6 +280,7 @@ class TrackSession(ResultsMixin):
             box = first.clipped(frame.width, frame.height)
             self._start_tracker(frame, box)
             self._acquired_box, self._confidence = box, 1.0
+            self._appearance = appearance_crop(frame.image, box)  # the operator's box is the anchor
             job.box, job.catch_up = box, False
             self._transition(Phase.CONFIRMING, "box query: tracking from the frame it was drawn on", frame)
         else:

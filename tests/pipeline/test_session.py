@@ -237,6 +237,21 @@ def test_a_tracker_failure_in_plain_view_is_bridged_by_the_anchor(monkeypatch: p
     assert out[-1][0].redetections == 0  # never lost, never searched
 
 
+def test_a_box_querys_tracker_failing_before_its_descriptors_came_is_bridged_by_its_own_crop(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    motion = scenes.linear_motion((200, 200), (420, 280), (1.0, 1.1))
+    frames, truth = make_frames(40, distractors=(), motion=motion)
+    _flaky_tracker(monkeypatch, frames, {10})
+    det = FakeDetector(truth, gate=threading.Event())  # the descriptors have not come yet
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        out = [session.update(f) for f in frames[:20]]
+        det.gate.set()
+    assert all(s.state == TrackStatus.TRACKING and s.phase == "confirming" for s in out)
+    assert iou(out[10].box, truth[10]) > 0.5  # restarted beside its last box, on the target
+
+
 def test_without_the_anchor_or_at_the_operator_level_a_tracker_failure_is_a_loss(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
