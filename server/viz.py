@@ -94,7 +94,7 @@ class Scene3D:
         port: int = 8081,
         fov_deg: float = 70.0,
         aspect: float = 4 / 3,
-        max_hz: float = 2.0,
+        max_hz: float = 1.0,
         move_m: float = 0.1,
         turn_deg: float = 2.0,
         clock: Callable[[], float] = time.monotonic,
@@ -124,6 +124,10 @@ class Scene3D:
     def _build(self, fov_deg: float, aspect: float) -> None:
         scene = self.server.scene
         scene.set_up_direction("+z")
+        # No shadow-map passes and no image-based lighting: this scene of lines and two small solids does
+        # not need them, and where WebGL is software they are most of each frame's cost.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        scene.configure_environment_map(None)
         scene.add_grid("/ground", width=60.0, height=60.0, cell_size=1.0, section_size=5.0, plane="xy")
         self._drone = scene.add_frame("/drone", axes_length=0.6, axes_radius=0.04)
         self._camera = scene.add_camera_frustum(
