@@ -80,9 +80,12 @@ class ResultsMixin:
             self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
             return False
         self._learn(r)
-        if r.tracker is None:
+        if r.tracker is None:  # the region is right, only its box is stale: keep what it taught, search
             self._last_good = r.box  # the search's size reference
-            self._back_to_search(f"acquisition result of frame {r.frame_index} is stale", frame)
+            self._drop_tracker()
+            self._confidence = None
+            why = f"acquisition result of frame {r.frame_index} is stale"
+            self._transition(Phase.ACQUIRE_SEARCH, why, frame)
             return False
         return self._adopt(r, frame)
 
