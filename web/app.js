@@ -65,7 +65,7 @@ function say(text, bad) {
 
 function chip(id, text, cls) {
   const el = $(id);
-  if (el.textContent !== text) el.textContent = text;
+  if (el.textContent !== text) { el.textContent = text; el.title = text; }  // a cut chip shows it whole
   el.className = `chip ${cls || ""}`;
 }
 
