@@ -65,7 +65,10 @@ function say(text, bad) {
 
 function chip(id, text, cls) {
   const el = $(id);
-  if (el.textContent !== text) { el.textContent = text; el.title = text; }  // a cut chip shows it whole
+  if (el.textContent !== text) {  // a chip cut by its width shows its whole text (and its help) on hover
+    el.textContent = text;
+    el.title = el.dataset.help ? `${text}: ${el.dataset.help}` : text;
+  }
   el.className = `chip ${cls || ""}`;
 }
 
