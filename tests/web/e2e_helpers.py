@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import asdict, dataclass
@@ -54,6 +57,7 @@ class Sample:
     mode: str | None
     alt_m: float | None
     track: str
+    phase: str | None
     score: float | None
     box: list[float] | None
     truth_box: list[float] | None
@@ -75,7 +79,8 @@ class Sample:
         dist = math.hypot(drone[0] - target[0], drone[1] - target[1]) if drone and target else None
         return cls(
             t=round(time.monotonic() - t0, 2), link=bool(v["connected"]), mode=v["flight_mode"],
-            alt_m=v.get("relative_alt_m"), track=tr["state"], score=tr["score"], box=tr["box"],
+            alt_m=v.get("relative_alt_m"), track=tr["state"], phase=tr.get("phase"), score=tr["score"],
+            box=tr["box"],
             truth_box=tru.get("target_box"), visible=tru.get("visible"),
             iou=iou(tr["box"], tru.get("target_box")),
             dist_m=dist, target_ne=target[:2] if target else None,
@@ -88,7 +93,8 @@ class Sample:
     def brief(self) -> str:
         r = lambda x: None if x is None else round(x, 2)  # noqa: E731
         return (
-            f"t={self.t} {self.track} score={r(self.score)} iou={r(self.iou)} vis={self.visible} "
+            f"t={self.t} {self.track}/{self.phase} score={r(self.score)} iou={r(self.iou)} "
+            f"vis={self.visible} "
             f"dist={r(self.dist_m)} mode={self.mode} engaged={self.engaged} ({self.offboard_reason}) "
             f"cmd={self.cmd_m_s} fps={self.stream_fps:.0f} age={self.frame_age_ms:.0f}ms"
         )
@@ -101,6 +107,7 @@ class StatusSampler:
         self.url, self.period = url, 1.0 / hz
         self.rows: list[Sample] = []
         self.latest: dict[str, Any] | None = None
+        self.events: dict[tuple[float, str, str], float] = {}  # (GCS t, kind, message) -> sampler time
         self.t0 = time.monotonic()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -114,6 +121,12 @@ class StatusSampler:
                     continue
                 self.latest = s
                 self.rows.append(Sample.from_status(s, self.t0))
+                for ev in s.get("events") or []:
+                    self.events.setdefault((ev["t"], ev["kind"], ev["message"]), self.now())
+
+    def events_since(self, t: float, kind: str) -> list[str]:
+        """Messages of the GCS events of `kind` first seen at sampler time >= t."""
+        return [msg for (_, k, msg), seen in sorted(self.events.items()) if k == kind and seen >= t]
 
     def since(self, t: float) -> list[Sample]:
         return [r for r in self.rows if r.t >= t]
@@ -146,3 +159,24 @@ class StatusSampler:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(5.0)
+
+
+class CpuHog:
+    """One busy-loop process per core at this process's priority (what a laptop's other programs do).
+
+    A context manager; the processes are ended by their ids on exit.
+    """
+
+    def __init__(self, processes: int | None = None) -> None:
+        self.n = processes or os.cpu_count() or 1
+        self.procs: list[subprocess.Popen[bytes]] = []
+
+    def __enter__(self) -> CpuHog:
+        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(self.n)]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for p in self.procs:
+            p.kill()
+        for p in self.procs:
+            p.wait(5.0)

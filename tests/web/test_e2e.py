@@ -1,52 +1,69 @@
 """End to end through the real parts: `tar-sim` + `tar-gcs serve` as processes, the page in Debian's Chromium.
 
-The operator's whole job, by mouse on the live page: wait for the link and the video, arm and take off
-through the confirm element, draw a box around the target (the truth stream's target_box, converted from
-frame pixels to CSS pixels through the canvas's bounding rect), see `tracking`, engage, watch the drone
-follow the moving target in the truth stream, press STOP and see HOLD. Then the simulator is killed (video,
-MAVLink and truth die at once): the page must say so, and when tar-sim comes back on the same ports the
-page shows the link and the video again without a reload and without restarting the GCS.
+The operator's whole job, by mouse on the live page, 3D view included: wait for the link and the video,
+run the viser 3D view (the page starts it paused where WebGL is software, as in headless Chromium), arm and
+take off through the confirm element, draw a box around the target (the truth stream's target_box,
+converted from frame pixels to CSS pixels through the canvas's bounding rect), see `tracking`, engage,
+watch the drone follow the moving target in the truth stream, press STOP and see HOLD. Then the simulator
+is killed (video, MAVLink and truth die at once): the page must say so, and when tar-sim comes back on the
+same ports the page shows the link and the video again without a reload and without restarting the GCS.
 
-The two tests share one simulator, one GCS and one page, and run in file order. Screenshots:
-artifacts/web/e2e-*.png; the /api/status timeline: artifacts/web/e2e-timeline.jsonl.
+The scenario is `make run`'s: apriltag_sine with its 12 m path. The module runs twice: `alone` (page at
+1400x900) and `cpu-hog` (one busy-loop process per core beside everything, same priority, from before the
+GCS starts; page at 1920x1080). Within a run the two tests share one simulator, one GCS and one page, in
+file order. Screenshots: artifacts/web/e2e-<run>-<step>.png; the /api/status timeline:
+artifacts/web/e2e-<run>-timeline.jsonl.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-import re
+import statistics
 import time
 from collections.abc import Iterator
 from typing import Any
-from urllib.parse import urlparse
 
 import httpx
 import pytest
 from playwright.sync_api import expect
 
 from tests.sim_process import GcsProcess, SimProcess
-from tests.web.conftest import ARTIFACTS, VIEWPORT, screenshot
-from tests.web.e2e_helpers import CANVAS_RECT_JS, Sample, StatusSampler, frame_to_css
+from tests.web.conftest import ARTIFACTS
+from tests.web.conftest import screenshot as save_png
+from tests.web.e2e_helpers import CANVAS_RECT_JS, CpuHog, Sample, StatusSampler, frame_to_css
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser, pytest.mark.models]
 
 TOKEN = "e2e-browser-token"
 TAKEOFF_M = 6.0
-FOLLOW_S = 10.0
-# apriltag_sine's path, shortened from 12 m to 5 m north-south: the tag (0.4 m/s, +-1.5 m sideways) stays in
-# the hovering drone's view (+-3.1 m x +-4.2 m on the ground at 6 m) while the models acquire it, however
-# slow a loaded CI machine makes that; once engaged, only following keeps the drone over it.
-SHORT_PATH = {"target": {"motion": {"length_m": 5.0}}}
-# The viser iframe renders WebGL on the CPU (SwiftShader); tests/web/test_page.py covers it. Here it gets a
-# blank page so that the CPU goes to the vision pipeline under test.
-BLANK = "<!doctype html><title>3D view off in this test</title>"
+FOLLOW_S = 25.0  # the issue's follow: long enough to go from one end of the 12 m path to the other
+VIEWPORTS = {"alone": {"width": 1400, "height": 900}, "cpu-hog": {"width": 1920, "height": 1080}}
+# On the 12 m path (0.4 m/s, +-1.5 m sideways) the tag is in the hovering drone's view (+-3.1 m x +-4.2 m
+# on the ground at 6 m) about 21 s of each 30 s pass: waiting for it takes at most one pass.
+IN_VIEW_WAIT_S = 35.0
+RUN: dict[str, str] = {}  # the module's current run ("alone" / "cpu-hog"), for the screenshots' names
+
+
+def screenshot(page: Any, step: str) -> None:
+    save_png(page, f"e2e-{RUN['load']}-{step}")
+
+
+@pytest.fixture(scope="module", params=list(VIEWPORTS))
+def load(request: pytest.FixtureRequest) -> Iterator[str]:
+    """The machine as the run finds it, or with one busy-loop process per core beside everything."""
+    RUN["load"] = request.param
+    if request.param == "alone":
+        yield request.param
+        return
+    with CpuHog():
+        yield request.param
 
 
 @pytest.fixture(scope="module")
-def sim() -> Iterator[SimProcess]:
-    """tar-sim, scenario apriltag_sine on a 5 m path, on free ports."""
-    with SimProcess("apriltag_sine", overrides=SHORT_PATH) as s:
+def sim(load: str) -> Iterator[SimProcess]:
+    """tar-sim, scenario apriltag_sine as `make run` starts it (its 12 m path), on free ports."""
+    with SimProcess("apriltag_sine") as s:
         yield s
 
 
@@ -59,29 +76,37 @@ def gcs(sim: SimProcess, tmp_path_factory: pytest.TempPathFactory) -> Iterator[G
 
 
 @pytest.fixture(scope="module")
-def sampler(gcs: GcsProcess) -> Iterator[StatusSampler]:
+def sampler(gcs: GcsProcess, load: str) -> Iterator[StatusSampler]:
     s = StatusSampler(gcs.url).start()
     yield s
     s.stop()
-    s.save(ARTIFACTS / "e2e-timeline.jsonl")
+    s.save(ARTIFACTS / f"e2e-{load}-timeline.jsonl")
 
 
 @pytest.fixture(scope="module")
-def page(browser: Any, gcs: GcsProcess, sampler: StatusSampler) -> Iterator[Any]:
-    """The operator page opened with ?token=; JS errors land in page.e2e_errors."""
-    ctx = browser.new_context(viewport=VIEWPORT)
-    viser = sampler.wait(lambda r: True, 10, "a status answer") and (sampler.latest or {}).get("viser_url")
-    if viser:
-        port = urlparse(viser).port
-        ctx.route(re.compile(rf"^http://[^/]+:{port}/"), lambda route: route.fulfill(body=BLANK))
+def page(browser: Any, gcs: GcsProcess, sampler: StatusSampler, load: str) -> Iterator[Any]:
+    """The operator page opened with #token=, its 3D view running; JS errors land in page.e2e_errors."""
+    ctx = browser.new_context(viewport=VIEWPORTS[load])
     p = ctx.new_page()
     errors: list[str] = []
     p.on("pageerror", lambda exc: errors.append(f"pageerror: {exc}"))
     p.on("console", lambda m: errors.append(f"console.{m.type}: {m.text}") if m.type == "error" else None)
     p.e2e_errors = errors
-    p.goto(f"{gcs.url}/?token={TOKEN}")
+    p.goto(f"{gcs.url}/#token={TOKEN}")
+    run_3d_view(p)
     yield p
     ctx.close()
+
+
+def run_3d_view(page: Any) -> None:
+    """Run the viser view as an operator would (the page starts it paused where WebGL is software)."""
+    gl = page.wait_for_function("window.tarStats.view3d", timeout=30_000).json_value()
+    assert gl["available"], f"no 3D view on the page: {gl}"
+    if not gl["running"]:
+        page.get_by_test_id("viser-run").click()
+    expect(page.get_by_test_id("viser")).to_be_visible()
+    canvas = page.frame_locator('[data-testid="viser"]').locator("canvas").first
+    expect(canvas).to_be_attached(timeout=30_000)
 
 
 def status(url: str) -> dict[str, Any]:
@@ -96,15 +121,23 @@ def confirm(page: Any, action: str) -> None:
     expect(page.get_by_test_id("confirm")).to_be_hidden()
 
 
-def draw_box(page: Any, box: list[float]) -> None:
-    """Drag a box on the live video from frame pixel (x0, y0) to (x1, y1), as an operator does."""
+def draw_box(page: Any, box: list[float]) -> float:
+    """Drag a box on the live video from frame pixel (x0, y0) to (x1, y1), as an operator does.
+
+    The drag is short: each mouse event waits for the page's next frame, and the tag moves ~30 px/s in the
+    picture, so ten steps on a busy page (~1 s) put the box on the grass where the tag was.
+
+    Returns:
+        The drag's duration, s.
+    """
     rect = page.evaluate(CANVAS_RECT_JS)
     assert (rect["fw"], rect["fh"]) == (640, 480)
     page.mouse.move(*frame_to_css(rect, box[0], box[1]))
+    t0 = time.monotonic()
     page.mouse.down()
-    page.mouse.move(*frame_to_css(rect, (box[0] + box[2]) / 2, (box[1] + box[3]) / 2), steps=5)
-    page.mouse.move(*frame_to_css(rect, box[2], box[3]), steps=5)
+    page.mouse.move(*frame_to_css(rect, box[2], box[3]), steps=2)
     page.mouse.up()
+    return time.monotonic() - t0
 
 
 def take_off(page: Any, sampler: StatusSampler) -> None:
@@ -112,28 +145,40 @@ def take_off(page: Any, sampler: StatusSampler) -> None:
     expect(link).to_contain_text("connected", timeout=30_000)
     page.wait_for_function("window.tarStats.frames >= 10", timeout=30_000)
     expect(page.get_by_test_id("video-stale")).to_be_hidden()
-    screenshot(page, "e2e-connected")
+    screenshot(page, "connected")
     sampler.wait(lambda r: (sampler.latest or {})["vehicle"]["health_ok"], 20, "vehicle health ok")
     confirm(page, "arm")
     expect(page.get_by_test_id("armed-state")).to_have_text("ARMED", timeout=10_000)
     confirm(page, "takeoff")
     sampler.wait(lambda r: abs((r.alt_m or 0.0) - TAKEOFF_M) < 0.15, 30, f"the drone at {TAKEOFF_M} m")
+    screenshot(page, "airborne")
 
 
 def select_target(page: Any, sampler: StatusSampler) -> Sample:
     """Box the target where the truth stream says it is; returns the first `tracking` sample."""
     models = lambda r: (sampler.latest or {})["track"]["models_ready"]  # noqa: E731
     sampler.wait(models, 90, "the models loaded")
-    sampler.wait(lambda r: r.visible and r.truth_box, 10, "the target in view")
+    # well inside the view, as the issue's operator drew it: >= 60 px from every edge
+    inside = lambda b: b and b[0] > 60 and b[1] > 60 and b[2] < 580 and b[3] < 420  # noqa: E731
+    sampler.wait(lambda r: r.visible and inside(r.truth_box), IN_VIEW_WAIT_S, "the target well in view")
     box = status(sampler.url)["truth"]["target_box"]  # the freshest: the tag moves ~30 px/s in the image
     assert box is not None, "the target left the view"
     t_box = sampler.now()
-    draw_box(page, box)
+    drag_s = draw_box(page, box)
     expect(page.get_by_test_id("message")).to_contain_text("box query")
-    expect(page.get_by_test_id("track-state")).to_contain_text("tracking", timeout=60_000)
-    hit = sampler.wait(lambda r: r.track == "tracking", 5, "tracking in /api/status")
-    screenshot(page, "e2e-tracking")
-    print(f"box drawn -> tracking: {hit.t - t_box:.1f} s, IoU with the truth box {hit.iou}")
+    screenshot(page, "box-drawn")
+    expect(page.get_by_test_id("track-state")).to_contain_text("TRACKING", timeout=60_000)
+    t_chip = sampler.now()
+    first = next((r for r in sampler.since(t_box) if r.track == "tracking"), None)
+    hit = first or sampler.wait(lambda r: r.track == "tracking", 5, "tracking in /api/status")
+    screenshot(page, "tracking")
+    print(
+        f"[{RUN['load']}] box drawn -> tracking: {hit.t - t_box:.2f} s in /api/status, "
+        f"{t_chip - t_box:.2f} s on the page's chip (the drag took {drag_s:.2f} s); IoU with the truth box "
+        f"{hit.iou}"
+    )
+    searched = [r.brief() for r in sampler.since(t_box) if r.t <= hit.t and r.phase == "acquire_search"]
+    assert searched == [], f"the operator's box turned into a search: {searched}"
     assert hit.iou is not None, sampler.tail()
     if hit.iou <= 0.3:
         time.sleep(15.0)  # for the report: does verification notice, and does it find the target again?
@@ -154,7 +199,7 @@ def follow(page: Any, sampler: StatusSampler) -> list[Sample]:
     expect(page.get_by_test_id("flight-mode")).to_contain_text("OFFBOARD", timeout=5_000)
     t0 = sampler.now()
     time.sleep(FOLLOW_S / 2)
-    screenshot(page, "e2e-following")
+    screenshot(page, "following")
     time.sleep(FOLLOW_S / 2)
     return [r for r in sampler.since(t0) if r.dist_m is not None]
 
@@ -181,20 +226,29 @@ def check_follow(rows: list[Sample], timeline: str) -> None:
     assert max(dists) < 2.0, f"the target got away: {summary}"
     assert sum(late) / len(late) < 1.0, f"the drone lags the target: {summary}"
     tracked = sum(r.track == "tracking" for r in rows) / len(rows)
+    in_view = sum(bool(r.visible) for r in rows) / len(rows)
+    fps = statistics.median(r.stream_fps for r in rows)
+    print(
+        f"[{RUN['load']}] follow {FOLLOW_S:.0f} s: {summary.split(';')[0]}; tracking {tracked:.0%}, "
+        f"tag in view {in_view:.0%}, stream {fps:.0f} fps (median)"
+    )
     assert tracked > 0.8, f"tracking {tracked:.0%} of the follow: {summary}"
-    print(f"follow: {summary.split(';')[0]}")
 
 
+@pytest.mark.timeout(600)  # models loading beside a CPU hog, takeoff, up to a pass of the tag, the follow
 def test_box_on_live_video_tracks_follows_and_stops(page: Any, sampler: StatusSampler) -> None:
     take_off(page, sampler)
     select_target(page, sampler)
+    t_follow = sampler.now()
     rows = follow(page, sampler)
+    watchdog = sampler.events_since(t_follow, "watchdog")
     check_follow(rows, "\n".join(r.brief() for r in rows[::5]))
+    assert watchdog == [], f"the offboard watchdog acted while following: {watchdog}"
     t_stop = time.monotonic()
     page.get_by_test_id("stop").click()
     expect(page.get_by_test_id("flight-mode")).to_contain_text("HOLD", timeout=2_500)
     stop_to_hold_s = time.monotonic() - t_stop
-    screenshot(page, "e2e-hold")
+    screenshot(page, "hold")
     expect(page.get_by_test_id("offboard-state")).to_contain_text("off")
     print(f"STOP click -> HOLD chip: {stop_to_hold_s:.2f} s")
     assert page.e2e_errors == [], page.e2e_errors
@@ -208,12 +262,12 @@ def test_sim_killed_then_restarted_comes_back_without_reload(page: Any, sim: Sim
     expect(stale).to_be_visible(timeout=5_000)
     expect(link).to_contain_text("LOST", timeout=5_000)
     expect(page.get_by_test_id("track-state")).to_contain_text("no video")
-    screenshot(page, "e2e-sim-killed")
+    screenshot(page, "sim-killed")
     frames = page.evaluate("window.tarStats.frames")
     sim.start()
     expect(link).to_contain_text("connected", timeout=30_000)
     expect(stale).to_be_hidden(timeout=30_000)
     page.wait_for_function(f"window.tarStats.frames > {frames + 30}", timeout=20_000)
     assert page.evaluate("window.e2eSamePage === true"), "the page was reloaded"
-    screenshot(page, "e2e-sim-back")
+    screenshot(page, "sim-back")
     assert page.e2e_errors == [], page.e2e_errors
