@@ -65,22 +65,24 @@ class ResultsMixin:
             self._back_to_search("no region of the frame matches the picture yet", frame)
             return False
         self.box_memory.reset(r.box_descriptor)
-        if r.negatives is not None:
-            self.scores.add_negatives(r.negatives)
         self._acquired_box = self._acquired_box or r.box
-        if self._phase == Phase.CONFIRMING:  # a box query: the fast path already tracks it
+        # The operator's region or a keypoint placement is the target: learn from its frame. A picture's
+        # best DINO region is a guess: its samples may be of the wrong place and its surround, so nothing
+        # is learnt until a check verifies it (a first check with no positives must stand out, _on_check).
+        trusted = r.evidence != "appearance"
+        if trusted:
+            if r.negatives is not None:
+                self.scores.add_negatives(r.negatives)
             self._learn(r)
+        if self._phase == Phase.CONFIRMING:  # a box query: the fast path already tracks it
             return False
-        # a template's region found by DINO, not shown by the operator nor placed by keypoints
-        found = r.descriptor is not None and r.evidence == "appearance"
         negs = r.negatives if r.negatives is not None else np.zeros(0)
         own = r.box_score if r.box_score is not None else -1.0
-        if found and not stands_out(own, negs, self.policy.accept_confidence):
+        if not trusted and not stands_out(own, negs, self.policy.accept_confidence):
             self._last_good = r.box
             self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
             return False
-        self._learn(r)
-        if r.tracker is None:  # the region is right, only its box is stale: keep what it taught, search
+        if r.tracker is None:  # only its box is stale: keep what it taught (if anything), search
             self._last_good = r.box  # the search's size reference
             self._drop_tracker()
             self._confidence = None
@@ -132,8 +134,10 @@ class ResultsMixin:
             return True
         cal = self.scores.snapshot()
         conf = cal.confidence(r.score)
-        if r.negatives is not None:
-            self.scores.add_negatives(r.negatives)
+        negs = r.negatives if r.negatives is not None else np.zeros(0)
+        if cal.n_pos == 0:  # nothing verified yet (a picture's guess): it must stand out of its own frame
+            conf = 0.99 if stands_out(r.score, negs, self.policy.accept_confidence) else 0.01
+        self.scores.add_negatives(negs)
         log.debug("check of frame %d: similarity %.3f, confidence %.2f (target %.2f, negatives %.2f +- %.2f)",
                   r.frame_index, r.score, conf, cal.mu_pos, cal.mu_neg, cal.sigma)  # fmt: skip
         if conf >= self.policy.loss_confidence and r.score >= self.policy.floor_similarity:
