@@ -299,8 +299,10 @@ class Mission:
             yield item
 
     # ------------------------------------------------------------------ operator actions
-    async def set_target(self, query: Query) -> None:
-        """Queue a query for the next frame. Raises QueryError (bad query) or PipelineError (not ready)."""
+    async def set_target(self, query: Query, frame: int | None = None) -> None:
+        """Queue a query for the next frame, given on video frame `frame` (None: the current one).
+
+        Raises QueryError (bad query) or PipelineError (not ready)."""
         if isinstance(query, Text):
             from server.pipeline.errors import UnsupportedQueryError
 
@@ -312,7 +314,7 @@ class Mission:
             query.validate(*size)
         elif isinstance(query, Template):
             query.validate()
-        self.vision.set_queries([query])
+        self.vision.set_queries([query], frame)
         self._event("target", f"new {type(query).__name__.lower()} query")
 
     async def clear_target(self) -> None:

@@ -110,11 +110,12 @@ class VisionLoop:
     def stats(self) -> SourceStats | None:
         return self.source.stats() if self.source is not None else None
 
-    def set_queries(self, queries: list[Query]) -> None:
-        """Hand queries to the session (applied on the next frame). Raises PipelineError when not ready."""
+    def set_queries(self, queries: list[Query], frame: int | None = None) -> None:
+        """Hand queries to the session (applied on the next frame; given on video frame `frame`, None: the
+        current one). Raises PipelineError when not ready."""
         if self.session is None:
             raise PipelineError(self.model_error or "the models are still loading: try again in a moment")
-        self.session.set_queries(queries)
+        self.session.set_queries(queries, frame)
 
     def clear(self) -> None:
         if self.session is not None:

@@ -57,8 +57,8 @@ class StubSession:
         box = Box(x, 50.0, x + 40.0, 90.0)
         return TrackState(frame.index, frame.t, TrackStatus.TRACKING, box=box, mask=mask)
 
-    def set_queries(self, queries: list[Any]) -> None:
-        self.queries = queries
+    def set_queries(self, queries: list[Any], frame_index: int | None = None) -> None:
+        self.queries, self.given_on = queries, frame_index
 
     def clear(self) -> None:
         self.queries = []

@@ -248,6 +248,8 @@ video.addEventListener("mousemove", (ev) => {
   const p = framePoint(ev);
   state.drag.x1 = p.x; state.drag.y1 = p.y;
 });
+// The frame the operator saw when letting go: the GCS applies the query there and tracks it to now.
+const shown = () => (video.dataset.frameIndex ? { frame: Number(video.dataset.frameIndex) } : {});
 window.addEventListener("mouseup", async (ev) => {
   const d = state.drag;
   if (!d) return;
@@ -256,12 +258,12 @@ window.addEventListener("mouseup", async (ev) => {
   try {
     if (moved < 6) {
       const x = Math.round(d.x0 * 10) / 10, y = Math.round(d.y0 * 10) / 10;
-      await api("POST", "/api/target/click", { x, y });
+      await api("POST", "/api/target/click", { x, y, ...shown() });
       say(`click query at ${Math.round(x)}, ${Math.round(y)} px`);
     } else {
       const box = [Math.min(d.x0, d.x1), Math.min(d.y0, d.y1), Math.max(d.x0, d.x1), Math.max(d.y0, d.y1)]
         .map((v) => Math.round(v * 10) / 10);
-      await api("POST", "/api/target/box", { box });
+      await api("POST", "/api/target/box", { box, ...shown() });
       say(`box query ${box.map(Math.round).join(", ")} px`);
     }
   } catch (_) { /* said */ }

@@ -8,12 +8,20 @@ from pydantic import BaseModel, ConfigDict, Field
 
 # strict: a JSON number only (no true/false or "1" coerced to a coordinate)
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+FrameIndex = Annotated[int, Field(ge=0, strict=True)]
+
+
+FRAME_DOC = (
+    "index of the video frame the operator saw when giving the query (the `frame` of /ws/video's header): "
+    "the query is applied on that frame and tracked forward to the present; omitted: the current frame"
+)
 
 
 class ClickBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
     x: FiniteFloat = Field(description="pixel column in the camera frame")
     y: FiniteFloat = Field(description="pixel row in the camera frame")
+    frame: FrameIndex | None = Field(None, description=FRAME_DOC)
 
 
 class BoxBody(BaseModel):
@@ -21,6 +29,7 @@ class BoxBody(BaseModel):
     box: Annotated[
         list[FiniteFloat], Field(min_length=4, max_length=4, description="[x0, y0, x1, y1] pixels")
     ]
+    frame: FrameIndex | None = Field(None, description=FRAME_DOC)
 
 
 class ActionResult(BaseModel):

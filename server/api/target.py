@@ -37,9 +37,11 @@ def _query_problem(query: Click | Box | Template, frame: tuple[object, object]) 
     return "the template must be an RGB picture of at least 8x8 px"
 
 
-async def _apply(mission: MissionDep, query: Click | Box | Template, what: str) -> ActionResult:
+async def _apply(
+    mission: MissionDep, query: Click | Box | Template, what: str, frame: int | None = None
+) -> ActionResult:
     try:
-        await mission.set_target(query)
+        await mission.set_target(query, frame)
     except QueryError as exc:
         stream = mission.snapshot().get("stream") or {}
         frame = (stream.get("width"), stream.get("height"))
@@ -51,14 +53,16 @@ async def _apply(mission: MissionDep, query: Click | Box | Template, what: str) 
 
 @router.post("/click", responses=responses(400, 409))
 async def click(body: ClickBody, mission: MissionDep) -> ActionResult:
-    """Select the object under a pixel of the current frame; 409 before the first frame or the models."""
-    return await _apply(mission, Click(body.x, body.y), "click")
+    """Select the object under a pixel of the frame `frame` (default: the current one); 409 before the first
+    frame or the models."""
+    return await _apply(mission, Click(body.x, body.y), "click", body.frame)
 
 
 @router.post("/box", responses=responses(400, 409))
 async def box(body: BoxBody, mission: MissionDep) -> ActionResult:
-    """Select the object inside a box [x0, y0, x1, y1] of the current frame; 409 as for a click."""
-    return await _apply(mission, Box(*body.box), "box")
+    """Select the object inside a box [x0, y0, x1, y1] of the frame `frame` (default: the current one);
+    409 as for a click."""
+    return await _apply(mission, Box(*body.box), "box", body.frame)
 
 
 async def read_image_upload(request: Request, image: UploadFile, max_pixels: int) -> np.ndarray:

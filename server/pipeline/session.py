@@ -38,7 +38,8 @@ from server.pipeline.geometry import GeometryMatcher
 from server.pipeline.jobs import run_job
 from server.pipeline.memory import DescriptorMemory
 from server.pipeline.policy import SEARCHES, TRACKED, Phase, TrackPolicy, allowed, public
-from server.pipeline.quickfind import appearance_crop, refind_near
+from server.pipeline.quickfind import refind_near
+from server.pipeline.session_queries import QueriesMixin
 from server.pipeline.session_results import ResultsMixin
 from server.pipeline.session_settings import apply_vision, live_settings
 from server.pipeline.track import BoxTracker
@@ -48,7 +49,7 @@ from server.pipeline.worker import FrameBuffer, Job, Result, Worker
 log = logging.getLogger(__name__)
 
 
-class TrackSession(ResultsMixin):
+class TrackSession(QueriesMixin, ResultsMixin):
     """Tracks one object through a frame stream with a detector on a worker thread.
 
     Thread-safety: `update` is called from one thread (the frame loop); `set_queries`, `clear`,
@@ -94,6 +95,7 @@ class TrackSession(ResultsMixin):
         self.scores = ScoreModel()
         self._lock = threading.Lock()
         self._pending: list[Query] | None = None
+        self._pending_at: int | None = None
         self._clear_pending = False
         self._lost_reason: str | None = None
         self._generation = 0
@@ -145,12 +147,18 @@ class TrackSession(ResultsMixin):
         """The target's current score model (a snapshot)."""
         return self.scores.snapshot()
 
-    def set_queries(self, queries: list[Query]) -> None:
-        """Track what `queries` show, from the next frame on (any state; replaces the current target)."""
+    def set_queries(self, queries: list[Query], frame_index: int | None = None) -> None:
+        """Track what `queries` show (any state; replaces the current target), from the next frame on.
+
+        Args:
+            queries: the operator's queries.
+            frame_index: the frame they were given on (what the operator saw): when it is still buffered,
+                they are applied there and tracked forward to the present; None: the next frame.
+        """
         if not queries:
             raise ValueError("set_queries needs at least one query")
         with self._lock:
-            self._pending = list(queries)
+            self._pending, self._pending_at = list(queries), frame_index
             self._clear_pending = False
         self._worker.cancel()  # whatever runs is for the target being replaced
 
@@ -246,12 +254,6 @@ class TrackSession(ResultsMixin):
         self.scores.reset()  # its samples and look-alikes were of the wrong box's surround
         self._transition(Phase.ACQUIRE_SEARCH, reason, frame)
 
-    def _await_acquisition(self, reason: str, frame: Frame) -> None:
-        """A box query's tracker failed before its descriptors came: drop it, keep the acquisition in flight
-        (same generation), which then searches the fresh frames."""
-        self._tracker, self._box = None, None
-        self._transition(Phase.ACQUIRING, reason, frame)
-
     def _start_tracker(self, frame: Frame, box: Box, tracker: BoxTracker | None = None) -> None:
         """Track from `box` on `frame` (a new tracker unless a caught-up one is given)."""
         if tracker is None:
@@ -260,51 +262,6 @@ class TrackSession(ResultsMixin):
         self._tracker, self._tracker_at = tracker, frame.index
         self._box = self._last_good = box
         self._fails = 0
-
-    # ---- fast path: commands ------------------------------------------------------------------------
-
-    def _take_commands(self, frame: Frame) -> None:
-        with self._lock:
-            pending, self._pending = self._pending, None
-            clear, self._clear_pending = self._clear_pending, False
-        if clear:
-            self._reset_target()
-            self._transition(Phase.IDLE, "target cleared", frame)
-        if pending is None:
-            return
-        self._reset_target()
-        first = pending[0]
-        job = Job("acquire", self._generation, frame, queries=pending, max_area_px=self._max_area(frame),
-                  geometry=self._geometry)  # fmt: skip
-        if isinstance(first, Box):  # the operator's box is the target on this frame: track it now
-            box = first.clipped(frame.width, frame.height)
-            self._start_tracker(frame, box)
-            self._acquired_box, self._confidence = box, 1.0
-            self._appearance = appearance_crop(frame.image, box)  # the operator's box is the anchor
-            job.box, job.catch_up = box, False
-            self._transition(Phase.CONFIRMING, "box query: tracking from the frame it was drawn on", frame)
-        else:
-            self._transition(Phase.ACQUIRING, f"{type(first).__name__.lower()} query", frame)
-        self._worker.submit(job)
-
-    def _take_lost(self, frame: Frame) -> None:
-        with self._lock:
-            reason, self._lost_reason = self._lost_reason, None
-        if reason is None:
-            return
-        self._frames.mark_break(frame.index)  # nothing computed before this frame carries over
-        if self._phase in (Phase.IDLE, Phase.ACQUIRING, Phase.ACQUIRE_SEARCH):
-            return  # an acquisition in flight now finds its box stale and searches
-        if self._phase == Phase.CONFIRMING and not len(self.memory):
-            self._await_acquisition(f"track dropped before the descriptors came: {reason}", frame)
-            return
-        if self.level != RedetectLevel.TRACKER:
-            self._lose(f"track dropped: {reason}", frame)
-            return
-        if self._tracker is not None and self._last_good is not None:
-            self._start_tracker(frame, self._last_good)
-        self._box, self._lost_frames = None, 0
-        self._transition(Phase.LOST, f"track dropped: {reason}", frame)
 
     # ---- fast path: tracker and scheduling ----------------------------------------------------------
 

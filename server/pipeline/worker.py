@@ -259,6 +259,13 @@ class FrameBuffer:
         with self._lock:
             self._break = max(self._break, int(index))
 
+    def at(self, index: int) -> Frame | None:
+        """The buffered frame `index` when the frames since it are continuous (no eviction, no break)."""
+        with self._lock:
+            if self._evicted >= index or self._break > index:
+                return None
+            return next((f for f in self._frames if f.index == index), None)
+
     def since(self, index: int) -> tuple[list[Frame], bool]:
         """The buffered frames newer than `index`, oldest first, and whether they do NOT continue it.
 

@@ -44,7 +44,7 @@ class FakeMission:
             "stream": {"fps": 30.0, "latency_ms": 40.0, "connected": True, "width": 640, "height": 480},
         }
 
-    async def set_target(self, query: Query) -> None:
+    async def set_target(self, query: Query, frame: int | None = None) -> None:
         if isinstance(query, Click | Box):
             query.validate(640, 480)
         if isinstance(query, Template):

@@ -656,3 +656,18 @@ def test_a_clear_cancels_a_running_acquisition_at_its_next_stage() -> None:
         assert det.calls == ["encode"]  # the second query was never encoded, nothing described
         out = feed(session, frames[1:])
     assert all(s.state == TrackStatus.IDLE for s, _ in out)
+
+
+@pytest.mark.parametrize("given", ["box", "click"])
+def test_a_query_given_on_an_older_frame_is_applied_there_and_tracked_forward(moving, given: str) -> None:
+    frames, truth = moving  # the cat has moved off its frame-0 box by frame 30
+    det = FakeDetector(truth)
+    with _session(det, RedetectLevel.AUTO) as session:
+        out = [(session.update(f), 0.0) for f in frames[:30]]
+        session.set_queries([truth[0] if given == "box" else _click(truth[0])], frame_index=0)
+        out += feed(session, frames[30:], every=1)
+    tracked = [(s, i) for i, (s, _) in enumerate(out) if s.state == TrackStatus.TRACKING]
+    assert tracked
+    assert all(iou(s.box, truth[s.frame]) > 0.5 for s, _ in tracked)  # never the stale frame-0 box
+    assert det.encoded_on == 0  # the models looked at the frame the operator saw
+    assert out[-1][0].state == TrackStatus.TRACKING

@@ -267,7 +267,7 @@ class ScriptedMission:
             await asyncio.sleep(1.0 / self.state_hz)
 
     # ----- control -----
-    async def set_target(self, query: Query) -> None:
+    async def set_target(self, query: Query, frame: int | None = None) -> None:
         if isinstance(query, Click | Box):
             query.validate(WIDTH, HEIGHT)
         if isinstance(query, Template):

@@ -1,0 +1,91 @@
+"""The half of TrackSession's fast path that takes the operator's commands: new queries, clears, breaks.
+
+A mixin of server.pipeline.session.TrackSession (it uses that class's state and its `_transition`,
+`_reset_target`, `_start_tracker`, `_lose`); split out only to keep each file readable. Runs on the fast
+path's thread.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING
+
+from server.pipeline.policy import Phase
+from server.pipeline.quickfind import appearance_crop
+from server.pipeline.types import Box, Frame, RedetectLevel
+from server.pipeline.worker import Job
+
+if TYPE_CHECKING:
+    from server.pipeline.session import TrackSession
+
+log = logging.getLogger("server.pipeline.session")
+
+
+class QueriesMixin:
+    """Starts, clears and drops targets (see the module docstring)."""
+
+    def _take_commands(self: TrackSession, frame: Frame) -> None:
+        with self._lock:
+            pending, self._pending, at = self._pending, None, self._pending_at
+            clear, self._clear_pending = self._clear_pending, False
+        if clear:
+            self._reset_target()
+            self._transition(Phase.IDLE, "target cleared", frame)
+        if pending is None:
+            return
+        self._reset_target()
+        first, given = pending[0], self._given_on(at, frame)
+        job = Job("acquire", self._generation, given, queries=pending, max_area_px=self._max_area(frame),
+                  geometry=self._geometry)  # fmt: skip
+        if isinstance(first, Box) and given is not frame:  # drawn on an older frame: tracked forward
+            box = first.clipped(frame.width, frame.height)
+            self._acquired_box, self._appearance = box, appearance_crop(given.image, box)
+            job.box = box
+            why = f"box drawn on frame {given.index}, {frame.index - given.index} frames ago"
+            self._transition(Phase.ACQUIRING, f"{why}: tracked forward from there", frame)
+        elif isinstance(first, Box):  # the operator's box is the target on this frame: track it now
+            box = first.clipped(frame.width, frame.height)
+            self._start_tracker(frame, box)
+            self._acquired_box, self._confidence = box, 1.0
+            self._appearance = appearance_crop(frame.image, box)  # the operator's box is the anchor
+            job.box, job.catch_up = box, False
+            self._transition(Phase.CONFIRMING, "box query: tracking from the frame it was drawn on", frame)
+        else:
+            self._transition(Phase.ACQUIRING, f"{type(first).__name__.lower()} query", frame)
+        self._worker.submit(job)
+
+    def _given_on(self: TrackSession, at: int | None, frame: Frame) -> Frame:
+        """The buffered frame a query was given on, or `frame` (none given, it is this one, or it can no
+        longer be reached continuously: then the query applies to the present frame)."""
+        if at is None or at >= frame.index:
+            return frame
+        given = self._frames.at(at)
+        if given is None:
+            log.info("query given on frame %d, no longer buffered: applied on frame %d", at, frame.index)
+            return frame
+        return given
+
+    def _take_lost(self: TrackSession, frame: Frame) -> None:
+        with self._lock:
+            reason, self._lost_reason = self._lost_reason, None
+        if reason is None:
+            return
+        self._frames.mark_break(frame.index)  # nothing computed before this frame carries over
+        if self._phase in (Phase.IDLE, Phase.ACQUIRING, Phase.ACQUIRE_SEARCH):
+            return  # an acquisition in flight now finds its box stale and searches
+        if self._phase == Phase.CONFIRMING and not len(self.memory):
+            self._await_acquisition(f"track dropped before the descriptors came: {reason}", frame)
+            return
+        if self.level != RedetectLevel.TRACKER:
+            self._lose(f"track dropped: {reason}", frame)
+            return
+        if self._tracker is not None and self._last_good is not None:
+            self._start_tracker(frame, self._last_good)
+        self._box, self._lost_frames = None, 0
+        self._transition(Phase.LOST, f"track dropped: {reason}", frame)
+
+    def _await_acquisition(self: TrackSession, reason: str, frame: Frame) -> None:
+        """A box query's tracker failed before its descriptors came: drop it, keep the acquisition in flight
+        (same generation), which then searches the fresh frames."""
+        self._tracker, self._box = None, None
+        self._transition(Phase.ACQUIRING, reason, frame)
