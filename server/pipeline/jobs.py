@@ -148,7 +148,9 @@ def _search(
             return Result("search", job.generation, job.frame.index, 0.0)
     checkpoint(job)
     for d in detector.detect(job.frame, job.query_vec[None, :]):
-        score = float(detector.match_in_box(job.frame, job.query_vec, d.box))  # scored as the checks are
+        # The region's own (mask-pooled) similarity: a SAM mask's tight box, inset as a check's box is,
+        # keeps only a small target's central patch or two (a 35 px robot scored 0.58 so, 0.78 by its mask).
+        score = float(d.score)
         if score >= job.accept and _acceptable(job, detector, d.box, score, tried):
             log.debug("search of frame %d: found %.2f at %s in %.0f ms", job.frame.index, score,
                       [round(v) for v in d.box.as_list()], (time.perf_counter() - t0) * 1e3)  # fmt: skip
@@ -165,9 +167,10 @@ def _acceptable(job: Job, detector: Any, box: Box, score: float, tried: list[str
     if not size_consistent(box, job.size_refs, job.size_ratio_max, job.max_area_px):
         tried.append(f"{where} {score:.2f} refused: size")
         return False
-    if job.stand_out is not None and job.query_vec is not None:
+    if job.stand_out is not None and job.query_vec is not None:  # scored like its negatives and checks
         negs, _ = negatives(detector, job.frame, box, job.query_vec)
-        if not stands_out(score, negs, job.stand_out):
+        own = float(detector.match_in_box(job.frame, job.query_vec, box))
+        if not stands_out(own, negs, job.stand_out):
             tried.append(f"{where} {score:.2f} refused: does not stand out of its frame")
             return False
     if job.calibration is not None and job.box_query is not None and len(job.calibration.distractors):
