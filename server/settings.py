@@ -34,10 +34,10 @@ class ModelSettings(Section):
     sam_encoder_path: Path | None = None
     sam_decoder_path: Path | None = None
     threads: int = Field(2, ge=1, le=64)
-    # How much nicer than the fast path the model threads run (Linux; server/pipeline/priority.py). +5
-    # gives a busy model thread a third of a fast-path thread's CPU weight: the fast path wins, and the
-    # models still get a third of a core beside another program's busy loop (+10: a tenth).
-    nice: int = Field(5, ge=0, le=19)
+    # How much nicer than the fast path the model threads run (Linux; server/pipeline/priority.py). Off by
+    # default: measured (benchmarks/bench_load.py, docs/benchmarks.md), +5 did not raise the fast path's rate
+    # (30 fps either way) and made model jobs 1.5x slower alone and 10x slower beside other busy programs.
+    nice: int = Field(0, ge=0, le=19)
     dino_short_side_px: int = Field(336, ge=112, le=1008, multiple_of=14)
     precision: Literal["int8", "fp32"] = "int8"
 
