@@ -65,7 +65,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
         policy: TrackPolicy | None = None,
         memory_size: int = 32,
         max_side_px: int | None = None,
-        buffer_frames: int = 90,
+        buffer_frames: int = 180,
         catchup_steps: int = 6,
         worker_nice: int = 0,
         **policy_fields: Any,
@@ -78,7 +78,8 @@ class TrackSession(QueriesMixin, ResultsMixin):
         policy: the thresholds (TrackPolicy() when None); `policy_fields` (e.g. tau_frames=5) override it.
         memory_size: descriptors kept in each memory.
         max_side_px: BoxTracker's target size bound, px (None: the tracker kind's default).
-        buffer_frames: recent frames kept for the worker's catch-up.
+        buffer_frames: recent frames kept for the worker's catch-up (180: 6 s at 30 fps, ~165 MB at 640x480;
+            a model job on a machine shared with the operator's browser took 4-9 s and found 3 s gone).
         catchup_steps: steps a catch-up round aims to cover the buffered frames in (worker.catch_up).
         worker_nice: the worker thread runs this much nicer than the caller (server.pipeline.priority).
         """

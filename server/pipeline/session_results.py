@@ -92,9 +92,8 @@ class ResultsMixin:
         return self._adopt(r, frame)
 
     def _learn(self: TrackSession, r: Result) -> None:
-        """The acquired box as the first positive, and the hardest negatives of its frame as look-alikes."""
-        if r.box_score is not None:
-            self.scores.add_positive(r.box_score)
+        """The hardest negatives of the acquisition's frame as look-alikes. Its own box is no positive: the
+        memory was made from it, so it scores itself near 1 (0.99 live), far above any later view."""
         for sim, desc in r.hard:
             self.scores.add_distractor(desc, sim)
 
@@ -135,8 +134,8 @@ class ResultsMixin:
         cal = self.scores.snapshot()
         conf = cal.confidence(r.score)
         negs = r.negatives if r.negatives is not None else np.zeros(0)
-        if cal.n_pos == 0:  # nothing verified yet (a picture's guess): it must stand out of its own frame
-            conf = 0.99 if stands_out(r.score, negs, self.policy.accept_confidence) else 0.01
+        if cal.n_pos == 0:  # the first check: the box must beat every negative of its own frame
+            conf = 0.99 if stands_out(r.score, negs, self.policy.loss_confidence) else 0.01
         self.scores.add_negatives(negs)
         log.debug("check of frame %d: similarity %.3f, confidence %.2f (target %.2f, negatives %.2f +- %.2f)",
                   r.frame_index, r.score, conf, cal.mu_pos, cal.mu_neg, cal.sigma)  # fmt: skip

@@ -418,9 +418,13 @@ def test_a_wrong_lock_is_caught_by_the_first_check_right_after_adoption(moving, 
     first = states.index(TrackStatus.TRACKING)
     assert iou(out[first][0].box, truth[first]) == 0.0  # the wrong lock
     assert det.calls[:2] == ["encode", "describe"]  # the check came right after adoption
-    assert states[first + 1] == TrackStatus.ACQUIRING  # the failed first check searches again...
-    assert out[first + 1][0].phase == "acquire_search"
-    again = first + 1 + states[first + 1 :].index(TrackStatus.TRACKING)
+    if level == RedetectLevel.AUTO and states[first + 1] == TrackStatus.TRACKING:
+        assert iou(out[first + 1][0].box, truth[first + 1]) > 0.5  # the check's detection re-centred it
+        again = first + 1
+    else:  # the failed first check searches again...
+        assert states[first + 1] == TrackStatus.ACQUIRING
+        assert out[first + 1][0].phase == "acquire_search"
+        again = first + 1 + states[first + 1 :].index(TrackStatus.TRACKING)
     assert again < first + 6  # ...and finds the cat on a fresh frame
     assert all(iou(out[i][0].box, truth[i]) > 0.5 for i in range(again, 40))
     assert out[-1][0].redetections == 0
