@@ -237,9 +237,9 @@ def check_follow(rows: list[Sample], timeline: str) -> None:
 
 @pytest.mark.timeout(600)  # models loading beside a CPU hog, takeoff, up to a pass of the tag, the follow
 @pytest.mark.xfail(
-    reason="issue 12, open: with the real page and 3D view on the 2-core machine the first check after a drawn "
-    "box found the tracker off the tag (similarity 0.28) or the acquisition took 4-9 s; the harness draws the "
-    "truth box of the status time while the page sends the frame shown at mouse-up (see the issue's notes)",
+    reason="issue 12, open: with the real page and 3D view on the 2-core machine the first check after "
+    "a drawn box found the tracker off the tag (similarity 0.28) or the acquisition took 4-9 s; the harness "
+    "draws the truth box of the status time, the page sends the frame shown at mouse-up (issue notes)",
     strict=False,
 )
 def test_box_on_live_video_tracks_follows_and_stops(page: Any, sampler: StatusSampler) -> None:
