@@ -313,7 +313,9 @@ def _recentre(
     new_tracker: Callable[[], BoxTracker],
     steps: int,
 ) -> Result:
-    """A check's result moved to `box` on the job's frame, with a tracker caught up from there."""
+    """A check's result moved to `box` on the job's frame, with a tracker caught up from there (the tracked
+    box's own similarity stays in `box_score`: the check is judged on it if the move cannot be adopted)."""
+    result.box_score = result.score
     result.box, result.mask, result.score = box, mask, score
     result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, box, frames, steps)
     result.gap = result.tracker is None

@@ -131,6 +131,8 @@ class ResultsMixin:
             return False
         if r.tracker is not None and self._adopt(r, frame):
             return True
+        if r.tracker is not None and r.box_score is not None:  # the move could not be adopted: judge the
+            r.score = r.box_score  # box the tracker is on, not the detection elsewhere
         cal = self.scores.snapshot()
         conf = cal.confidence(r.score)
         negs = r.negatives if r.negatives is not None else np.zeros(0)

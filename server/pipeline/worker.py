@@ -123,7 +123,8 @@ class Result:
         evidence: acquire/search: "geometry" when a template's keypoints placed the box, "operator" for a
             click or box, else "appearance" (DINO).
         templates: acquire: the template queries' keypoints, for the searches (Job.templates).
-        box_score: acquire: the acquired box's own similarity, scored like a check (a first positive).
+        box_score: check: the tracked box's own similarity when `score` is a detection elsewhere;
+            acquire: the acquired box's own similarity, scored like a check (a first positive).
         crop: check: (h, w) uint8 grey crop of the checked box (the session keeps the last one that passed
             as the search's `appearance`).
         error: one line when the job raised.
