@@ -38,7 +38,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.pipeline.geometry import GeometryMatcher
-from server.pipeline.template_match import TemplateFinder, box_iou, confirm
+from server.pipeline.template_match import TemplateFinder, confirm
+from server.pipeline.track import iou as box_iou
 from server.pipeline.types import Box, Frame, Template
 from tests.pipeline import opencv_data
 

@@ -101,11 +101,16 @@ def _box_array(boxes: Sequence[BoxLike | None]) -> np.ndarray:
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise IoU of two (N, 4) XYXY arrays; 0 where a row of either is NaN."""
+    """Row-wise IoU of two (N, 4) XYXY arrays, in [0, 1]; 0 where a row of either is NaN or the union is
+    empty (the one array IoU of the evaluation: server.evaluation.report uses it too)."""
     ix = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0.0, None)
     iy = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0.0, None)
     inter = ix * iy
-    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
+
+    def area(x: np.ndarray) -> np.ndarray:
+        return np.clip(x[:, 2] - x[:, 0], 0.0, None) * np.clip(x[:, 3] - x[:, 1], 0.0, None)
+
+    union = area(a) + area(b) - inter
     with np.errstate(invalid="ignore", divide="ignore"):
         out = np.where(union > 0, inter / union, 0.0)
     return np.nan_to_num(out, nan=0.0)

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from server.evaluation.dtw import DTWResult, dtw
+from server.evaluation.longterm import box_iou
 from server.evaluation.records import Run, load_run, parse_distractor_cell
 from server.evaluation.resample import TrajectoryInputError, align_trajectories
 
@@ -43,16 +44,6 @@ LOST_STATES = ("lost", "redetecting")
 
 class ReportError(ValueError):
     """A run folder cannot be scored (missing or too short truth). The message is one clear line."""
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of boxes row by row. a, b: (n, 4) XYXY pixels; returns (n,) in [0, 1] (0 for empty unions)."""
-    ix = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0.0, None)
-    iy = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0.0, None)
-    inter = ix * iy
-    area = lambda x: np.clip(x[:, 2] - x[:, 0], 0, None) * np.clip(x[:, 3] - x[:, 1], 0, None)  # noqa: E731
-    union = area(a) + area(b) - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
 def trajectories(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

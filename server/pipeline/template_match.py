@@ -35,6 +35,7 @@ import numpy as np
 
 from server.pipeline import proposals as prop
 from server.pipeline.geometry import GeoMatch, GeometryMatcher, TemplateFeatures
+from server.pipeline.track import iou
 from server.pipeline.types import Box
 
 if TYPE_CHECKING:
@@ -185,7 +186,7 @@ class TemplateFinder:
         region = self.detector.describe_region(frame, geo.box)
         sim = float(np.max(query.encoding.queries() @ region.descriptor))
         mask = region.mask if region.mask is not None and region.box is not None else None
-        if mask is not None and box_iou(region.box, geo.box) < 0.5:  # type: ignore[arg-type]
+        if mask is not None and iou(region.box, geo.box) < 0.5:  # type: ignore[arg-type]
             mask = None  # SAM segmented something else in the box (a part, a neighbour): no mask
         return TemplateAnswer(
             geo.box, geo.confidence, "geometry", reason + f"; {geo.extent} projected", mask, sim, geo
@@ -239,7 +240,7 @@ def background_z(detector: Detector, frame: Frame, box: Box, query: np.ndarray) 
     xs = _steps(frame.width, w)
     ys = _steps(frame.height, h)
     wins = [Box(x, y, x + w, y + h) for y in ys for x in xs]
-    wins = [b for b in wins if box_iou(b, box) < 0.1]
+    wins = [b for b in wins if iou(b, box) < 0.1]
     if len(wins) < MIN_WINDOWS:
         return None
     neg = np.array([float(detector.describe_box(frame, b, inset=0.0) @ query) for b in wins])
@@ -274,17 +275,9 @@ def confirm(
         not confirm the box (which, for an untextured target, is no evidence either way).
     """
     found = matcher.match(template, image, roi=box.grown(0.25))
-    if not matcher.accepted(found) or box_iou(found.box, box) < min_iou:  # type: ignore[union-attr]
+    if not matcher.accepted(found) or iou(found.box, box) < min_iou:  # type: ignore[union-attr]
         return None
     return found
-
-
-def box_iou(a: Box, b: Box) -> float:
-    """Intersection over union of two XYXY boxes (0 when either is empty)."""
-    ix = max(0.0, min(a.x1, b.x1) - max(a.x0, b.x0))
-    iy = max(0.0, min(a.y1, b.y1) - max(a.y0, b.y0))
-    union = a.area + b.area - ix * iy
-    return ix * iy / union if union > 0 else 0.0
 
 
 def build_template_finder(detector: Detector) -> TemplateFinder:

@@ -19,7 +19,8 @@ import skimage.data
 
 from server.pipeline.detect import Detection, QueryEncoding
 from server.pipeline.geometry import GeometryMatcher
-from server.pipeline.template_match import TemplateFinder, TemplateQuery, box_iou, confirm
+from server.pipeline.template_match import TemplateFinder, TemplateQuery, confirm
+from server.pipeline.track import iou as box_iou
 from server.pipeline.types import Box, Frame, Mask
 from tests.pipeline import opencv_data, scenes
 
