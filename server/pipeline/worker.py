@@ -29,7 +29,6 @@ from server.pipeline.types import Box, Frame, Mask, Query
 log = logging.getLogger(__name__)
 
 CATCHUP_MAX_STRIDE = 2  # a catch-up steps the tracker on at least every 2nd buffered frame
-CATCHUP_MAX_STEPS = 60  # ...and at most this many steps (CSRT ~7 ms each: ~0.4 s for a 4 s backlog)
 
 
 @dataclass
@@ -289,24 +288,24 @@ def catch_up(
     backlog): a tracker searches only near its last box, and the strided catch-up that skipped to every
     7th frame after a 1.4 s detection lost a 35 px target moving 4-10 px a frame every time (gcs.log of a
     turtle click run: four re-centrings in a row, each adopted on grass). Frames keep arriving while this
-    runs; it makes up to CATCHUP_MAX_STEPS steps and leaves the last one or two frames to the fast path.
+    runs; it goes on until it is within two frames of the newest (left to the fast path): a backlog is
+    bounded by the buffer (older frames leave it: a gap), and a tracker handed over further behind would
+    make one blind jump across the rest on the fast path.
 
     Returns:
         (tracker, index of the last frame it saw), or (None, that index) when it cannot bridge to the
         present: a gap in the buffer (see FrameBuffer.since) or a failed tracker step.
     """
     tracker.init(frame.image, box)
-    done, budget = frame.index, max(2 * steps, CATCHUP_MAX_STEPS)
-    while budget > 0:
+    done = frame.index
+    while True:
         newer, gap = frames.since(done)
         if gap:
             return None, done
         if len(newer) <= 2:
             break
         stride = min(CATCHUP_MAX_STRIDE, max(1, -(-len(newer) // steps)))
-        chosen = newer[stride - 1 :: stride][:budget]
-        budget -= len(chosen)
-        for f in chosen:
+        for f in newer[stride - 1 :: stride]:
             ok, _ = tracker.update(f.image)
             if not ok:
                 return None, f.index

@@ -82,6 +82,22 @@ def test_catch_up_keeps_a_small_fast_target_through_a_long_backlog() -> None:
     assert iou(tracker.box, seq[done][1]) > 0.5
 
 
+def test_catch_up_reaches_the_present_through_a_backlog_of_many_seconds() -> None:
+    """A result 190 frames late (a 6 s acquisition beside a busy page) is carried to the newest frames, not
+    handed over 70 frames behind for one blind jump on the fast path (a step budget did that)."""
+    n = 190
+    motion = scenes.linear_motion((100, 150), (100 + 2 * (n - 1), 300), (1.0, 1.0))
+    seq = list(scenes.sequence(n, target="cup", distractors=(), motion=motion, target_height_px=50))
+    frames = [Frame(image, i, i / 30.0, i / 30.0) for i, (image, _) in enumerate(seq)]
+    buf = FrameBuffer(200)
+    for f in frames:
+        buf.append(f)
+    tracker, done = catch_up(BoxTracker("csrt"), frames[0], seq[0][1], buf, steps=6)
+    assert tracker is not None
+    assert done >= n - 3
+    assert iou(tracker.box, seq[done][1]) > 0.5
+
+
 @pytest.mark.slow
 @pytest.mark.models
 def test_a_check_job_is_dino_only_unless_the_map_peaks_elsewhere(segmenter, describer) -> None:
