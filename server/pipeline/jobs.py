@@ -265,7 +265,11 @@ def _acquire(
     if job.box is not None:  # a box query tracked from its own frame: that box is the target
         box = job.box.clipped(job.frame.width, job.frame.height)
     box_desc = detector.describe_box(job.frame, box)  # the frame's DINO features are cached by now
-    query = unit_mean([d for d in (original, *extras, region) if d is not None])
+    # A picture's best DINO region is a guess: scored with its own descriptor in the query it matches
+    # itself (a grass patch at 0.59 "stood out" so and then held the lock); only what the operator gave
+    # or keypoints placed may describe the target here.
+    learnt = region if evidence != "appearance" else None
+    query = unit_mean([d for d in (original, *extras, learnt) if d is not None])
     own = float(detector.match_in_box(job.frame, query, box))
     negs, hard = negatives(detector, job.frame, box, query, own - 2 * SIGMA_FLOOR)
     tracker, done = (

@@ -58,7 +58,10 @@ class ResultsMixin:
             return False
         self._templates = r.templates
         self.memory.reset(r.original)
-        for extra in [*r.extras, r.descriptor]:
+        # A picture's best DINO region (evidence "appearance") is a guess: its descriptor never joins the
+        # memory (the picture's own descriptors describe the target; verified views go to box_memory).
+        trusted = r.evidence != "appearance"
+        for extra in [*r.extras, r.descriptor if trusted else None]:
             if extra is not None:
                 self.memory.add(extra)
         if r.box is None:  # a picture whose object is not in view (yet): look for it on the next frames
@@ -69,7 +72,6 @@ class ResultsMixin:
         # The operator's region or a keypoint placement is the target: learn from its frame. A picture's
         # best DINO region is a guess: its samples may be of the wrong place and its surround, so nothing
         # is learnt until a check verifies it (a first check with no positives must stand out, _on_check).
-        trusted = r.evidence != "appearance"
         if trusted:
             if r.negatives is not None:
                 self.scores.add_negatives(r.negatives)

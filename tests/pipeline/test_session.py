@@ -553,6 +553,26 @@ def test_a_template_is_acquired_only_where_it_stands_out_of_its_frame(hidden: bo
     _template_run(det, frames, truth, hidden)
 
 
+def test_a_templates_best_region_that_only_resembles_itself_is_no_target() -> None:
+    """The object is not in view; detection offers a patch unlike the picture and unlike the rest of the
+    frame (its own descriptor). Scored with its own descriptor in the query it would stand out of its
+    frame (a grass patch at 0.59 so held the lock of a turtle template run); scored by the picture, it
+    does not, and the memory never takes its descriptor."""
+    frames, _ = make_frames(30, motion=scenes.ellipse_motion(rx=40, ry=20))
+    hidden = dict.fromkeys(range(30))
+    patch, own = Box(10, 10, 90, 90), np.eye(384, dtype=np.float32)[2]
+    det = _TemplateFake(hidden)
+    det.detect = lambda frame, d: [Detection(patch, det._mask(frame, patch), 0.59, 0, None)]  # type: ignore[method-assign]
+    det._seen = lambda frame, box, mine: own if iou(box, patch) > 0.5 else OTHER  # type: ignore[method-assign]
+    det.describe_region = lambda frame, box: QueryEncoding(own, det._mask(frame, box), box, 0.9)  # type: ignore[method-assign]
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([Template(np.full((100, 100, 3), 128, np.uint8))])
+        out = feed(session, frames, every=1)
+        assert float(session.memory.query() @ own) < 0.5  # the picture alone, not the patch
+    assert TrackStatus.TRACKING not in [s.state for s, _ in out]
+    assert out[-1][0].phase == "acquire_search"
+
+
 def test_a_template_whose_object_comes_into_view_later_is_searched_for() -> None:
     frames, truth = make_frames(30, motion=scenes.ellipse_motion(rx=40, ry=20))
     seen = {i: (b if i >= 12 else None) for i, b in truth.items()}  # the drone reaches it at frame 12
