@@ -12,8 +12,9 @@ from typing import TYPE_CHECKING
 
 from server.pipeline.policy import Phase
 from server.pipeline.quickfind import appearance_crop
+from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Frame, RedetectLevel
-from server.pipeline.worker import Job
+from server.pipeline.worker import Job, catch_up
 
 if TYPE_CHECKING:
     from server.pipeline.session import TrackSession
@@ -37,12 +38,19 @@ class QueriesMixin:
         first, given = pending[0], self._given_on(at, frame)
         job = Job("acquire", self._generation, given, queries=pending, max_area_px=self._max_area(frame),
                   geometry=self._geometry)  # fmt: skip
+        carried = None
         if isinstance(first, Box) and given is not frame:  # drawn on an older frame: tracked forward
             box = first.clipped(frame.width, frame.height)
             self._acquired_box, self._appearance = box, appearance_crop(given.image, box)
             job.box = box
             why = f"box drawn on frame {given.index}, {frame.index - given.index} frames ago"
-            self._transition(Phase.ACQUIRING, f"{why}: tracked forward from there", frame)
+            carried = self._carry(given, box, frame)
+            if carried is None:  # the buffer broke or the tracker lost it: the acquisition's catch-up decides
+                self._transition(Phase.ACQUIRING, f"{why}: tracked forward from there", frame)
+            else:
+                self._start_tracker(frame, carried.box, carried)
+                self._confidence, job.catch_up = 1.0, False
+                self._transition(Phase.CONFIRMING, f"{why}: tracked forward to now", frame)
         elif isinstance(first, Box):  # the operator's box is the target on this frame: track it now
             box = first.clipped(frame.width, frame.height)
             self._start_tracker(frame, box)
@@ -53,6 +61,18 @@ class QueriesMixin:
         else:
             self._transition(Phase.ACQUIRING, f"{type(first).__name__.lower()} query", frame)
         self._worker.submit(job)
+
+    def _carry(self: TrackSession, given: Frame, box: Box, frame: Frame) -> BoxTracker | None:
+        """A tracker started at `box` on the buffered frame `given` and stepped to `frame` (this one), on
+        the fast path: the operator's box is tracked at once, not after the models (a backlog of a second
+        or so: a few dozen tracker steps, once). None when the buffer breaks or the tracker fails."""
+        tracker, done = catch_up(self._new_tracker(), given, box, self._frames, self.catchup_steps)
+        if tracker is None:
+            return None
+        for f in self._frames.since(done)[0]:  # the last frame or two, this one included
+            if not tracker.update(f.image)[0]:
+                return None
+        return tracker if tracker.box is not None else None
 
     def _given_on(self: TrackSession, at: int | None, frame: Frame) -> Frame:
         """The buffered frame a query was given on, or `frame` (none given, it is this one, or it can no

@@ -695,3 +695,23 @@ def test_a_query_given_on_an_older_frame_is_applied_there_and_tracked_forward(mo
     assert all(iou(s.box, truth[s.frame]) > 0.5 for s, _ in tracked)  # never the stale frame-0 box
     assert det.encoded_on == 0  # the models looked at the frame the operator saw
     assert out[-1][0].state == TrackStatus.TRACKING
+
+
+def test_a_box_drawn_on_an_older_frame_is_tracked_at_once_not_after_the_models(moving) -> None:
+    """The page sends the frame the operator drew on, a second behind: the box is carried through the
+    buffered frames on the spot, so the very next state is on the target while the acquisition still runs."""
+    frames, truth = moving
+    gate = threading.Event()  # the models take as long as this test likes
+    det = FakeDetector(truth, gate=gate)
+    with _session(det, RedetectLevel.AUTO) as session:
+        for f in frames[:30]:
+            session.update(f)
+        session.set_queries([truth[0]], frame_index=0)
+        first = session.update(frames[30])
+        assert first.state == TrackStatus.TRACKING
+        assert first.phase == "confirming"
+        assert iou(first.box, truth[30]) > 0.5  # carried to now, not the stale frame-0 box
+        gate.set()
+        out = feed(session, frames[31:], every=1)
+    assert out[-1][0].state == TrackStatus.TRACKING
+    assert iou(out[-1][0].box, truth[frames[-1].index]) > 0.5
