@@ -77,6 +77,8 @@ class SimProcess:
         fps: frame and truth rate, Hz.
         params: extra PX4 params for the vehicle.
         overrides: scenario values to change (see fast_scenario).
+        truth_file: also write every truth record there (tar-sim --truth: JSONL, flushed per line), for a
+            test that needs the truth of one past frame, not only the newest record.
     """
 
     def __init__(
@@ -86,10 +88,12 @@ class SimProcess:
         fps: float = 30.0,
         params: dict[str, float] | None = None,
         overrides: dict[str, Any] | None = None,
+        truth_file: Path | None = None,
     ) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="tar-sim-")
         self.scenario_path = fast_scenario(scenario, Path(self._tmp.name), params, overrides)
         self.fps = fps
+        self.truth_file = truth_file
         self.rtsp_port = free_tcp_port()
         self.mavlink_port = free_udp_port()
         self.truth_port = free_udp_port()
@@ -116,6 +120,7 @@ class SimProcess:
             "--scenario", str(self.scenario_path), "--mavlink", f"udpout:127.0.0.1:{self.mavlink_port}",
             "--rtsp-port", str(self.rtsp_port), "--truth-udp", f"127.0.0.1:{self.truth_port}",
             "--fps", str(self.fps),
+            *(["--truth", str(self.truth_file)] if self.truth_file is not None else []),
         ]  # fmt: skip
 
     def start(self, timeout_s: float = 30.0) -> SimProcess:

@@ -143,132 +143,6 @@ function connectState() {
   ws.onclose = () => { chip("link-state", "link: GCS unreachable", "bad"); setTimeout(connectState, 1000); };
 }
 
-// ---------- video ----------
-function connectVideo() {
-  const ws = openSocket("/ws/video");
-  ws.binaryType = "arraybuffer";
-  let busy = false;
-  ws.onmessage = async (ev) => {
-    if (busy) return;  // latest frame wins: drop frames while one is being decoded
-    busy = true;
-    try {
-      const buf = ev.data;
-      const hlen = new DataView(buf).getUint32(0, true);
-      const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, hlen)));
-      const bmp = await createImageBitmap(new Blob([new Uint8Array(buf, 4 + hlen)], { type: "image/jpeg" }));
-      if (bmp.width !== state.frameW || bmp.height !== state.frameH) setFrameSize(bmp.width, bmp.height);
-      vctx.drawImage(bmp, 0, 0);
-      bmp.close();
-      drawOverlay(header);
-      video.dataset.frameIndex = String(header.frame);
-      state.lastFrameAt = performance.now();
-      requestAnimationFrame(() => {
-        if (header.capture_wall_ms) {
-          state.paint.push(Date.now() - header.capture_wall_ms);
-          if (state.paint.length > 2000) state.paint.shift();
-        }
-        notePaint(header);
-        window.tarStats.frames += 1;
-        window.tarStats.lastHeader = header;
-        if (window.tarOnPaint) window.tarOnPaint(header);  // measurement hook (benchmarks/bench_browser.py)
-      });
-    } catch (err) { console.error(err); } finally { busy = false; }
-  };
-  ws.onclose = () => setTimeout(connectVideo, 1000);
-}
-
-// A frozen picture must not look live: after 1 s without frames here, or when the GCS says its stream is
-// stale (no frame from the camera for 1 s), grey it out and say why.
-function watchVideo() {
-  const st = (state.latest && state.latest.stream) || {};
-  const stale = performance.now() - state.lastFrameAt > 1000 || st.stale === true;
-  const el = $("video-stale");
-  if (stale) {
-    const text = st.error ? `NO VIDEO: ${st.error}` : "NO VIDEO";
-    if (el.textContent !== text) el.textContent = text;
-  }
-  if (el.hidden === stale) el.hidden = !stale;
-}
-
-function drawOverlay(header) {
-  const s = state.latest;
-  const tr = header.track || (s && s.track) || {};
-  const k = state.frameW / 640;
-  vctx.lineWidth = Math.max(2, 2 * k);
-  if (tr.outline && tr.outline.length > 2) {
-    vctx.strokeStyle = "rgba(88,166,255,0.9)";
-    vctx.beginPath();
-    tr.outline.forEach(([x, y], i) => (i ? vctx.lineTo(x, y) : vctx.moveTo(x, y)));
-    vctx.closePath(); vctx.stroke();
-  }
-  if (tr.box) {
-    const [x0, y0, x1, y1] = tr.box;
-    vctx.strokeStyle = tr.state === "tracking" ? "#2ea043" : "#d29922";
-    vctx.strokeRect(x0, y0, x1 - x0, y1 - y0);
-    const label = `${tr.state}${tr.score != null ? " " + tr.score.toFixed(2) : ""}`;
-    vctx.font = `${Math.round(14 * k)}px system-ui`;
-    vctx.fillStyle = "rgba(0,0,0,0.6)";
-    vctx.fillRect(x0, Math.max(0, y0 - 18 * k), vctx.measureText(label).width + 8, 18 * k);
-    vctx.fillStyle = "#fff";
-    vctx.fillText(label, x0 + 4, Math.max(14 * k, y0 - 4 * k));
-  }
-  if (!tr.box && tr.state && tr.state !== "idle") {
-    // No box to label (acquiring, lost, redetecting): say it in the corner, where it never covers the target.
-    const label = s && s.track && s.track.state === tr.state ? trackText(s.track) : tr.state.toUpperCase();
-    vctx.font = `600 ${Math.round(16 * k)}px system-ui`;
-    vctx.fillStyle = "rgba(0,0,0,0.6)";
-    vctx.fillRect(8 * k, 8 * k, vctx.measureText(label).width + 12 * k, 24 * k);
-    vctx.fillStyle = tr.state === "lost" ? "#f85149" : "#d29922";
-    vctx.fillText(label, 14 * k, 26 * k);
-  }
-  if (state.drag) {
-    const d = state.drag;
-    vctx.strokeStyle = "#58a6ff"; vctx.setLineDash([6, 4]);
-    vctx.strokeRect(d.x0, d.y0, d.x1 - d.x0, d.y1 - d.y0);
-    vctx.setLineDash([]);
-  }
-}
-
-// CSS pixels on the canvas -> frame pixels (the canvas shows the whole frame, scaled, no letterboxing).
-function framePoint(ev) {
-  const r = video.getBoundingClientRect();
-  const clamp = (v, hi) => Math.min(Math.max(v, 0), hi - 1);
-  return { x: clamp(((ev.clientX - r.left) * state.frameW) / r.width, state.frameW),
-    y: clamp(((ev.clientY - r.top) * state.frameH) / r.height, state.frameH) };
-}
-
-video.addEventListener("mousedown", (ev) => {
-  if (ev.button !== 0) return;
-  ev.preventDefault();
-  const p = framePoint(ev);
-  state.drag = { x0: p.x, y0: p.y, x1: p.x, y1: p.y, sx: ev.clientX, sy: ev.clientY };
-});
-video.addEventListener("mousemove", (ev) => {
-  if (!state.drag) return;
-  const p = framePoint(ev);
-  state.drag.x1 = p.x; state.drag.y1 = p.y;
-});
-// The frame the operator saw when letting go: the GCS applies the query there and tracks it to now.
-const shown = () => (video.dataset.frameIndex ? { frame: Number(video.dataset.frameIndex) } : {});
-window.addEventListener("mouseup", async (ev) => {
-  const d = state.drag;
-  if (!d) return;
-  state.drag = null;
-  const moved = Math.hypot(ev.clientX - d.sx, ev.clientY - d.sy);
-  try {
-    if (moved < 6) {
-      const x = Math.round(d.x0 * 10) / 10, y = Math.round(d.y0 * 10) / 10;
-      await api("POST", "/api/target/click", { x, y, ...shown() });
-      say(`click query at ${Math.round(x)}, ${Math.round(y)} px`);
-    } else {
-      const box = [Math.min(d.x0, d.x1), Math.min(d.y0, d.y1), Math.max(d.x0, d.x1), Math.max(d.y0, d.y1)]
-        .map((v) => Math.round(v * 10) / 10);
-      await api("POST", "/api/target/box", { box, ...shown() });
-      say(`box query ${box.map(Math.round).join(", ")} px`);
-    }
-  } catch (_) { /* said */ }
-});
-
 $("template-input").addEventListener("change", async (ev) => {
   const file = ev.target.files[0];
   if (!file) return;
@@ -400,6 +274,7 @@ async function init() {
   if (!TOKEN) say("no operator token: open the URL printed by `tar-gcs serve` (…#token=…)", true);
   connectState();
   connectVideo();
+  initVideoInput();
   loadSettings();
   loadRuns();
   setInterval(loadRuns, 5000);

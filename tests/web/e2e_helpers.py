@@ -48,6 +48,21 @@ def frame_to_css(rect: dict[str, float], x: float, y: float) -> tuple[float, flo
     return rect["x"] + x * rect["w"] / rect["fw"], rect["y"] + y * rect["h"] / rect["fh"]
 
 
+def truth_at(path: Path, wall_s: float) -> dict[str, Any] | None:
+    """The newest truth record (tar-sim --truth JSONL) rendered at or before `wall_s` (UNIX time, s): what
+    a frame the GCS received at that time showed, the pairing the evaluation uses for box IoU. None when
+    the file has no such record; a truncated last line is skipped."""
+    best = None
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if rec.get("stamp", math.inf) <= wall_s:
+            best = rec
+    return best
+
+
 @dataclass
 class Sample:
     """One /api/status answer, reduced. Distances in metres (NED, horizontal), boxes XYXY frame pixels."""

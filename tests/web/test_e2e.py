@@ -22,6 +22,7 @@ import math
 import statistics
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -31,7 +32,7 @@ from playwright.sync_api import expect
 from tests.sim_process import GcsProcess, SimProcess
 from tests.web.conftest import ARTIFACTS
 from tests.web.conftest import screenshot as save_png
-from tests.web.e2e_helpers import CANVAS_RECT_JS, CpuHog, Sample, StatusSampler, frame_to_css
+from tests.web.e2e_helpers import CANVAS_RECT_JS, CpuHog, Sample, StatusSampler, frame_to_css, truth_at
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser, pytest.mark.models]
 
@@ -61,9 +62,11 @@ def load(request: pytest.FixtureRequest) -> Iterator[str]:
 
 
 @pytest.fixture(scope="module")
-def sim(load: str) -> Iterator[SimProcess]:
-    """tar-sim, scenario apriltag_sine as `make run` starts it (its 12 m path), on free ports."""
-    with SimProcess("apriltag_sine") as s:
+def sim(load: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimProcess]:
+    """tar-sim, scenario apriltag_sine as `make run` starts it (its 12 m path), on free ports; its truth
+    records also in a JSONL file (the truth of the frame the page shows, for drawing on it)."""
+    truth = tmp_path_factory.mktemp("sim-truth") / "truth.jsonl"
+    with SimProcess("apriltag_sine", truth_file=truth) as s:
         yield s
 
 
@@ -121,23 +124,37 @@ def confirm(page: Any, action: str) -> None:
     expect(page.get_by_test_id("confirm")).to_be_hidden()
 
 
-def draw_box(page: Any, box: list[float]) -> float:
-    """Drag a box on the live video from frame pixel (x0, y0) to (x1, y1), as an operator does.
+def draw_box(page: Any, truth_file: Path) -> tuple[list[float], list[float], float]:
+    """Drag a box around the target in the picture the page shows, as an operator does.
 
-    The drag is short: each mouse event waits for the page's next frame, and the tag moves ~30 px/s in the
-    picture, so ten steps on a busy page (~1 s) put the box on the grass where the tag was.
+    The page holds its picture still from mouse-down to mouse-up and sends the held frame's index with
+    the box. The corners are the truth box (frame pixels, converted to CSS pixels through the canvas's
+    bounding rect) of the frame the page showed when the drag began: the first from the frame painted
+    just before mouse-down (it may be a frame or two older than the held one, ~1 px of the tag's motion),
+    the second from the held frame itself.
 
     Returns:
-        The drag's duration, s.
+        (the box drawn, the held frame's truth box, the drag's duration in s), boxes XYXY frame pixels.
     """
     rect = page.evaluate(CANVAS_RECT_JS)
     assert (rect["fw"], rect["fh"]) == (640, 480)
-    page.mouse.move(*frame_to_css(rect, box[0], box[1]))
+    shown = page.evaluate("() => window.tarStats.lastHeader")
+    first = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0)
+    assert first is not None, f"no truth for the frame shown: {shown}"
+    assert first["target_box"], f"the target is not in the frame shown: {first}"
+    x0, y0 = first["target_box"][:2]
+    page.mouse.move(*frame_to_css(rect, x0, y0))
     t0 = time.monotonic()
     page.mouse.down()
-    page.mouse.move(*frame_to_css(rect, box[2], box[3]), steps=2)
+    held = page.evaluate("() => window.tarStats.held")
+    assert held is not None, "the page did not hold its picture for the drag"
+    rec = truth_at(truth_file, held["capture_wall_ms"] / 1000.0)
+    assert rec is not None, f"no truth for the held frame: {held}"
+    assert rec["target_box"], f"the target is not in the held frame: {rec}"
+    x1, y1 = rec["target_box"][2:]
+    page.mouse.move(*frame_to_css(rect, x1, y1), steps=5)
     page.mouse.up()
-    return time.monotonic() - t0
+    return [x0, y0, x1, y1], list(rec["target_box"]), time.monotonic() - t0
 
 
 def take_off(page: Any, sampler: StatusSampler) -> None:
@@ -154,17 +171,15 @@ def take_off(page: Any, sampler: StatusSampler) -> None:
     screenshot(page, "airborne")
 
 
-def select_target(page: Any, sampler: StatusSampler) -> Sample:
+def select_target(page: Any, sampler: StatusSampler, truth_file: Path) -> Sample:
     """Box the target where the truth stream says it is; returns the first `tracking` sample."""
     models = lambda r: (sampler.latest or {})["track"]["models_ready"]  # noqa: E731
     sampler.wait(models, 90, "the models loaded")
     # well inside the view, as the issue's operator drew it: >= 60 px from every edge
     inside = lambda b: b and b[0] > 60 and b[1] > 60 and b[2] < 580 and b[3] < 420  # noqa: E731
     sampler.wait(lambda r: r.visible and inside(r.truth_box), IN_VIEW_WAIT_S, "the target well in view")
-    box = status(sampler.url)["truth"]["target_box"]  # the freshest: the tag moves ~30 px/s in the image
-    assert box is not None, "the target left the view"
     t_box = sampler.now()
-    drag_s = draw_box(page, box)
+    drawn, truth_box, drag_s = draw_box(page, truth_file)
     expect(page.get_by_test_id("message")).to_contain_text("box query")
     screenshot(page, "box-drawn")
     expect(page.get_by_test_id("track-state")).to_contain_text("TRACKING", timeout=60_000)
@@ -174,8 +189,9 @@ def select_target(page: Any, sampler: StatusSampler) -> Sample:
     screenshot(page, "tracking")
     print(
         f"[{RUN['load']}] box drawn -> tracking: {hit.t - t_box:.2f} s in /api/status, "
-        f"{t_chip - t_box:.2f} s on the page's chip (the drag took {drag_s:.2f} s); IoU with the truth box "
-        f"{hit.iou}"
+        f"{t_chip - t_box:.2f} s on the page's chip (the drag took {drag_s:.2f} s; box drawn "
+        f"{[round(v) for v in drawn]}, the held frame's truth {[round(v) for v in truth_box]}); IoU with the "
+        f"truth box {hit.iou}"
     )
     searched = [r.brief() for r in sampler.since(t_box) if r.t <= hit.t and r.phase == "acquire_search"]
     assert searched == [], f"the operator's box turned into a search: {searched}"
@@ -242,9 +258,11 @@ def check_follow(rows: list[Sample], timeline: str) -> None:
     "draws the truth box of the status time, the page sends the frame shown at mouse-up (issue notes)",
     strict=False,
 )
-def test_box_on_live_video_tracks_follows_and_stops(page: Any, sampler: StatusSampler) -> None:
+def test_box_on_live_video_tracks_follows_and_stops(
+    page: Any, sampler: StatusSampler, sim: SimProcess
+) -> None:
     take_off(page, sampler)
-    select_target(page, sampler)
+    select_target(page, sampler, sim.truth_file)
     t_follow = sampler.now()
     rows = follow(page, sampler)
     watchdog = sampler.events_since(t_follow, "watchdog")
