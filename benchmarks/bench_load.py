@@ -7,11 +7,12 @@ models tracks the tag from a box query, with checks back to back (tau 1 frame: t
 worst case of the slow path). Measured per condition: the fast path's processed frames per second, its
 update() time (median, p95), frames tracked, and the worker's job time (median, p95, from Result.worker_ms).
 
-Conditions, each in the same run: the worker and onnxruntime's threads at nice 0 (what the station did
-before) and at the models.nice default (+10), each alone and beside one busy-loop process per core at the
-GCS's own priority (an operator's laptop that also runs other things).
+Conditions, each in the same run, alone and beside one busy-loop process per core at the GCS's own
+priority (an operator's laptop that also runs other things): `--vary threads` (default) onnxruntime's
+intra-op threads at one per core (what the station did before) and at the models.threads default (cores
+less one); `--vary nice` the worker and onnxruntime's threads at nice 0 and at `--nice N`.
 
-Prints a markdown table. Usage: python benchmarks/bench_load.py [--seconds S] [--nice N]
+Prints a markdown table. Usage: python benchmarks/bench_load.py [--seconds S] [--vary threads|nice] [--nice N]
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.factory import build_track_session
+from server.pipeline.runtime import model_threads
 from server.pipeline.types import Frame, TrackStatus
 from server.settings import load_settings
 from tests.pipeline.sim_scenes import sim_sequence
@@ -44,9 +46,9 @@ def _pct(values: list[float], q: float) -> float:
     return s[min(len(s) - 1, round(q / 100.0 * (len(s) - 1)))] if s else float("nan")
 
 
-def run_condition(frames: list, nice: int, seconds: float) -> dict[str, float]:
-    """One live run of `seconds`: the session at worker/model niceness `nice`."""
-    settings = load_settings(None, vision={"tau_frames": 1}, models={"nice": nice})
+def run_condition(frames: list, nice: int, seconds: float, threads: int | None = None) -> dict[str, float]:
+    """One live run of `seconds`: the session at worker/model niceness `nice`, `threads` per model."""
+    settings = load_settings(None, vision={"tau_frames": 1}, models={"nice": nice, "threads": threads})
     session = build_track_session(settings)
     images = [img for img, _ in frames]
     first_box = next(b for _, b in frames if b is not None)
@@ -85,9 +87,19 @@ def run_condition(frames: list, nice: int, seconds: float) -> dict[str, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=12.0, help="seconds per condition")
-    ap.add_argument("--nice", type=int, default=None, help="the lowered niceness (default: models.nice)")
+    ap.add_argument("--vary", choices=("threads", "nice"), default="threads", help="what the rows compare")
+    ap.add_argument("--nice", type=int, default=5, help="--vary nice: the lowered niceness")
     args = ap.parse_args()
-    nice = load_settings(None).models.nice if args.nice is None else args.nice
+    cores = os.cpu_count() or 1
+    # (label, nice, threads) per condition: the old setting first, then the one to compare
+    if args.vary == "threads":
+        base = load_settings(None).models.nice
+        variants = [
+            (f"{cores} (one per core)", base, cores),
+            (f"{model_threads(None)} (default)", base, None),
+        ]
+    else:
+        variants = [("nice 0", 0, None), (f"nice {args.nice}", args.nice, None)]
     frames = list(sim_sequence("apriltag_sine", int(FPS * 8)))
     rows = []
     for hog in (False, True):
@@ -100,9 +112,9 @@ def main() -> int:
         for p in hogs:
             p.start()
         try:
-            for n in (0, nice):
-                r = run_condition(frames, n, args.seconds)
-                rows.append((hog, n, r))
+            for label, n, threads in variants:
+                r = run_condition(frames, n, args.seconds, threads)
+                rows.append((hog, label, r))
         finally:
             stop.set()
             for p in hogs:
@@ -110,12 +122,14 @@ def main() -> int:
     print(f"bench_load: {args.seconds:.0f} s per condition, 30 fps live source, checks back to back, "
           f"{os.cpu_count()} cores")  # fmt: skip
     print()
-    head = "| busy loops | model nice | fast path fps | update p50 / p95 ms | tracked | job p50 / p95 ms"
+    head = (
+        f"| busy loops | model {args.vary} | fast path fps | update p50 / p95 ms | tracked | job p50 / p95 ms"
+    )
     print(head + " | jobs |")
     print("|---|---|---|---|---|---|---|")
-    for hog, n, r in rows:
+    for hog, label, r in rows:
         print(
-            f"| {'1 per core' if hog else 'none'} | {n} | {r['fps']:.1f} | {r['update_p50']:.1f} / "
+            f"| {'1 per core' if hog else 'none'} | {label} | {r['fps']:.1f} | {r['update_p50']:.1f} / "
             f"{r['update_p95']:.1f} | {r['tracked']:.2f} | {r['worker_p50']:.0f} / {r['worker_p95']:.0f} | "
             f"{r['jobs']:.0f} |"
         )

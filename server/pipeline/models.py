@@ -34,7 +34,7 @@ from typing import IO, Any
 
 from server.pipeline.describe import Describer, check_dino
 from server.pipeline.errors import ModelError
-from server.pipeline.runtime import FIX_HINT, OnnxModel, quantize_int8
+from server.pipeline.runtime import FIX_HINT, OnnxModel, model_threads, quantize_int8
 from server.pipeline.segment import Segmenter, check_decoder, check_encoder
 from server.settings import ModelSettings
 
@@ -273,7 +273,7 @@ def _open(settings: ModelSettings, role: str, path: Path, user_file: bool) -> On
             role
         ]
         raise ModelError(f"models.{setting} = {path} does not exist (fix the setting or unset it)")
-    return OnnxModel(path, threads=settings.threads, nice=settings.nice)
+    return OnnxModel(path, threads=model_threads(settings.threads), nice=settings.nice)
 
 
 def load_segmenter(settings: ModelSettings) -> Segmenter:

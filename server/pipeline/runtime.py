@@ -5,6 +5,7 @@ Every onnxruntime error becomes a ModelError with one line that names the file a
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +43,16 @@ class TensorSpec:
         """E.g. "'input' (1,3,1024,1024)" with dynamic axes shown as their names or '?'."""
         dims = ",".join(str(d) if isinstance(d, int) else (d or "?") for d in self.shape)
         return f"'{self.name}' ({dims})"
+
+
+def model_threads(threads: int | None, cores: int | None = None) -> int:
+    """onnxruntime intra-op threads per model: `threads` when set, else the cores (default: this process's
+    usable cores) less one, at least 1: the fast path keeps a core while a model runs."""
+    if threads is not None:
+        return threads
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cores - 1)
 
 
 class OnnxModel:

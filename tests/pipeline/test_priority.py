@@ -57,3 +57,12 @@ def test_the_worker_thread_runs_its_jobs_nicer() -> None:
     finally:
         worker.stop()
     assert seen == [min(19, base + 7)]
+
+
+def test_model_threads_leave_the_fast_path_a_core_unless_set() -> None:
+    from server.pipeline.runtime import model_threads
+
+    assert model_threads(None, cores=2) == 1
+    assert model_threads(None, cores=8) == 7
+    assert model_threads(None, cores=1) == 1  # one core: the models still run
+    assert model_threads(3, cores=2) == 3  # the operator's setting wins
