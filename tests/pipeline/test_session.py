@@ -715,3 +715,28 @@ def test_a_box_drawn_on_an_older_frame_is_tracked_at_once_not_after_the_models(m
         out = feed(session, frames[31:], every=1)
     assert out[-1][0].state == TrackStatus.TRACKING
     assert iou(out[-1][0].box, truth[frames[-1].index]) > 0.5
+
+
+def test_a_re_centring_that_cannot_be_adopted_is_judged_on_the_tracked_boxs_own_score(moving) -> None:
+    """A check found the target elsewhere (0.95) while the tracked box scored 0.10, and the move could not
+    be carried to now (the stream broke since): the check is the tracked box's, and it fails; it passed on
+    the detection elsewhere before (a grass box at 0.18 kept a turtle template run's lock on 0.82)."""
+    from server.pipeline.worker import Result
+
+    frames, truth = moving
+    det = FakeDetector(truth)
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        feed(session, frames[:40], every=1)
+        assert session.update(frames[40]).phase == "tracking"
+        assert session.wait_worker(30.0)
+        session.update(frames[41])  # any finished check applied
+        elsewhere = truth[35]
+        helper = BoxTracker("csrt")
+        helper.init(frames[35].image, elsewhere)
+        session._frames.mark_break(38)  # frames after 35 no longer continue it: the move cannot be adopted
+        check = Result("check", session._generation, 35, 0.0, box=elsewhere, score=0.95, box_score=0.10)
+        check.descriptor, check.tracker, check.tracked_to = OTHER, helper, 35
+        session._worker.results.append(check)
+        state = session.update(frames[42])
+    assert state.phase != "tracking" or session._fails >= 1, state
