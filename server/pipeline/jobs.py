@@ -373,5 +373,9 @@ def _check(
                   job.frame.index, best.score, result.score, theirs, own)  # fmt: skip
         if theirs is not None and theirs < own + policy.drift_margin:
             return result  # it does not look more like the target than the tracked box
+        tried: list[str] = []
+        if not _acceptable(job, detector, best.box, best.score, tried):  # what a search would refuse
+            log.debug("check of frame %d: no re-centring: %s", job.frame.index, "; ".join(tried))
+            return result
         return _recentre(result, best.box, best.mask, best.score, job, frames, new_tracker, steps)
     return result

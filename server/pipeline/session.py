@@ -312,22 +312,30 @@ class TrackSession(QueriesMixin, ResultsMixin):
             if first or self._fails or self.memory.due(frame.index):
                 self.memory.mark(frame.index)
                 self._worker.submit(Job(
-                    "check", self._generation, frame, box=self._box, query_vec=self.memory.query(),
-                    appearance=self._appearance, drift=self.level == RedetectLevel.AUTO,
-                    accept=self._accept(), hard_above=self._hard_above(),
+                    "check", self._generation, frame, box=self._box, drift=self.level == RedetectLevel.AUTO,
+                    hard_above=self._hard_above(), **self._candidate_tests(frame),
                 ))  # fmt: skip
         elif self._phase in SEARCHES:
             self._search_passes += 1
             full = self._appearance is None or self._search_passes % self.policy.full_search_every == 0
-            refs = tuple((b.x1 - b.x0, b.y1 - b.y0) for b in (self._last_good, self._acquired_box) if b)
             self._worker.submit(Job(
-                "search", self._generation, frame, query_vec=self.memory.query(), accept=self._accept(),
-                size_refs=refs, appearance=self._appearance, full=full, calibration=self.scores.snapshot(),
-                box_query=(self.box_memory if len(self.box_memory) else self.memory).query(),
-                max_area_px=self._max_area(frame), size_ratio_max=self.policy.size_ratio_max,
-                stand_out=None if self.scores.n_positives else self.policy.accept_confidence,
-                geometry=self._geometry if self._templates else None, templates=self._templates,
+                "search", self._generation, frame, full=full, templates=self._templates,
+                geometry=self._geometry if self._templates else None, **self._candidate_tests(frame),
             ))  # fmt: skip
+
+    def _candidate_tests(self, frame: Frame) -> dict[str, Any]:
+        """What a job needs to judge a candidate found away from the tracked box, as a search's or a check's
+        re-centring (jobs._acceptable): the query, the calibrated accept, sizes, look-alikes and, while the
+        target has no verified view yet, that the candidate stands out of its frame."""
+        refs = tuple((b.x1 - b.x0, b.y1 - b.y0) for b in (self._last_good, self._acquired_box) if b)
+        return {
+            "query_vec": self.memory.query(), "accept": self._accept(), "appearance": self._appearance,
+            "size_refs": refs,
+            "calibration": self.scores.snapshot(), "max_area_px": self._max_area(frame),
+            "box_query": (self.box_memory if len(self.box_memory) else self.memory).query(),
+            "size_ratio_max": self.policy.size_ratio_max,
+            "stand_out": None if self.scores.n_positives else self.policy.accept_confidence,
+        }  # fmt: skip
 
     def _accept(self) -> float:
         """Least similarity of a re-detection now (TrackPolicy.accept_similarity)."""

@@ -45,19 +45,21 @@ class Job:
         box: check: the tracked box on `frame`, XYXY pixels.
         query_vec: search/check: (384,) float32 unit (mask-pooled) descriptor to look for.
         accept: search: least similarity of a detection; check: of a drift detection.
-        drift: check: also look for the object away from the tracked box (auto level).
+        drift: check: also look for the object away from the tracked box (auto level); a detection there
+            is taken only as a search's candidate would be (the fields marked search/check).
         appearance: search/check: (h, w) uint8 grey crop of the target as first verified after the
             operator's query (the session's anchor). A search first tries server.pipeline.quickfind with it
             (no SAM); a check whose box no longer looks like it moves to where quickfind places it.
         full: search: when the quick try fails, run the detector (SAM) too; False: report nothing found.
-        box_query: search: (384,) unit mean of the box memory (box-pooled descriptors of the target),
+        box_query: search/check: (384,) unit mean of the box memory (box-pooled descriptors of the target),
             for the distractor test (Calibration.resembles_distractor).
-        calibration: search: the target's score model; a candidate resembling a known look-alike more
+        calibration: search/check: the target's score model; a candidate resembling a known look-alike more
             than the target is refused.
-        max_area_px: search: a candidate's box larger than this is the background's mask, never the target.
+        max_area_px: search/check: a candidate's box larger than this is the background's mask, never the
+            target.
         catch_up: acquire: False when the fast path already tracks the operator's box (a box query):
             no tracker is started, only the descriptors and the calibration samples are computed.
-        stand_out: search: when set (a probability), a candidate must also stand out of its own frame's
+        stand_out: search/check: when set (a probability), a candidate must also stand out of its own frame's
             negatives with this confidence (calibration.stands_out): the target has no positives yet.
         hard_above: check: a negative scoring at least this is a look-alike of the target; its box
             descriptor comes back in Result.hard for the distractor memory.
@@ -66,8 +68,8 @@ class Job:
         geometry: acquire/search: a server.pipeline.geometry.GeometryMatcher (used on the worker thread only).
         templates: search: the template queries' keypoints (geometry.TemplateFeatures); a placement the
             matcher accepts is the target, whatever DINO says (its confidence is a probability).
-        size_ratio_max: search: see size_refs (TrackPolicy.size_ratio_max).
-        size_refs: search: (w, h) pixels of the target's last good box and of the box it was acquired
+        size_ratio_max: search/check: see size_refs (TrackPolicy.size_ratio_max).
+        size_refs: search/check: (w, h) pixels of the target's last good box and of the box it was acquired
             at; a detection whose area differs from all of them by more than size_ratio_max either way is
             refused (a sliver of the target beside an occluder is found at the target's similarity, and a
             tracker started on it loses the rest). Two, because either may be off: a check's re-centring

@@ -740,3 +740,30 @@ def test_a_re_centring_that_cannot_be_adopted_is_judged_on_the_tracked_boxs_own_
         session._worker.results.append(check)
         state = session.update(frames[42])
     assert state.phase != "tracking" or session._fails >= 1, state
+
+
+def test_a_check_never_re_centres_on_what_a_search_would_refuse() -> None:
+    """A template target's first check (no verified view, no anchor yet): the tracked box reads unlike
+    the target and the detection elsewhere is a mask over most of the frame at 0.95. A search refuses such
+    a candidate (size); a check's re-centring did not, and moved the tracker onto the background (turtle
+    template runs: re-centred in `confirming` onto grass at 0.57-0.63, three times in a run)."""
+    frames, truth = make_frames(40, motion=scenes.ellipse_motion(rx=40, ry=20))
+    background = Box(0, 0, 600, 460)
+    det = _TemplateFake(truth)
+    answers = iter([truth[0]])  # the acquisition finds the object; every later detection is the background
+
+    def detect(frame: Frame, d: np.ndarray) -> list[Detection]:
+        box = next(answers, None)
+        if box is not None:
+            det.encoded_on = frame.index  # the acquisition's frame sees the object; no later frame does
+            return [Detection(box, det._mask(frame, box), 0.95, 0, None)]
+        return [Detection(background, det._mask(frame, background), 0.95, 0, None)]
+
+    det.detect, det.blind = detect, True  # type: ignore[method-assign]
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([Template(np.full((100, 100, 3), 128, np.uint8))])
+        out = feed(session, frames, every=1)
+    assert any(s.phase == "confirming" for s, _ in out)
+    boxes = [s.box for s, _ in out if s.box is not None]
+    assert boxes
+    assert all(iou(b, background) < 0.5 for b in boxes)
