@@ -253,9 +253,10 @@ def check_follow(rows: list[Sample], timeline: str) -> None:
 
 @pytest.mark.timeout(600)  # models loading beside a CPU hog, takeoff, up to a pass of the tag, the follow
 @pytest.mark.xfail(
-    reason="issue 12, open: with the real page and 3D view on the 2-core machine the first check after "
-    "a drawn box found the tracker off the tag (similarity 0.28) or the acquisition took 4-9 s; the harness "
-    "draws the truth box of the status time, the page sends the frame shown at mouse-up (issue notes)",
+    reason="issue 12, open: the drawn box is tracking in 1.3-1.5 s, but while following the offboard "
+    "watchdog zeroes velocity on 0.30-0.38 s old target data (the fast path's CSRT step takes ~39 ms beside "
+    "the models and Chromium on 2 cores) and in some runs CSRT reports failure on the moving tag and the "
+    "searches that follow take 3-5 s (issue notes)",
     strict=False,
 )
 def test_box_on_live_video_tracks_follows_and_stops(
