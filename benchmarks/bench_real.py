@@ -10,9 +10,11 @@ every frame, offline: their answers do not depend on timing), ours (the working 
 the real models, box query, --redetect auto) and ours-before (the same adapter on a `git worktree` of
 BEFORE_REV, the last commit before issue 11's work, in a subprocess with that checkout first on
 PYTHONPATH), all in the same run. `--ours-rev REV` runs ours from a checkout of REV instead. How ours is
-fed: --pace fast (default, as `tar-gcs track --fast`: the first acquisition awaited, then every frame as
-fast as possible with the models beside it, so other load on the machine matters little) or realtime
-(frames at the source's rate like a live camera, none dropped, nothing awaited).
+fed: --pace realtime (default: frames at the source's rate like a live camera, none dropped, nothing
+awaited; what an operator meets, and the only pace at which a search has the time a live one has) or fast
+(as `tar-gcs track --fast`: the first acquisition awaited, then every frame as fast as possible with the
+models beside it: other load matters little, but an occluded target's re-detection has 1-2 s of wall
+time where a camera gives it 3).
 
 Per sequence and per split: OTB success AUC and precision at 20 px (%), VOT-LT F with its Pr/Re (from
 the per-frame confidence), re-detection time after each absence, false adoptions (episodes and frames),
@@ -212,7 +214,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--sequences", default="", help="comma-separated sequence names (default all)")
     p.add_argument("--max-frames", type=int, default=DEFAULT_MAX_FRAMES, help="frames per sequence at most")
-    p.add_argument("--pace", choices=PACES, default="fast", help="how ours is fed (default fast)")
+    p.add_argument("--pace", choices=PACES, default="realtime", help="how ours is fed (default realtime)")
     p.add_argument("--no-pairs", action="store_true", help="skip the template pairs")
     p.add_argument("--json", metavar="OUT", help="write every record and score as JSON")
     p.add_argument("--sheets", metavar="DIR", help="only write contact sheets of the truth into DIR")
