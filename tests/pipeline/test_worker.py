@@ -66,30 +66,24 @@ def test_catch_up_follows_continuous_frames_and_refuses_a_gap() -> None:
     assert done == 0
 
 
-def test_catch_up_keeps_a_small_fast_target_through_a_long_backlog() -> None:
-    """A 40 px target moving 8 px a frame, 45 frames behind (a 1.4 s detection): a tracker stepped only on
-    every 8th frame lost it at the first step; every 2nd frame keeps it."""
-    n = 45
-    motion = scenes.linear_motion((100, 200), (100 + 8 * (n - 1), 260), (1.0, 1.0))
-    seq = list(scenes.sequence(n, target="cup", distractors=(), motion=motion, target_height_px=40))
+@pytest.mark.parametrize(
+    ("n", "px_per_frame", "height_px"),
+    [
+        # A 40 px target moving 8 px a frame, 45 frames behind (a 1.4 s detection): a tracker stepped only
+        # on every 8th frame lost it at the first step; every 2nd frame keeps it.
+        (45, 8, 40),
+        # A result 190 frames late (a 6 s acquisition beside a busy page) is carried to the newest frames,
+        # not handed over 70 frames behind for one blind jump on the fast path (a step budget did that).
+        (190, 2, 50),
+    ],
+)
+def test_catch_up_carries_a_moving_target_through_a_long_backlog_to_the_present(
+    n: int, px_per_frame: int, height_px: int
+) -> None:
+    motion = scenes.linear_motion((100, 150), (100 + px_per_frame * (n - 1), 300), (1.0, 1.0))
+    seq = list(scenes.sequence(n, target="cup", distractors=(), motion=motion, target_height_px=height_px))
     frames = [Frame(image, i, i / 30.0, i / 30.0) for i, (image, _) in enumerate(seq)]
-    buf = FrameBuffer(90)
-    for f in frames:
-        buf.append(f)
-    tracker, done = catch_up(BoxTracker("csrt"), frames[0], seq[0][1], buf, steps=6)
-    assert tracker is not None
-    assert done >= n - 3
-    assert iou(tracker.box, seq[done][1]) > 0.5
-
-
-def test_catch_up_reaches_the_present_through_a_backlog_of_many_seconds() -> None:
-    """A result 190 frames late (a 6 s acquisition beside a busy page) is carried to the newest frames, not
-    handed over 70 frames behind for one blind jump on the fast path (a step budget did that)."""
-    n = 190
-    motion = scenes.linear_motion((100, 150), (100 + 2 * (n - 1), 300), (1.0, 1.0))
-    seq = list(scenes.sequence(n, target="cup", distractors=(), motion=motion, target_height_px=50))
-    frames = [Frame(image, i, i / 30.0, i / 30.0) for i, (image, _) in enumerate(seq)]
-    buf = FrameBuffer(200)
+    buf = FrameBuffer(n + 10)
     for f in frames:
         buf.append(f)
     tracker, done = catch_up(BoxTracker("csrt"), frames[0], seq[0][1], buf, steps=6)
