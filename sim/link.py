@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import socket
 import threading
 
@@ -64,9 +65,10 @@ class UdpLink:
         try:
             if self.kind == "udpin":
                 self._sock.bind((host, port))
-            else:
-                self._sock.bind(("0.0.0.0", 0))
-                self._peer = (socket.gethostbyname(host), port)
+            else:  # bound only as wide as the peer needs: a GCS on this machine is answered on loopback
+                peer = socket.gethostbyname(host)
+                self._sock.bind(("127.0.0.1" if ipaddress.ip_address(peer).is_loopback else "0.0.0.0", 0))
+                self._peer = (peer, port)
         except OSError as exc:
             self._sock.close()
             raise LinkError(f"cannot open MAVLink socket for {url}: {exc}") from None

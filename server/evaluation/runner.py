@@ -130,7 +130,7 @@ class SimProcess:
                 raise EvalError(f"tar-sim {why} while starting scenario {self.scenario!r}: {last}".strip())
             time.sleep(0.05)
         video = next(ln.split(": ", 1)[1] for ln in self.lines if ln.startswith("video:"))
-        return SimEndpoints(video.strip(), f"udpin://0.0.0.0:{mav}", f"udp://127.0.0.1:{truth}")
+        return SimEndpoints(video.strip(), f"udpin://127.0.0.1:{mav}", f"udp://127.0.0.1:{truth}")
 
     def _read(self) -> None:
         assert self.proc is not None
