@@ -1,4 +1,5 @@
-"""Helpers for the end-to-end browser test: a /api/status sampler, IoU, frame -> CSS pixels, the page.
+"""Helpers for the end-to-end browser test and bench_page_query: a /api/status sampler, IoU, frame -> CSS
+pixels, the page (its 3D view run, a box drawn on the picture it shows).
 
 The sampler polls `GET /api/status` of a real `tar-gcs serve` in a thread and keeps one compact row per
 answer, so a failing step can say what the tracker and the vehicle did over time (track box vs truth box
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from playwright.sync_api import expect
 
 CANVAS_RECT_JS = """() => {
   const c = document.querySelector('[data-testid="video"]');
@@ -195,3 +197,47 @@ class CpuHog:
             p.kill()
         for p in self.procs:
             p.wait(5.0)
+
+
+def run_3d_view(page: Any) -> None:
+    """Run the viser view as an operator would (the page starts it paused where WebGL is software)."""
+    gl = page.wait_for_function("window.tarStats.view3d", timeout=30_000).json_value()
+    assert gl["available"], f"no 3D view on the page: {gl}"
+    if not gl["running"]:
+        page.get_by_test_id("viser-run").click()
+    expect(page.get_by_test_id("viser")).to_be_visible()
+    canvas = page.frame_locator('[data-testid="viser"]').locator("canvas").first
+    expect(canvas).to_be_attached(timeout=30_000)
+
+
+def draw_box(page: Any, truth_file: Path) -> tuple[list[float], list[float], float]:
+    """Drag a box around the target in the picture the page shows, as an operator does.
+
+    The page holds its picture still from mouse-down to mouse-up and sends the held frame's index with
+    the box. The corners are the truth box (frame pixels, converted to CSS pixels through the canvas's
+    bounding rect) of the frame the page showed when the drag began: the first from the frame painted
+    just before mouse-down (it may be a frame or two older than the held one, ~1 px of the tag's motion),
+    the second from the held frame itself.
+
+    Returns:
+        (the box drawn, the held frame's truth box, the drag's duration in s), boxes XYXY frame pixels.
+    """
+    rect = page.evaluate(CANVAS_RECT_JS)
+    assert (rect["fw"], rect["fh"]) == (640, 480)
+    shown = page.evaluate("() => window.tarStats.lastHeader")
+    first = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0)
+    assert first is not None, f"no truth for the frame shown: {shown}"
+    assert first["target_box"], f"the target is not in the frame shown: {first}"
+    x0, y0 = first["target_box"][:2]
+    page.mouse.move(*frame_to_css(rect, x0, y0))
+    t0 = time.monotonic()
+    page.mouse.down()
+    held = page.evaluate("() => window.tarStats.held")
+    assert held is not None, "the page did not hold its picture for the drag"
+    rec = truth_at(truth_file, held["capture_wall_ms"] / 1000.0)
+    assert rec is not None, f"no truth for the held frame: {held}"
+    assert rec["target_box"], f"the target is not in the held frame: {rec}"
+    x1, y1 = rec["target_box"][2:]
+    page.mouse.move(*frame_to_css(rect, x1, y1), steps=5)
+    page.mouse.up()
+    return [x0, y0, x1, y1], list(rec["target_box"]), time.monotonic() - t0
