@@ -21,6 +21,11 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("server.pipeline.session")
 
+CARRY_MAX_FRAMES = 30
+"""A box drawn this many frames back or fewer (the page's picture lags the camera by a few frames) is carried
+to now on the fast path; from further back the acquisition's catch-up carries it on the worker, so the fast
+path never holds for more than ~15 tracker steps."""
+
 
 class QueriesMixin:
     """Starts, clears and drops targets (see the module docstring)."""
@@ -38,14 +43,14 @@ class QueriesMixin:
         first, given = pending[0], self._given_on(at, frame)
         job = Job("acquire", self._generation, given, queries=pending, max_area_px=self._max_area(frame),
                   geometry=self._geometry)  # fmt: skip
-        carried = None
         if isinstance(first, Box) and given is not frame:  # drawn on an older frame: tracked forward
             box = first.clipped(frame.width, frame.height)
             self._acquired_box, self._appearance = box, appearance_crop(given.image, box)
             job.box = box
             why = f"box drawn on frame {given.index}, {frame.index - given.index} frames ago"
-            carried = self._carry(given, box, frame)
-            if carried is None:  # the buffer broke or the tracker lost it: the acquisition's catch-up decides
+            near = frame.index - given.index <= CARRY_MAX_FRAMES
+            carried = self._carry(given, box, frame) if near else None
+            if carried is None:  # too far back, a break or a tracker failure: the acquisition carries it
                 self._transition(Phase.ACQUIRING, f"{why}: tracked forward from there", frame)
             else:
                 self._start_tracker(frame, carried.box, carried)
@@ -64,8 +69,9 @@ class QueriesMixin:
 
     def _carry(self: TrackSession, given: Frame, box: Box, frame: Frame) -> BoxTracker | None:
         """A tracker started at `box` on the buffered frame `given` and stepped to `frame` (this one), on
-        the fast path: the operator's box is tracked at once, not after the models (a backlog of a second
-        or so: a few dozen tracker steps, once). None when the buffer breaks or the tracker fails."""
+        the fast path: the operator's box is tracked at once, not after the models. It holds the fast path
+        for one tracker step per one or two frames of the backlog (at most CARRY_MAX_FRAMES). None when the
+        buffer breaks or the tracker fails."""
         tracker, done = catch_up(self._new_tracker(), given, box, self._frames, self.catchup_steps)
         if tracker is None:
             return None
