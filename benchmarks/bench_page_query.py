@@ -3,7 +3,7 @@
 `tar-sim --scenario apriltag_sine` (its normal 12 m path, truth also to a JSONL file) and `tar-gcs serve`
 as processes, the real page in Debian's Chromium (headless, software WebGL) with its viser 3D view
 running, the drone armed and hovering at 6 m (through the API: only the box query is measured). Each try
-waits until the tag is well inside the view, drags a box around it on the picture the page shows (the page
+waits until the tag is well inside the picture the page shows, drags a box around it there (the page
 holds that picture during the drag and sends its frame index; the corners are that frame's truth box),
 and times mouse-down -> the first /api/status answer (polled at 10 Hz) in `tracking`. It also records
 whether the box ever went through `acquire_search` (an operator's box must never become a search) and the
@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.sim_process import GcsProcess, SimProcess
 from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS
-from tests.web.e2e_helpers import CpuHog, StatusSampler, draw_box, run_3d_view
+from tests.web.e2e_helpers import CpuHog, StatusSampler, draw_box, run_3d_view, wait_shown
 
 TOKEN = "bench-page-token"
 ALT_M = 6.0
@@ -43,9 +43,9 @@ def _inside(b: list[float] | None) -> bool:
 
 def one_try(page: object, sampler: StatusSampler, truth_file: Path, url: str, headers: dict) -> dict:
     """Draw, time to `tracking`, clear. Returns {"s", "searched", "iou"} (s None: no tracking in 30 s)."""
-    sampler.wait(lambda r: r.visible and _inside(r.truth_box), 40.0, "the tag well inside the view")
+    shown = wait_shown(page, truth_file, _inside, 60.0, "the tag well inside the view")
     t0 = sampler.now()
-    draw_box(page, truth_file)
+    draw_box(page, truth_file, shown)
     hit = None
     with contextlib.suppress(AssertionError):
         hit = sampler.wait(lambda r: r.track == "tracking", 30.0, "tracking")

@@ -210,23 +210,42 @@ def run_3d_view(page: Any) -> None:
     expect(canvas).to_be_attached(timeout=30_000)
 
 
-def draw_box(page: Any, truth_file: Path) -> tuple[list[float], list[float], float]:
+def wait_shown(page: Any, truth_file: Path, pred: Any, timeout_s: float, what: str) -> dict[str, Any]:
+    """The truth record of the frame the page shows, once pred(its target_box) holds (the page may lag the
+    simulator by seconds on a busy machine: the status's newest truth is not what the operator sees).
+    Raises AssertionError after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    rec = None
+    while time.monotonic() < deadline:
+        shown = page.evaluate("() => window.tarStats.lastHeader")
+        rec = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0) if shown else None
+        if rec is not None and rec.get("visible") and pred(rec.get("target_box")):
+            return rec
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what} in the picture shown: {rec}")
+
+
+def draw_box(
+    page: Any, truth_file: Path, first: dict[str, Any] | None = None
+) -> tuple[list[float], list[float], float]:
     """Drag a box around the target in the picture the page shows, as an operator does.
 
     The page holds its picture still from mouse-down to mouse-up and sends the held frame's index with
     the box. The corners are the truth box (frame pixels, converted to CSS pixels through the canvas's
-    bounding rect) of the frame the page showed when the drag began: the first from the frame painted
-    just before mouse-down (it may be a frame or two older than the held one, ~1 px of the tag's motion),
-    the second from the held frame itself.
+    bounding rect) of the frame the page showed when the drag began: the first from `first` (the truth
+    record of a frame shown just before, from wait_shown) or else from the frame painted just before
+    mouse-down (a frame or two older than the held one on an idle page: ~1 px of the tag's motion), the
+    second from the held frame itself.
 
     Returns:
         (the box drawn, the held frame's truth box, the drag's duration in s), boxes XYXY frame pixels.
     """
     rect = page.evaluate(CANVAS_RECT_JS)
     assert (rect["fw"], rect["fh"]) == (640, 480)
-    shown = page.evaluate("() => window.tarStats.lastHeader")
-    first = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0)
-    assert first is not None, f"no truth for the frame shown: {shown}"
+    if first is None:  # else the caller's record of the frame shown (wait_shown)
+        shown = page.evaluate("() => window.tarStats.lastHeader")
+        first = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0)
+        assert first is not None, f"no truth for the frame shown: {shown}"
     assert first["target_box"], f"the target is not in the frame shown: {first}"
     x0, y0 = first["target_box"][:2]
     page.mouse.move(*frame_to_css(rect, x0, y0))
