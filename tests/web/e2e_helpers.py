@@ -232,20 +232,21 @@ def draw_box(
 
     The page holds its picture still from mouse-down to mouse-up and sends the held frame's index with
     the box. The corners are the truth box (frame pixels, converted to CSS pixels through the canvas's
-    bounding rect) of the frame the page showed when the drag began: the first from `first` (the truth
-    record of a frame shown just before, from wait_shown) or else from the frame painted just before
-    mouse-down (a frame or two older than the held one on an idle page: ~1 px of the tag's motion), the
-    second from the held frame itself.
+    bounding rect) of the frame the page showed when the drag began: the first from the frame painted
+    just before mouse-down (a frame or two older than the held one on an idle page: ~1 px of the tag's
+    motion; `first`, the truth record of a frame shown a moment before, from wait_shown, when that frame's
+    target is out of view: a lagging page can jump), the second from the held frame itself.
 
     Returns:
         (the box drawn, the held frame's truth box, the drag's duration in s), boxes XYXY frame pixels.
     """
     rect = page.evaluate(CANVAS_RECT_JS)
     assert (rect["fw"], rect["fh"]) == (640, 480)
-    if first is None:  # else the caller's record of the frame shown (wait_shown)
-        shown = page.evaluate("() => window.tarStats.lastHeader")
-        first = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0)
-        assert first is not None, f"no truth for the frame shown: {shown}"
+    shown = page.evaluate("() => window.tarStats.lastHeader")
+    now = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0)
+    if now is not None and now["target_box"]:  # the newest painted frame, else the caller's (wait_shown)
+        first = now
+    assert first is not None, f"no truth for the frame shown: {shown}"
     assert first["target_box"], f"the target is not in the frame shown: {first}"
     x0, y0 = first["target_box"][:2]
     page.mouse.move(*frame_to_css(rect, x0, y0))
