@@ -51,9 +51,10 @@ def frame_to_css(rect: dict[str, float], x: float, y: float) -> tuple[float, flo
 
 
 def truth_at(path: Path, wall_s: float) -> dict[str, Any] | None:
-    """The newest truth record (tar-sim --truth JSONL) rendered at or before `wall_s` (UNIX time, s): what
-    a frame the GCS received at that time showed, the pairing the evaluation uses for box IoU. None when
-    the file has no such record; a truncated last line is skipped."""
+    """The newest truth record (tar-sim --truth JSONL) rendered at or before `wall_s` (UNIX time, s): for a
+    frame the GCS received at that time, the pairing the evaluation uses for box IoU (the frame itself was
+    rendered earlier by the stream's latency: a few pixels of a moving target). None when the file has no
+    such record; a truncated last line is skipped."""
     best = None
     for line in path.read_text(encoding="utf-8").splitlines():
         try:
