@@ -203,7 +203,7 @@ def _found(
     steps: int,
 ) -> Result:
     """A result for an object found at `box` on the job's frame, with a tracker caught up from there."""
-    tracker, done = catch_up(new_tracker(), job.frame, box, frames, steps)
+    tracker, done = catch_up(new_tracker(), job.frame, box, frames, steps, job.cancelled)
     return Result(
         kind, job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score, tracker=tracker,
         tracked_to=done, gap=tracker is None,
@@ -273,7 +273,9 @@ def _acquire(
     own = float(detector.match_in_box(job.frame, query, box))
     negs, hard = negatives(detector, job.frame, box, query, own - 2 * SIGMA_FLOOR)
     tracker, done = (
-        catch_up(new_tracker(), job.frame, box, frames, steps) if job.catch_up else (None, job.frame.index)
+        catch_up(new_tracker(), job.frame, box, frames, steps, job.cancelled)
+        if job.catch_up
+        else (None, job.frame.index)
     )
     return Result(
         "acquire", job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score,
@@ -321,7 +323,7 @@ def _recentre(
     box's own similarity stays in `box_score`: the check is judged on it if the move cannot be adopted)."""
     result.box_score = result.score
     result.box, result.mask, result.score = box, mask, score
-    result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, box, frames, steps)
+    result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, box, frames, steps, job.cancelled)
     result.gap = result.tracker is None
     return result
 

@@ -282,7 +282,12 @@ class FrameBuffer:
 
 
 def catch_up(
-    tracker: BoxTracker, frame: Frame, box: Box, frames: FrameBuffer, steps: int
+    tracker: BoxTracker,
+    frame: Frame,
+    box: Box,
+    frames: FrameBuffer,
+    steps: int,
+    stop: threading.Event | None = None,
 ) -> tuple[BoxTracker | None, int]:
     """Start `tracker` on `frame` at `box` and step it through the frames buffered since.
 
@@ -294,9 +299,12 @@ def catch_up(
     bounded by the buffer (older frames leave it: a gap), and a tracker handed over further behind would
     make one blind jump across the rest on the fast path.
 
+    `stop` (a job's `cancelled`): when set, it gives up before its next step (a new query or a clear
+    does not wait for a catch-up of the old target).
+
     Returns:
         (tracker, index of the last frame it saw), or (None, that index) when it cannot bridge to the
-        present: a gap in the buffer (see FrameBuffer.since) or a failed tracker step.
+        present: a gap in the buffer (see FrameBuffer.since), a failed tracker step, or `stop` set.
     """
     tracker.init(frame.image, box)
     done = frame.index
@@ -308,6 +316,8 @@ def catch_up(
             break
         stride = min(CATCHUP_MAX_STRIDE, max(1, -(-len(newer) // steps)))
         for f in newer[stride - 1 :: stride]:
+            if stop is not None and stop.is_set():
+                return None, done
             ok, _ = tracker.update(f.image)
             if not ok:
                 return None, f.index

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -90,6 +92,17 @@ def test_catch_up_carries_a_moving_target_through_a_long_backlog_to_the_present(
     assert tracker is not None
     assert done >= n - 3
     assert iou(tracker.box, seq[done][1]) > 0.5
+
+
+def test_a_cancelled_catch_up_gives_up_before_its_next_step() -> None:
+    """A new query or a clear sets the running job's `cancelled`: its catch-up stops stepping the old
+    target's tracker (it ran on to the present, up to the buffer's 6 s of frames, before)."""
+    frames, truth, buf = _buffered(40)
+    stop = threading.Event()
+    stop.set()
+    tracker, done = catch_up(BoxTracker("csrt"), frames[0], truth[0], buf, steps=6, stop=stop)
+    assert tracker is None
+    assert done == 0
 
 
 @pytest.mark.slow
