@@ -210,7 +210,7 @@ def check_follow(rows: list[Sample], timeline: str) -> None:
 
 @pytest.mark.timeout(600)  # models loading beside a CPU hog, takeoff, up to a pass of the tag, the follow
 @pytest.mark.xfail(
-    reason="issue 12, open: the drawn box is tracking in 1.3-1.5 s, but while following the offboard "
+    reason="issue 12, open: the drawn box is tracking in 0.4-1.5 s, but while following the offboard "
     "watchdog zeroes velocity on 0.30-0.38 s old target data (the fast path's CSRT step takes ~39 ms beside "
     "the models and Chromium on 2 cores) and in some runs CSRT reports failure on the moving tag and the "
     "searches that follow take 3-5 s (issue notes)",
