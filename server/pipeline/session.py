@@ -328,18 +328,15 @@ class TrackSession(QueriesMixin, ResultsMixin):
         re-centring (jobs._acceptable): the query, the calibrated accept, sizes, look-alikes and, while the
         target has no verified view yet, that the candidate stands out of its frame."""
         refs = tuple((b.x1 - b.x0, b.y1 - b.y0) for b in (self._last_good, self._acquired_box) if b)
+        cal = self.scores.snapshot()
         return {
-            "query_vec": self.memory.query(), "accept": self._accept(), "appearance": self._appearance,
-            "size_refs": refs,
-            "calibration": self.scores.snapshot(), "max_area_px": self._max_area(frame),
+            "query_vec": self.memory.query(), "accept": self.policy.accept_similarity(cal),
+            "appearance": self._appearance, "size_refs": refs,
+            "calibration": cal, "max_area_px": self._max_area(frame),
             "box_query": (self.box_memory if len(self.box_memory) else self.memory).query(),
             "size_ratio_max": self.policy.size_ratio_max,
             "stand_out": None if self.scores.n_positives else self.policy.accept_confidence,
         }  # fmt: skip
-
-    def _accept(self) -> float:
-        """Least similarity of a re-detection now (TrackPolicy.accept_similarity)."""
-        return self.policy.accept_similarity(self.scores.snapshot())
 
     def _hard_above(self) -> float:
         """A negative within two spreads of the target's mean similarity is a look-alike worth remembering."""

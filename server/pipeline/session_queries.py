@@ -43,42 +43,31 @@ class QueriesMixin:
         first, given = pending[0], self._given_on(at, frame)
         job = Job("acquire", self._generation, given, queries=pending, max_area_px=self._max_area(frame),
                   geometry=self._geometry)  # fmt: skip
-        if isinstance(first, Box) and given is not frame:  # drawn on an older frame: tracked forward
+        if isinstance(first, Box):  # the operator's box is the target on the frame it was drawn on
             box = first.clipped(frame.width, frame.height)
-            self._acquired_box, self._appearance = box, appearance_crop(given.image, box)
+            self._acquired_box, self._appearance = box, appearance_crop(given.image, box)  # the anchor
             job.box = box
-            why = f"box drawn on frame {given.index}, {frame.index - given.index} frames ago"
-            near = frame.index - given.index <= CARRY_MAX_FRAMES
-            carried = self._carry(given, box, frame) if near else None
-            if carried is None:  # too far back, a break or a tracker failure: the acquisition carries it
+            lag = frame.index - given.index
+            why = f"box drawn on frame {given.index}, {lag} frames ago" if lag else "box query"
+            tracker = self._carry(given, box, frame) if lag <= CARRY_MAX_FRAMES else None
+            if tracker is None:  # too far back, a break or a tracker failure: the acquisition carries it
                 self._transition(Phase.ACQUIRING, f"{why}: tracked forward from there", frame)
             else:
-                self._start_tracker(frame, carried.box, carried)
+                self._start_tracker(frame, tracker.box, tracker)
                 self._confidence, job.catch_up = 1.0, False
-                self._transition(Phase.CONFIRMING, f"{why}: tracked forward to now", frame)
-        elif isinstance(first, Box):  # the operator's box is the target on this frame: track it now
-            box = first.clipped(frame.width, frame.height)
-            self._start_tracker(frame, box)
-            self._acquired_box, self._confidence = box, 1.0
-            self._appearance = appearance_crop(frame.image, box)  # the operator's box is the anchor
-            job.box, job.catch_up = box, False
-            self._transition(Phase.CONFIRMING, "box query: tracking from the frame it was drawn on", frame)
+                done = "tracked forward to now" if lag else "tracking from the frame it was drawn on"
+                self._transition(Phase.CONFIRMING, f"{why}: {done}", frame)
         else:
             self._transition(Phase.ACQUIRING, f"{type(first).__name__.lower()} query", frame)
         self._worker.submit(job)
 
     def _carry(self: TrackSession, given: Frame, box: Box, frame: Frame) -> BoxTracker | None:
-        """A tracker started at `box` on the buffered frame `given` and stepped to `frame` (this one), on
-        the fast path: the operator's box is tracked at once, not after the models. It holds the fast path
-        for one tracker step per one or two frames of the backlog (at most CARRY_MAX_FRAMES). None when the
-        buffer breaks or the tracker fails."""
-        tracker, done = catch_up(self._new_tracker(), given, box, self._frames, self.catchup_steps)
-        if tracker is None:
-            return None
-        for f in self._frames.since(done)[0]:  # the last frame or two, this one included
-            if not tracker.update(f.image)[0]:
-                return None
-        return tracker if tracker.box is not None else None
+        """A tracker started at `box` on the buffered frame `given` (this frame or an older one) and stepped
+        to this one, on the fast path: the operator's box is tracked at once, not after the models. It
+        holds the fast path for one tracker step per one or two frames of the backlog (at most
+        CARRY_MAX_FRAMES). None when the buffer breaks or the tracker fails."""
+        tracker, _ = catch_up(self._new_tracker(), given, box, self._frames, self.catchup_steps, leave=0)
+        return tracker if tracker is not None and tracker.box is not None else None
 
     def _given_on(self: TrackSession, at: int | None, frame: Frame) -> Frame:
         """The buffered frame a query was given on, or `frame` (none given, it is this one, or it can no

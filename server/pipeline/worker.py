@@ -288,6 +288,7 @@ def catch_up(
     frames: FrameBuffer,
     steps: int,
     stop: threading.Event | None = None,
+    leave: int = 2,
 ) -> tuple[BoxTracker | None, int]:
     """Start `tracker` on `frame` at `box` and step it through the frames buffered since.
 
@@ -295,12 +296,12 @@ def catch_up(
     backlog): a tracker searches only near its last box, and the strided catch-up that skipped to every
     7th frame after a 1.4 s detection lost a 35 px target moving 4-10 px a frame every time (gcs.log of a
     turtle click run: four re-centrings in a row, each adopted on grass). Frames keep arriving while this
-    runs; it goes on until it is within two frames of the newest (left to the fast path): a backlog is
+    runs; it goes on until it is within `leave` frames of the newest (left to the fast path): a backlog is
     bounded by the buffer (older frames leave it: a gap), and a tracker handed over further behind would
     make one blind jump across the rest on the fast path.
 
     `stop` (a job's `cancelled`): when set, it gives up before its next step (a new query or a clear
-    does not wait for a catch-up of the old target).
+    does not wait for a catch-up of the old target). `leave` 0: on the fast path itself, to the newest.
 
     Returns:
         (tracker, index of the last frame it saw), or (None, that index) when it cannot bridge to the
@@ -312,7 +313,7 @@ def catch_up(
         newer, gap = frames.since(done)
         if gap:
             return None, done
-        if len(newer) <= 2:
+        if len(newer) <= leave:
             break
         stride = min(CATCHUP_MAX_STRIDE, max(1, -(-len(newer) // steps)))
         for f in newer[stride - 1 :: stride]:
