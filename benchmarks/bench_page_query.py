@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.sim_process import GcsProcess, SimProcess
 from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS
-from tests.web.e2e_helpers import CpuHog, StatusSampler, draw_box, run_3d_view, wait_shown
+from tests.web.e2e_helpers import CpuHog, StatusSampler, TruthLog, draw_box, run_3d_view, wait_shown
 
 TOKEN = "bench-page-token"
 ALT_M = 6.0
@@ -41,11 +41,11 @@ def _inside(b: list[float] | None) -> bool:
     return bool(b) and b[0] > 60 and b[1] > 60 and b[2] < 580 and b[3] < 420  # type: ignore[index]
 
 
-def one_try(page: object, sampler: StatusSampler, truth_file: Path, url: str, headers: dict) -> dict:
+def one_try(page: object, sampler: StatusSampler, truth: TruthLog, url: str, headers: dict) -> dict:
     """Draw, time to `tracking`, clear. Returns {"s", "searched", "iou"} (s None: no tracking in 30 s)."""
-    shown = wait_shown(page, truth_file, _inside, 60.0, "the tag well inside the view")
+    shown = wait_shown(page, truth, _inside, 60.0, "the tag well inside the view")
     t0 = sampler.now()
-    draw_box(page, truth_file, shown)
+    draw_box(page, truth, shown)
     hit = None
     with contextlib.suppress(AssertionError):
         hit = sampler.wait(lambda r: r.track == "tracking", 30.0, "tracking")
@@ -83,9 +83,9 @@ def run(tries: int) -> list[dict]:
                     sampler.wait(lambda r: abs((r.alt_m or 0.0) - ALT_M) < 0.2, 40.0, "the drone at altitude")
                     models = lambda r: (sampler.latest or {})["track"]["models_ready"]  # noqa: E731
                     sampler.wait(models, 120.0, "the models loaded")
-                    results = []
+                    results, log = [], TruthLog(truth)
                     for i in range(tries):
-                        r = one_try(page, sampler, truth, gcs.url, gcs.headers)
+                        r = one_try(page, sampler, log, gcs.url, gcs.headers)
                         print(f"  try {i + 1}: {r}", file=sys.stderr, flush=True)
                         results.append(r)
                     return results

@@ -8,6 +8,7 @@ IoU, score, state, drone-target distance) and the whole timeline can be saved ne
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -50,20 +51,45 @@ def frame_to_css(rect: dict[str, float], x: float, y: float) -> tuple[float, flo
     return rect["x"] + x * rect["w"] / rect["fw"], rect["y"] + y * rect["h"] / rect["fh"]
 
 
-def truth_at(path: Path, wall_s: float) -> dict[str, Any] | None:
-    """The newest truth record (tar-sim --truth JSONL) rendered at or before `wall_s` (UNIX time, s): for a
-    frame the GCS received at that time, the pairing the evaluation uses for box IoU (the frame itself was
-    rendered earlier by the stream's latency: a few pixels of a moving target). None when the file has no
-    such record; a truncated last line is skipped."""
-    best = None
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rec = json.loads(line)
-        except ValueError:
-            continue
-        if rec.get("stamp", math.inf) <= wall_s:
-            best = rec
-    return best
+class TruthLog:
+    """tar-sim's --truth JSONL file, read as it grows (only the lines added since the last call are parsed:
+    a poll several times a second stays cheap on a busy machine; a file rewritten by a restarted tar-sim
+    is read again from its start when it is found shorter than what was read).
+
+    `at(wall_s)`: the newest record rendered at or before `wall_s` (UNIX time, s): for a frame the GCS
+    received at that time, the pairing the evaluation uses for box IoU (the frame itself was rendered
+    earlier by the stream's latency: a few pixels of a moving target). None when there is no such record.
+    A record without `stamp` and a line not yet complete are skipped.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._offset = 0
+        self._stamps: list[float] = []
+        self._records: list[dict[str, Any]] = []
+
+    def at(self, wall_s: float) -> dict[str, Any] | None:
+        self._read_new()
+        i = bisect.bisect_right(self._stamps, wall_s)
+        return self._records[i - 1] if i else None
+
+    def _read_new(self) -> None:
+        size = self.path.stat().st_size if self.path.exists() else 0
+        if size < self._offset:  # rewritten from its start
+            self._offset, self._stamps, self._records = 0, [], []
+        with open(self.path, "rb") as f:
+            f.seek(self._offset)
+            data = f.read()
+        whole = data.rfind(b"\n") + 1
+        for line in data[:whole].splitlines():
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(rec, dict) and isinstance(rec.get("stamp"), (int, float)):
+                self._stamps.append(float(rec["stamp"]))
+                self._records.append(rec)
+        self._offset += whole
 
 
 @dataclass
@@ -211,7 +237,7 @@ def run_3d_view(page: Any) -> None:
     expect(canvas).to_be_attached(timeout=30_000)
 
 
-def wait_shown(page: Any, truth_file: Path, pred: Any, timeout_s: float, what: str) -> dict[str, Any]:
+def wait_shown(page: Any, truth: TruthLog, pred: Any, timeout_s: float, what: str) -> dict[str, Any]:
     """The truth record of the frame the page shows, once pred(its target_box) holds (the page may lag the
     simulator by seconds on a busy machine: the status's newest truth is not what the operator sees).
     Raises AssertionError after timeout_s."""
@@ -219,7 +245,7 @@ def wait_shown(page: Any, truth_file: Path, pred: Any, timeout_s: float, what: s
     rec = None
     while time.monotonic() < deadline:
         shown = page.evaluate("() => window.tarStats.lastHeader")
-        rec = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0) if shown else None
+        rec = truth.at(shown["capture_wall_ms"] / 1000.0) if shown else None
         if rec is not None and rec.get("visible") and pred(rec.get("target_box")):
             return rec
         time.sleep(0.1)
@@ -227,7 +253,7 @@ def wait_shown(page: Any, truth_file: Path, pred: Any, timeout_s: float, what: s
 
 
 def draw_box(
-    page: Any, truth_file: Path, first: dict[str, Any] | None = None
+    page: Any, truth: TruthLog, first: dict[str, Any] | None = None
 ) -> tuple[list[float], list[float], float]:
     """Drag a box around the target in the picture the page shows, as an operator does.
 
@@ -244,7 +270,7 @@ def draw_box(
     rect = page.evaluate(CANVAS_RECT_JS)
     assert (rect["fw"], rect["fh"]) == (640, 480)
     shown = page.evaluate("() => window.tarStats.lastHeader")
-    now = truth_at(truth_file, shown["capture_wall_ms"] / 1000.0)
+    now = truth.at(shown["capture_wall_ms"] / 1000.0)
     if now is not None and now["target_box"]:  # the newest painted frame, else the caller's (wait_shown)
         first = now
     assert first is not None, f"no truth for the frame shown: {shown}"
@@ -255,7 +281,7 @@ def draw_box(
     page.mouse.down()
     held = page.evaluate("() => window.tarStats.held")
     assert held is not None, "the page did not hold its picture for the drag"
-    rec = truth_at(truth_file, held["capture_wall_ms"] / 1000.0)
+    rec = truth.at(held["capture_wall_ms"] / 1000.0)
     assert rec is not None, f"no truth for the held frame: {held}"
     assert rec["target_box"], f"the target is not in the held frame: {rec}"
     x1, y1 = rec["target_box"][2:]

@@ -32,7 +32,7 @@ from playwright.sync_api import expect
 from tests.sim_process import GcsProcess, SimProcess
 from tests.web.conftest import ARTIFACTS
 from tests.web.conftest import screenshot as save_png
-from tests.web.e2e_helpers import CpuHog, Sample, StatusSampler, draw_box, run_3d_view, wait_shown
+from tests.web.e2e_helpers import CpuHog, Sample, StatusSampler, TruthLog, draw_box, run_3d_view, wait_shown
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser, pytest.mark.models]
 
@@ -134,9 +134,10 @@ def select_target(page: Any, sampler: StatusSampler, truth_file: Path) -> Sample
     # well inside the view, as the operator drew it: >= 60 px from every edge
     inside = lambda b: b and b[0] > 60 and b[1] > 60 and b[2] < 580 and b[3] < 420  # noqa: E731
     sampler.wait(lambda r: r.visible and inside(r.truth_box), IN_VIEW_WAIT_S, "the target well in view")
-    shown = wait_shown(page, truth_file, inside, IN_VIEW_WAIT_S, "the target well in view")  # the page lags
+    truth = TruthLog(truth_file)
+    shown = wait_shown(page, truth, inside, IN_VIEW_WAIT_S, "the target well in view")  # the page lags
     t_box = sampler.now()
-    drawn, truth_box, drag_s = draw_box(page, truth_file, shown)
+    drawn, truth_box, drag_s = draw_box(page, truth, shown)
     expect(page.get_by_test_id("message")).to_contain_text("box query")
     screenshot(page, "box-drawn")
     expect(page.get_by_test_id("track-state")).to_contain_text("TRACKING", timeout=60_000)
