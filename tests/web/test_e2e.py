@@ -239,6 +239,7 @@ def test_box_on_live_video_tracks_follows_and_stops(
 
 def test_sim_killed_then_restarted_comes_back_without_reload(page: Any, sim: SimProcess) -> None:
     link, stale = page.get_by_test_id("link-state"), page.get_by_test_id("video-stale")
+    errors_before = len(page.e2e_errors)  # the page is the module's: what the test before it left is its own
     expect(link).to_contain_text("connected", timeout=10_000)
     page.evaluate("window.e2eSamePage = true")
     sim.kill()
@@ -253,4 +254,4 @@ def test_sim_killed_then_restarted_comes_back_without_reload(page: Any, sim: Sim
     page.wait_for_function(f"window.tarStats.frames > {frames + 30}", timeout=20_000)
     assert page.evaluate("window.e2eSamePage === true"), "the page was reloaded"
     screenshot(page, "sim-back")
-    assert page.e2e_errors == [], page.e2e_errors
+    assert page.e2e_errors[errors_before:] == [], page.e2e_errors[errors_before:]
