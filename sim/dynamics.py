@@ -6,8 +6,11 @@ Yaw in degrees, 0 = north, clockwise positive, wrapped to (-180, 180].
 The vehicle tracks a velocity target with a first-order time constant (``tau_s``), limited in speed and
 acceleration like PX4 (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, MPC_ACC_HOR, MPC_ACC_UP/DOWN_MAX). A
 disturbance (wind gusts) accelerates the vehicle through drag; the controller estimates and rejects it
-with a lag (PX4's velocity integrator), so gusts show up as transient velocity errors. Roll and pitch
-follow from the horizontal acceleration the thrust produces.
+with a lag (PX4's velocity integrator), so gusts show up as transient velocity errors. The thrust cannot
+turn at once: the tilt, and with it the horizontal thrust acceleration, follows what the velocity controller
+asks for with PX4's attitude-loop time constant (``attitude_tau_s``, 1 / MC_ROLL_P = 1 / 6.5 s), so a
+velocity step tilts the vehicle (and its body-fixed camera) over a few frames, not within one physics step.
+Roll and pitch follow from the horizontal acceleration the thrust produces.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ class Limits:
     acc_down_m_s2: float = 3.0
     yaw_rate_max_deg_s: float = 45.0
     tau_s: float = 0.3
+    attitude_tau_s: float = 1.0 / 6.5
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,8 @@ class BodyState:
         on_ground: in contact with the ground (down >= 0 and not climbing).
         battery_remaining: 0..1.
         disturbance_est_m_s2: the controller's estimate of the disturbance acceleration, NED.
+        thrust_accel_ne_m_s2: the horizontal acceleration the tilted thrust produces now (north, east),
+            m/s^2; it lags the controller's demand by the attitude loop (Limits.attitude_tau_s).
     """
 
     t_s: float = 0.0
@@ -83,6 +89,7 @@ class BodyState:
     on_ground: bool = True
     battery_remaining: float = 1.0
     disturbance_est_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    thrust_accel_ne_m_s2: tuple[float, float] = (0.0, 0.0)
 
 
 def wrap_deg(angle_deg: float) -> float:
@@ -119,6 +126,19 @@ def _thrust_accel(v: np.ndarray, v_target: np.ndarray, d_est: np.ndarray, limits
     if horizontal > _MAX_TILT_ACCEL_M_S2:
         a[:2] *= _MAX_TILT_ACCEL_M_S2 / horizontal
     return a
+
+
+def _tilt_lag(wanted: np.ndarray, state: BodyState, limits: Limits, dt: float) -> np.ndarray:
+    """The thrust acceleration (3, NED m/s^2) after dt: the horizontal part moves towards `wanted` with the
+    attitude loop's first-order lag (exact for a constant demand over dt); the vertical part is collective
+    thrust, which is fast, and is taken as asked."""
+    if limits.attitude_tau_s <= 0.0 or state.on_ground:
+        return wanted
+    k = 1.0 - math.exp(-dt / limits.attitude_tau_s)
+    now = np.array(state.thrust_accel_ne_m_s2, dtype=float)
+    out = np.array(wanted, dtype=float)
+    out[:2] = now + (wanted[:2] - now) * k
+    return out
 
 
 def _yaw_step(state: BodyState, target: Target, limits: Limits, dt: float) -> tuple[float, float]:
@@ -171,7 +191,7 @@ def step(
     disturbance = _DRAG_PER_S * (np.array(wind_ned_m_s, dtype=float) - v)
     if target.motors_on:
         v_target = clamp_velocity(np.array(target.velocity_ned_m_s, dtype=float), limits)
-        a_thrust = _thrust_accel(v, v_target, d_est, limits)
+        a_thrust = _tilt_lag(_thrust_accel(v, v_target, d_est, limits), state, limits, dt)
         d_est = d_est + (disturbance - d_est) * min(1.0, dt / _INTEGRATOR_TAU_S)
         yaw, yaw_rate = _yaw_step(state, target, limits, dt)
         gravity = np.zeros(3)
@@ -205,6 +225,7 @@ def step(
         on_ground=on_ground,
         battery_remaining=max(0.0, state.battery_remaining - drain),
         disturbance_est_m_s2=(float(d_est[0]), float(d_est[1]), float(d_est[2])),
+        thrust_accel_ne_m_s2=(0.0, 0.0) if on_ground else (float(a_thrust[0]), float(a_thrust[1])),
     )
 
 

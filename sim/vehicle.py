@@ -234,6 +234,7 @@ class SimVehicle:
             z_vel_max_dn_m_s=p["MPC_Z_VEL_MAX_DN"], acc_hor_m_s2=p["MPC_ACC_HOR"],
             acc_up_m_s2=p["MPC_ACC_UP_MAX"], acc_down_m_s2=p["MPC_ACC_DOWN_MAX"],
             yaw_rate_max_deg_s=p["MPC_YAWRAUTO_MAX"], tau_s=p["SIM_VEL_TAU"],
+            attitude_tau_s=1.0 / p["MC_ROLL_P"],
         )  # fmt: skip
 
     def _telemetry_loop(self) -> None:

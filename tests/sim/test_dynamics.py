@@ -27,11 +27,22 @@ def fly(state: BodyState, target: Target, seconds: float, limits: Limits | None 
 
 
 def test_small_step_tracks_with_the_time_constant() -> None:
-    limits = Limits(tau_s=0.3)
+    limits = Limits(tau_s=0.3, attitude_tau_s=0.0)  # the velocity loop alone: first order
     state, _ = fly(AIRBORNE, Target((0.5, 0.0, 0.0)), limits.tau_s, limits)
     assert state.velocity_ned_m_s[0] == pytest.approx(0.5 * (1 - math.exp(-1)), abs=0.04)
     state, _ = fly(state, Target((0.5, 0.0, 0.0)), 6.0, limits)  # the integrator removes the drag error
     assert state.velocity_ned_m_s[0] == pytest.approx(0.5, abs=0.01)
+
+
+def test_small_step_with_the_attitude_loop_is_slower_and_barely_overshoots() -> None:
+    """Velocity loop + attitude lag: second order, damping 0.5 * sqrt(tau / attitude_tau) ~ 0.7."""
+    limits = Limits(tau_s=0.3)
+    _, states = fly(AIRBORNE, Target((0.5, 0.0, 0.0)), 3.0, limits)
+    v = np.array([s.velocity_ned_m_s[0] for s in states])
+    at_tau = v[round(limits.tau_s / DT) - 1]
+    assert 0.15 < at_tau < 0.5 * (1 - math.exp(-1)) - 0.04  # behind the first-order response
+    assert v.max() < 0.5 * 1.1
+    assert v[-1] == pytest.approx(0.5, abs=0.03)
 
 
 def test_acceleration_is_limited() -> None:
@@ -39,7 +50,8 @@ def test_acceleration_is_limited() -> None:
     _, states = fly(AIRBORNE, Target((10.0, 0.0, 0.0)), 1.0, limits)
     speeds = np.array([s.velocity_ned_m_s[0] for s in states])
     assert np.max(np.diff(speeds)) / DT <= 3.0 + 1e-6
-    assert speeds[-1] > 2.5  # it did accelerate at (nearly) the limit
+    # it did accelerate at (nearly) the limit, once tilted (the attitude loop costs ~ its time constant)
+    assert speeds[-1] > 2.5 - limits.acc_hor_m_s2 * limits.attitude_tau_s
 
 
 @pytest.mark.parametrize(
@@ -96,11 +108,24 @@ def test_climb_leaves_the_ground_and_disarmed_vehicle_falls() -> None:
 
 def test_attitude_follows_acceleration() -> None:
     east = BodyState(position_ned_m=(0, 0, -5), on_ground=False, yaw_deg=90.0)
-    state = step(east, Target((0.0, 2.0, 0.0), yaw_deg=90.0, yaw_rate_deg_s=None), Limits(), DT)
+    state, _ = fly(east, Target((0.0, 2.0, 0.0), yaw_deg=90.0, yaw_rate_deg_s=None), 0.2)
     assert state.pitch_deg < -5.0  # nose down to accelerate forward (east = forward here)
     assert abs(state.roll_deg) < 0.5
-    state = step(AIRBORNE, Target((0.0, 2.0, 0.0)), Limits(), DT)
+    state, _ = fly(AIRBORNE, Target((0.0, 2.0, 0.0)), 0.2)
     assert state.roll_deg > 5.0  # facing north, accelerating east = to the right
+
+
+def test_tilt_lags_a_velocity_step_by_the_attitude_loop() -> None:
+    """A velocity step tilts the vehicle over its attitude time constant, not in one physics step: the
+    body-fixed camera sees the ground turn over a few frames (a real vehicle cannot flip its thrust at once)."""
+    limits = Limits()
+    wanted = math.degrees(math.atan2(limits.acc_hor_m_s2, 9.81))  # the tilt of the limited acceleration
+    first = step(AIRBORNE, Target((0.0, 2.0, 0.0)), limits, DT)
+    assert 0.0 < first.roll_deg < 0.15 * wanted
+    _, states = fly(AIRBORNE, Target((0.0, 2.0, 0.0)), limits.attitude_tau_s)
+    assert states[-1].roll_deg == pytest.approx((1.0 - math.exp(-1.0)) * wanted, rel=0.1)
+    instant = step(AIRBORNE, Target((0.0, 2.0, 0.0)), Limits(attitude_tau_s=0.0), DT)
+    assert instant.roll_deg == pytest.approx(wanted, rel=0.02)
 
 
 def test_battery_drains_only_noticeably_when_motors_run() -> None:
