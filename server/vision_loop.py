@@ -22,6 +22,11 @@ from server.pipeline.types import Frame, Query, TrackState, TrackStatus
 
 log = logging.getLogger(__name__)
 
+SLOW_OUTPUT_S = 0.25
+"""Outputs further apart than this (s) are logged with where the time went: the offboard watchdog zeroes the
+velocity on target data older than `flight.stale_after_s` (0.3 s by default), so such a gap stops a follow."""
+_SLOW_LOG_EVERY_S = 2.0
+
 SourceFactory = Callable[[], FrameSource]
 SessionFactory = Callable[[], Any]  # -> TrackSession (built on this thread: model loading is slow)
 
@@ -94,6 +99,9 @@ class VisionLoop:
         self._thread = threading.Thread(target=self._run, name="vision", daemon=True)
         self._outline: list[list[int]] | None = None
         self._outline_center: tuple[float, float] | None = None
+        self._last_out: tuple[float, int] | None = None  # (monotonic, frame index) of the last output
+        self._slow: list[str] = []  # slow outputs not logged yet
+        self._slow_logged = -float("inf")
 
     def start(self) -> None:
         self._thread.start()
@@ -147,18 +155,42 @@ class VisionLoop:
             if self.source is None:
                 self.source = self._open_source()
                 continue
+            t_read = time.monotonic()
             frame = self.source.read(0.25)
             if frame is None:
                 continue
             self.frame_size = (frame.width, frame.height)
-            wall = time.time() - max(0.0, time.monotonic() - frame.received_monotonic)
+            t_got = time.monotonic()
+            wall = time.time() - max(0.0, t_got - frame.received_monotonic)
             try:
                 self._check_gap(frame)
                 out = self._process(frame, wall)
             except Exception:
                 log.exception("vision loop: frame %d failed", frame.index)
                 continue
+            t_done = time.monotonic()
             self._on_output(out)
+            self._note_timing(frame, (t_read, t_got, t_done, time.monotonic()))
+
+    def _note_timing(self, frame: Frame, t: tuple[float, float, float, float]) -> None:
+        """Log outputs more than SLOW_OUTPUT_S apart, split into where the time went (rate-limited).
+
+        t: monotonic s at read() called, frame returned, session done, callbacks done. `received` is how
+        old the frame was when read() returned it (the reader or the decoder was late), `update` the
+        session's step, `output` the callbacks (servo, video, records); frames the loop skipped meanwhile
+        count as `skipped`."""
+        prev, self._last_out = self._last_out, (t[3], frame.index)
+        if prev is None or t[3] - prev[0] <= SLOW_OUTPUT_S:
+            return
+        self._slow.append(
+            f"{(t[3] - prev[0]) * 1e3:.0f} ms to frame {frame.index} (waited {(t[1] - t[0]) * 1e3:.0f}, "
+            f"received {(t[1] - frame.received_monotonic) * 1e3:.0f} before, "
+            f"update {(t[2] - t[1]) * 1e3:.0f}, output {(t[3] - t[2]) * 1e3:.0f}, "
+            f"skipped {frame.index - prev[1] - 1})"
+        )
+        if t[3] - self._slow_logged >= _SLOW_LOG_EVERY_S or len(self._slow) >= 8:
+            log.warning("vision: slow output: %s", "; ".join(self._slow))
+            self._slow, self._slow_logged = [], t[3]
 
     def _check_gap(self, frame: Frame) -> None:
         """Tell the session about a break in the video (`session.mark_lost`).

@@ -230,3 +230,29 @@ def test_a_break_in_the_video_drops_the_track_but_a_busy_loop_does_not() -> None
     holder["loop"] = loop
     _run(loop, collect)
     assert session.lost == [(10, "no video for 1.5 s")]  # before the first frame after the break
+
+
+class StallingSession(StubSession):
+    """StubSession whose update on call `stall_on` takes `stall_s`."""
+
+    def __init__(self, stall_on: int, stall_s: float) -> None:
+        super().__init__()
+        self.stall_on, self.stall_s = stall_on, stall_s
+
+    def update(self, frame: Frame) -> TrackState:
+        if self.n + 1 == self.stall_on:
+            time.sleep(self.stall_s)
+        return super().update(frame)
+
+
+def test_a_slow_output_is_logged_with_where_the_time_went(
+    video: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    collect = Collect(12)
+    loop = VisionLoop(lambda: FileSource(video), lambda: StallingSession(6, 0.4), collect)
+    with caplog.at_level("WARNING", logger="server.vision_loop"):
+        _run(loop, collect)
+    slow = [r.getMessage() for r in caplog.records if "slow output" in r.getMessage()]
+    assert len(slow) == 1, slow
+    update_ms = int(slow[0].split("update ")[1].split(",")[0])
+    assert update_ms >= 380, slow  # the stall is the session's, not the reader's
