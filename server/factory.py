@@ -28,6 +28,7 @@ def build_track_session(settings: Settings, detector: object | None = None) -> T
         policy=TrackPolicy.from_settings(v),
         memory_size=v.memory_size,
         max_side_px=v.tracker_max_side_px,
+        stabilise=v.tracker_stabilise,
         worker_nice=settings.models.nice,
     )
 

@@ -57,6 +57,8 @@ class VisionSettings(Section):
     similarity_threshold: float = Field(0.5, ge=-1.0, le=1.0)
     margin: float = Field(0.02, ge=0.0, le=1.0)
     tracker_max_side_px: int = Field(64, ge=16, le=4096)
+    # Take the camera's own jumps out of the fast path's tracker (server/pipeline/egomotion.py).
+    tracker_stabilise: bool = True
     # Probabilities that a box holds the target, calibrated per target against negatives from its own
     # frames (server/pipeline/calibration.py; the meaning of each: server/pipeline/policy.py TrackPolicy).
     loss_confidence: float = Field(0.5, gt=0.0, lt=1.0)

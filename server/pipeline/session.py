@@ -65,6 +65,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
         policy: TrackPolicy | None = None,
         memory_size: int = 32,
         max_side_px: int | None = None,
+        stabilise: bool = True,
         buffer_frames: int = 180,
         catchup_steps: int = 6,
         worker_nice: int = 0,
@@ -78,6 +79,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
         policy: the thresholds (TrackPolicy() when None); `policy_fields` (e.g. tau_frames=5) override it.
         memory_size: descriptors kept in each memory.
         max_side_px: BoxTracker's target size bound, px (None: the tracker kind's default).
+        stabilise: BoxTracker's camera-motion compensation (server.pipeline.egomotion).
         buffer_frames: recent frames kept for the worker's catch-up (180: 6 s at 30 fps, ~165 MB at 640x480;
             a model job on a machine shared with the operator's browser took 4-9 s and found 3 s gone).
         catchup_steps: steps a catch-up round aims to cover the buffered frames in (worker.catch_up).
@@ -89,6 +91,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
         self.level = RedetectLevel(redetect)
         self.tracker_kind = tracker
         self.max_side_px = None if max_side_px is None else int(max_side_px)
+        self.stabilise = bool(stabilise)
         self.catchup_steps = max(1, int(catchup_steps))
         BoxTracker(tracker, max_side_px=max_side_px)  # validates the kind now, in the caller's thread
         self.memory = DescriptorMemory(self.policy.tau_frames, max(2, memory_size))
@@ -353,7 +356,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
     # ---- worker thread ------------------------------------------------------------------------------
 
     def _new_tracker(self) -> BoxTracker:
-        return BoxTracker(self.tracker_kind, max_side_px=self.max_side_px)
+        return BoxTracker(self.tracker_kind, max_side_px=self.max_side_px, stabilise=self.stabilise)
 
     def _run_job(self, job: Job) -> Result:
         return run_job(job, self.detector, self._frames, self._new_tracker, self.catchup_steps, self.policy)

@@ -23,8 +23,8 @@ DETECTOR_FIELDS = (("proposals", "proposals"), ("threshold", "similarity_thresho
 def apply_vision(session: TrackSession, vision: Any) -> None:
     """Apply `vision` to `session` (any thread: each change is one reference assignment).
 
-    The policy, the re-detection level, the tracker kind and size bound (from the next tracker start), the
-    check interval and the detector's proposals, threshold and margin change at once.
+    The policy, the re-detection level, the tracker kind, size bound and stabilisation (from the next
+    tracker start), the check interval and the detector's proposals, threshold and margin change at once.
 
     Raises:
         ValueError: `memory_size` differs from the running one, or the tracker settings are invalid;
@@ -36,6 +36,7 @@ def apply_vision(session: TrackSession, vision: Any) -> None:
     BoxTracker(vision.tracker, max_side_px=vision.tracker_max_side_px)  # validates before any change
     session.policy, session.level = policy, RedetectLevel(vision.redetect)
     session.tracker_kind, session.max_side_px = vision.tracker, int(vision.tracker_max_side_px)
+    session.stabilise = bool(vision.tracker_stabilise)
     session.memory.tau_frames = session.box_memory.tau_frames = policy.tau_frames
     for attr, field in DETECTOR_FIELDS:
         if hasattr(session.detector, attr):
@@ -46,7 +47,8 @@ def live_settings(session: TrackSession) -> dict[str, Any]:
     """What `session` runs with now: every TrackPolicy field and the other VisionSettings fields."""
     out: dict[str, Any] = {k: getattr(session.policy, k) for k in session.policy.__dataclass_fields__}
     out |= {"redetect": session.level.value, "tracker": session.tracker_kind,
-            "memory_size": session.memory.max_size, "tracker_max_side_px": session.max_side_px}  # fmt: skip
+            "memory_size": session.memory.max_size, "tracker_max_side_px": session.max_side_px,
+            "tracker_stabilise": session.stabilise}  # fmt: skip
     for attr, field in DETECTOR_FIELDS:
         if hasattr(session.detector, attr):
             out[field] = getattr(session.detector, attr)

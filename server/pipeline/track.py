@@ -17,11 +17,12 @@ so `init` lowers the scale by up to 15% until the grid side is a product of 2, 3
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import cv2
 import numpy as np
 
+from server.pipeline.egomotion import GlobalShift, best_match
 from server.pipeline.errors import PipelineError
 from server.pipeline.types import Box
 
@@ -33,27 +34,42 @@ CSRT_PSR_THRESHOLD = 0.08
 the tighter padding; on the simulator's scenes 0.07-0.09 fires within a few frames of the target being
 covered and never on a visible, rotating one (0.12 does)."""
 
+EGO_MIN_SHIFT = 0.25
+"""With `stabilise`, the camera's motion is taken out of an update only when it moves the ground by more than
+this fraction of the target's size (the square root of its box's area) since the last frame (CSRT's
+windowed correlation follows smaller steps itself), and only when the target's own look says it went with
+the ground: its last patch matches better where the ground took it than where it was in the image (a
+target the drone follows well stays put in the image while the ground slides under it)."""
+
 _CSRT_TEMPLATE_PX = 200.0  # OpenCV's default; the padded patch is scaled down to this side
 _MAX_SHRINK = 0.15  # the most `init` lowers the scale to reach an FFT-friendly CSRT grid
 
 
-def _csrt_params(colour: bool) -> object:
+CsrtOptions = Mapping[str, float | int | bool]
+"""Overrides of cv2.TrackerCSRT_Params fields by name (e.g. {"number_of_scales": 17}), for benchmarks."""
+
+
+def _csrt_params(colour: bool, options: CsrtOptions | None = None) -> object:
     params = cv2.TrackerCSRT_Params()
     params.use_segmentation = False
     params.use_color_names = colour
     params.padding = CSRT_PADDING
     params.template_size = _CSRT_TEMPLATE_PX
     params.psr_threshold = CSRT_PSR_THRESHOLD
+    for name, value in (options or {}).items():
+        if not hasattr(params, name):
+            raise TrackerError(f"CSRT has no parameter {name!r}")
+        setattr(params, name, value)
     return params
 
 
 # opencv-contrib 5.x: CSRT and KCF live in the main namespace, MedianFlow and MOSSE only in cv2.legacy.
-# A factory takes whether the frame has colour.
-_FACTORIES: dict[str, Callable[[bool], object]] = {
-    "csrt": lambda colour: cv2.TrackerCSRT.create(_csrt_params(colour)),
-    "kcf": lambda colour: cv2.TrackerKCF.create(),
-    "medianflow": lambda colour: cv2.legacy.TrackerMedianFlow_create(),
-    "mosse": lambda colour: cv2.legacy.TrackerMOSSE_create(),
+# A factory takes whether the frame has colour and the CSRT overrides (other kinds ignore them).
+_FACTORIES: dict[str, Callable[[bool, CsrtOptions | None], object]] = {
+    "csrt": lambda colour, options: cv2.TrackerCSRT.create(_csrt_params(colour, options)),
+    "kcf": lambda colour, options: cv2.TrackerKCF.create(),
+    "medianflow": lambda colour, options: cv2.legacy.TrackerMedianFlow_create(),
+    "mosse": lambda colour, options: cv2.legacy.TrackerMOSSE_create(),
 }
 TRACKER_KINDS = tuple(_FACTORIES)
 DEFAULT_MAX_SIDE_PX = {"csrt": 64, "kcf": 96, "medianflow": 96, "mosse": 96}
@@ -113,6 +129,8 @@ class BoxTracker:
         min_side_px: float = 4.0,
         min_visible: float = 0.5,
         max_aspect: float = 8.0,
+        csrt_options: CsrtOptions | None = None,
+        stabilise: bool = False,
     ) -> None:
         """Args:
         kind: one of TRACKER_KINDS.
@@ -121,6 +139,11 @@ class BoxTracker:
         min_side_px: a box side under this (full-frame px) is a failure.
         min_visible: fraction of the box that must lie inside the frame.
         max_aspect: largest allowed width/height (or height/width) ratio.
+        csrt_options: CSRT parameter overrides (CsrtOptions); checked here, ignored by other kinds.
+        stabilise: follow the camera's own motion (server.pipeline.egomotion.GlobalShift): the tracker
+            sees each frame translated back by the ground's accumulated shift since init, so a vehicle's
+            tilt does not carry the target out of its search window; when that shifted view would no
+            longer hold the target's search window, the tracker is re-initialised on the frame as it is.
         """
         if kind not in _FACTORIES:
             raise TrackerError(f"unknown tracker {kind!r}; choose one of {', '.join(TRACKER_KINDS)}")
@@ -132,6 +155,14 @@ class BoxTracker:
         self.min_side_px = float(min_side_px)
         self.min_visible = float(min_visible)
         self.max_aspect = float(max_aspect)
+        self.csrt_options = dict(csrt_options or {})
+        _csrt_params(True, self.csrt_options)  # an unknown name fails here, not at the first init
+        self._ego = GlobalShift() if stabilise else None
+        self._offset = (0.0, 0.0)  # full-frame px: the view shows the frame moved back by this
+        self._patch: tuple[np.ndarray, int, int] | None = (
+            None  # stabilise: grey target patch, its x, y in view
+        )
+        self._inits = 0
         self._tracker: object | None = None
         self._scale = 1.0
         self._size = (0, 0)  # (w, h) px of the frame the tracker sees
@@ -167,11 +198,18 @@ class BoxTracker:
         b = box.clipped(w, h)
         if b.x1 - b.x0 < 2 or b.y1 - b.y0 < 2:
             raise TrackerError(f"cannot track an empty box {box.as_list()} in a {w}x{h} frame")
+        self._offset = (0.0, 0.0)
+        if self._ego is not None:
+            self._ego.reset()
+            self._ego.measure(image)
         self._set_scale(w, h, b)
-        tracker = _FACTORIES[self.kind](has_colour(image))
-        tracker.init(self._view(image), self._to_rect(b))
+        tracker = _FACTORIES[self.kind](has_colour(image), self.csrt_options)
+        view = self._view(image)
+        tracker.init(view, self._to_rect(b))
         self._tracker = tracker
         self._box = b
+        self._inits += 1
+        self._keep_patch(view)
 
     def update(self, image: np.ndarray) -> tuple[bool, Box | None]:
         """Track into the next frame.
@@ -185,7 +223,18 @@ class BoxTracker:
         """
         if self._tracker is None:
             raise TrackerError("BoxTracker.update called before init")
-        found, rect = self._tracker.update(self._view(image))
+        inits = self._inits
+        view = self._view(image)
+        shift = self._ego.measure(image) if self._ego is not None else None
+        big = (
+            shift is not None
+            and self._box is not None
+            and math.hypot(*shift) > EGO_MIN_SHIFT * _size(self._box)
+        )
+        if big and self._went_with_ground(view, shift):  # type: ignore[arg-type]
+            self._offset = (self._offset[0] + shift[0], self._offset[1] + shift[1])  # type: ignore[index]
+            view = self._view(image)
+        found, rect = self._tracker.update(view)
         h, w = image.shape[:2]
         raw = self._from_rect(rect) if found else None
         if raw is None or not all(math.isfinite(v) for v in raw.as_list()):
@@ -200,6 +249,9 @@ class BoxTracker:
         self._box = clipped
         if ok:
             self._maybe_rescale(image, clipped)
+            self._maybe_reanchor(image, clipped)
+            if inits == self._inits:  # not re-initialised just now (init keeps its own patch)
+                self._keep_patch(view)
         return ok, clipped
 
     def reset(self) -> None:
@@ -207,6 +259,7 @@ class BoxTracker:
         self._tracker = None
         self._box = None
         self._scale = 1.0
+        self._offset = (0.0, 0.0)
 
     def _set_scale(self, w: int, h: int, b: Box) -> None:
         """Choose the frame scale for box b in a w x h frame (CSRT: nudged to an FFT-friendly grid)."""
@@ -240,21 +293,72 @@ class BoxTracker:
         if side > 2 * self.max_side_px or (self._scale < 1.0 and side < self.max_side_px / 2):
             self.init(image, box)
 
+    def _keep_patch(self, view: np.ndarray) -> None:
+        """Remember the target's look in the view (grey, at the tracker's box) for `_went_with_ground`."""
+        if self._ego is None or self._box is None:
+            return
+        x, y, w, h = self._to_rect(self._box)
+        grey = cv2.cvtColor(view, cv2.COLOR_RGB2GRAY)
+        self._patch = (grey[max(0, y) : y + h, max(0, x) : x + w].copy(), max(0, x), max(0, y))
+
+    def _went_with_ground(self, view: np.ndarray, shift: tuple[float, float]) -> bool:
+        """Whether the target's last patch matches better where the ground's shift took it than where it
+        was (EGO_MIN_SHIFT); view is this frame as the tracker sees it before the shift is taken out."""
+        if self._patch is None:
+            return False
+        patch, x, y = self._patch
+        grey = cv2.cvtColor(view, cv2.COLOR_RGB2GRAY)
+        r = EGO_MIN_SHIFT * math.sqrt(patch.shape[0] * patch.shape[1])
+        stayed = best_match(grey, patch, x, y, r)
+        went = best_match(grey, patch, x + shift[0] * self._sx, y + shift[1] * self._sy, r)
+        return went > stayed
+
+    def _maybe_reanchor(self, image: np.ndarray, box: Box) -> None:
+        """Re-initialise on the frame as it is when the shifted view no longer holds the search window
+        (the target's padded box, CSRT_PADDING sides around it) that the frame itself holds."""
+        if self._offset == (0.0, 0.0):
+            return
+        h, w = image.shape[:2]
+        if _window_outside(self._shifted(box, -1.0), w, h) > _window_outside(box, w, h) + 1.0:
+            self.init(image, box)
+
+    def _shifted(self, b: Box, sign: float) -> Box:
+        ox, oy = sign * self._offset[0], sign * self._offset[1]
+        return Box(b.x0 + ox, b.y0 + oy, b.x1 + ox, b.y1 + oy)
+
     def _view(self, image: np.ndarray) -> np.ndarray:
-        if self._scale >= 1.0:
-            return image
-        # INTER_AREA is slow at factors between 1/2 and 1 and gains nothing there over bilinear.
-        interp = cv2.INTER_LINEAR if self._scale > 0.5 else cv2.INTER_AREA
-        return cv2.resize(image, self._size, interpolation=interp)
+        view = image
+        if self._scale < 1.0:
+            # INTER_AREA is slow at factors between 1/2 and 1 and gains nothing there over bilinear.
+            interp = cv2.INTER_LINEAR if self._scale > 0.5 else cv2.INTER_AREA
+            view = cv2.resize(image, self._size, interpolation=interp)
+        if self._offset != (0.0, 0.0):
+            m = np.float32([[1, 0, -self._offset[0] * self._sx], [0, 1, -self._offset[1] * self._sy]])
+            view = cv2.warpAffine(view, m, self._size, borderMode=cv2.BORDER_REPLICATE)
+        return view
 
     def _to_rect(self, b: Box) -> tuple[int, int, int, int]:
+        """Full-frame box -> the tracker's (x, y, w, h) in its view (scaled, shifted back)."""
+        b = self._shifted(b, -1.0)
         x0, y0 = round(b.x0 * self._sx), round(b.y0 * self._sy)
         x1, y1 = round(b.x1 * self._sx), round(b.y1 * self._sy)
         return x0, y0, max(2, x1 - x0), max(2, y1 - y0)
 
     def _from_rect(self, rect: tuple[float, float, float, float]) -> Box:
         x, y, w, h = (float(v) for v in rect)
-        return Box(x / self._sx, y / self._sy, (x + w) / self._sx, (y + h) / self._sy)
+        box = Box(x / self._sx, y / self._sy, (x + w) / self._sx, (y + h) / self._sy)
+        return self._shifted(box, 1.0)
+
+
+def _size(b: Box) -> float:
+    return math.sqrt(max(0.0, b.x1 - b.x0) * max(0.0, b.y1 - b.y0))
+
+
+def _window_outside(b: Box, w: int, h: int, padding: float = CSRT_PADDING) -> float:
+    """How far (px) the box's search window (padding/2 box sides beyond each edge) reaches out of a
+    w x h frame, 0 when inside."""
+    px, py = 0.5 * padding * (b.x1 - b.x0), 0.5 * padding * (b.y1 - b.y0)
+    return max(0.0, px - b.x0, py - b.y0, b.x1 + px - w, b.y1 + py - h)
 
 
 def iou(a: Box | None, b: Box | None) -> float:

@@ -611,10 +611,18 @@ def test_vision_settings_apply_to_a_running_session_or_are_refused() -> None:
 
     _, truth = make_frames(2)
     with _session(FakeDetector(truth), RedetectLevel.AUTO, memory_size=32) as session:
-        change = {"tau_frames": 30, "redetect": "operator", "loss_confidence": 0.4}
+        assert session.live_settings()["tracker_stabilise"] is True
+        change = {
+            "tau_frames": 30,
+            "redetect": "operator",
+            "loss_confidence": 0.4,
+            "tracker_stabilise": False,
+        }
         session.apply_vision(load_settings(None, vision=change).vision)
         live = session.live_settings()
         assert (live["tau_frames"], live["redetect"], live["loss_confidence"]) == (30, "operator", 0.4)
+        assert live["tracker_stabilise"] is False
+        assert session._new_tracker()._ego is None  # the next tracker start runs without it
         assert session.memory.tau_frames == 30
         assert session.level == RedetectLevel.OPERATOR
         with pytest.raises(ValueError, match="memory_size cannot change"):
