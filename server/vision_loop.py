@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from server.pipeline.errors import PipelineError
+from server.pipeline.priority import raise_this_thread
 from server.pipeline.source import FrameSource, SourceStats
 from server.pipeline.types import Frame, Query, TrackState, TrackStatus
 
@@ -71,6 +72,8 @@ class VisionLoop:
         retry_s: seconds between attempts to open the source.
         gap_s: a break in the video longer than this (s) drops the track (`session.mark_lost`): after a
             reconnect the old track must not carry on in the new stream.
+        priority: the loop's thread lowers its nice value by this much when it starts (where permitted;
+            server.pipeline.priority); the frame reader it opens inherits it, the models' threads do not.
     """
 
     def __init__(
@@ -81,12 +84,14 @@ class VisionLoop:
         *,
         retry_s: float = 2.0,
         gap_s: float = 1.0,
+        priority: int = 0,
     ) -> None:
         self._source_factory = source_factory
         self._session_factory = session_factory
         self._on_output = on_output
         self.retry_s = retry_s
         self.gap_s = gap_s
+        self.priority = int(priority)
         # the last frame's (index, received_monotonic, the source's reconnect count)
         self._prev: tuple[int, float, int] | None = None
         self.source: FrameSource | None = None
@@ -151,6 +156,7 @@ class VisionLoop:
         return src
 
     def _run(self) -> None:
+        raise_this_thread(self.priority, "the vision loop (frame reader and tracker)")
         while not self._stop.is_set():
             if self.source is None:
                 self.source = self._open_source()
@@ -160,7 +166,7 @@ class VisionLoop:
             if frame is None:
                 continue
             self.frame_size = (frame.width, frame.height)
-            t_got = time.monotonic()
+            t_got, cpu0 = time.monotonic(), time.thread_time()
             wall = time.time() - max(0.0, t_got - frame.received_monotonic)
             try:
                 self._check_gap(frame)
@@ -168,24 +174,29 @@ class VisionLoop:
             except Exception:
                 log.exception("vision loop: frame %d failed", frame.index)
                 continue
-            t_done = time.monotonic()
+            t_done, cpu1 = time.monotonic(), time.thread_time()
             self._on_output(out)
-            self._note_timing(frame, (t_read, t_got, t_done, time.monotonic()))
+            cpu = (cpu1 - cpu0, time.thread_time() - cpu1)
+            self._note_timing(frame, (t_read, t_got, t_done, time.monotonic()), cpu)
 
-    def _note_timing(self, frame: Frame, t: tuple[float, float, float, float]) -> None:
+    def _note_timing(
+        self, frame: Frame, t: tuple[float, float, float, float], cpu: tuple[float, float]
+    ) -> None:
         """Log outputs more than SLOW_OUTPUT_S apart, split into where the time went (rate-limited).
 
-        t: monotonic s at read() called, frame returned, session done, callbacks done. `received` is how
-        old the frame was when read() returned it (the reader or the decoder was late), `update` the
-        session's step, `output` the callbacks (servo, video, records); frames the loop skipped meanwhile
-        count as `skipped`."""
+        t: monotonic s at read() called, frame returned, session done, callbacks done; cpu: this thread's
+        CPU time s in the session's update and in the callbacks. `received` is how old the frame was when
+        read() returned it (the reader or the decoder was late), `update` the session's step, `output` the
+        callbacks (servo, video, records), each with the CPU this thread got meanwhile (much less than the
+        wall time: it waited for a core or for the GIL); frames the loop skipped count as `skipped`."""
         prev, self._last_out = self._last_out, (t[3], frame.index)
         if prev is None or t[3] - prev[0] <= SLOW_OUTPUT_S:
             return
         self._slow.append(
             f"{(t[3] - prev[0]) * 1e3:.0f} ms to frame {frame.index} (waited {(t[1] - t[0]) * 1e3:.0f}, "
             f"received {(t[1] - frame.received_monotonic) * 1e3:.0f} before, "
-            f"update {(t[2] - t[1]) * 1e3:.0f}, output {(t[3] - t[2]) * 1e3:.0f}, "
+            f"update {(t[2] - t[1]) * 1e3:.0f} (cpu {cpu[0] * 1e3:.0f}), "
+            f"output {(t[3] - t[2]) * 1e3:.0f} (cpu {cpu[1] * 1e3:.0f}), "
             f"skipped {frame.index - prev[1] - 1})"
         )
         if t[3] - self._slow_logged >= _SLOW_LOG_EVERY_S or len(self._slow) >= 8:

@@ -254,5 +254,7 @@ def test_a_slow_output_is_logged_with_where_the_time_went(
         _run(loop, collect)
     slow = [r.getMessage() for r in caplog.records if "slow output" in r.getMessage()]
     assert len(slow) == 1, slow
-    update_ms = int(slow[0].split("update ")[1].split(",")[0])
+    update = slow[0].split("update ")[1].split(")")[0]  # "400 (cpu 1"
+    update_ms, cpu_ms = int(update.split()[0]), int(update.split("cpu ")[1])
     assert update_ms >= 380, slow  # the stall is the session's, not the reader's
+    assert cpu_ms < 100, slow  # and it slept: no CPU of this thread went into it

@@ -163,6 +163,7 @@ class OffboardSession:
         self._command = ZERO_VELOCITY
         self._view: ViewBounds | None = None
         self._stamp = -math.inf
+        self._arrived = -math.inf  # clock when the newest target data reached submit()
         self._sent = ZERO_VELOCITY
         self._sent_t = -math.inf
         self._engaged_t = -math.inf
@@ -241,6 +242,7 @@ class OffboardSession:
             raise FlightError(f"refusing non-finite velocity command {command}")
         self._command, self._view = command, view
         self._stamp = self._clock() if stamp is None else stamp
+        self._arrived = self._clock()
 
     async def stop(self, reason: str = "operator STOP") -> None:
         """Stop streaming and put the vehicle in Hold. Works in any state, even if the stream task died.
@@ -332,7 +334,13 @@ class OffboardSession:
             return await self._halt(f"watchdog: no target data for {age:.1f} s")
         if age > self.stale_after_s:
             if self._sent != ZERO_VELOCITY:
-                self._event("watchdog", f"target data {age:.2f} s old: zero velocity", age_s=age)
+                came = self._arrived - self._stamp  # the pipeline's latency: frame received -> here
+                self._event(
+                    "watchdog",
+                    f"target data {age:.2f} s old: zero velocity (it reached the setpoint stream "
+                    f"{came:.2f} s after its frame, {now - self._arrived:.2f} s ago)",
+                    age_s=age,
+                )
             return await self._send(ZERO_VELOCITY, note="watchdog zero")
         await self._send(self._shape(self._command, tel, now))
 

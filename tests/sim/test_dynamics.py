@@ -117,7 +117,8 @@ def test_attitude_follows_acceleration() -> None:
 
 def test_tilt_lags_a_velocity_step_by_the_attitude_loop() -> None:
     """A velocity step tilts the vehicle over its attitude time constant, not in one physics step: the
-    body-fixed camera sees the ground turn over a few frames (a real vehicle cannot flip its thrust at once)."""
+    body-fixed camera sees the ground turn over a few frames (a real vehicle cannot turn its thrust at
+    once)."""
     limits = Limits()
     wanted = math.degrees(math.atan2(limits.acc_hor_m_s2, 9.81))  # the tilt of the limited acceleration
     first = step(AIRBORNE, Target((0.0, 2.0, 0.0)), limits, DT)
