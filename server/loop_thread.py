@@ -10,20 +10,35 @@ import asyncio
 import contextlib
 import threading
 from collections.abc import Callable, Coroutine
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
+
+from server.pipeline.priority import raise_this_thread, set_this_thread_nice, thread_nice
 
 T = TypeVar("T")
 
 
 class LoopThread:
-    """Owns one event loop running forever on a daemon thread until `stop()`."""
+    """Owns one event loop running forever on a daemon thread until `stop()`.
 
-    def __init__(self, name: str) -> None:
+    priority: the loop's thread lowers its nice value by this much (where permitted,
+    server.pipeline.priority); the threads of its default executor (asyncio.to_thread) go back to the
+    nice value the loop started with: they run the slow side work (scores, files), not the loop's.
+    """
+
+    def __init__(self, name: str, priority: int = 0) -> None:
         self.loop = asyncio.new_event_loop()
+        self.name, self.priority = name, int(priority)
         self._thread = threading.Thread(target=self._main, name=name, daemon=True)
 
     def _main(self) -> None:
         asyncio.set_event_loop(self.loop)
+        base = thread_nice()
+        if raise_this_thread(self.priority, f"the {self.name} loop") is not None and base is not None:
+            pool = ThreadPoolExecutor(
+                thread_name_prefix=f"{self.name}-pool", initializer=set_this_thread_nice, initargs=(base,)
+            )
+            self.loop.set_default_executor(pool)
         self.loop.run_forever()
 
     def start(self) -> None:

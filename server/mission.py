@@ -80,7 +80,10 @@ class Mission:
         self.servo = build_servo(settings)
         self.truth = TruthReceiver(on_record=self._on_truth)
         self.vision = VisionLoop(
-            lambda: build_source(settings), lambda: build_track_session(settings), self._on_vision
+            lambda: build_source(settings),
+            lambda: build_track_session(settings),
+            self._on_vision,
+            priority=settings.server.fast_path_priority,
         )
         self.state_hub: LatestHub[dict[str, Any]] = LatestHub()
         self.video_hub: LatestHub[tuple[dict[str, Any], bytes]] = LatestHub()
@@ -94,7 +97,7 @@ class Mission:
         self.viz: Any = None
         self._tasks: list[asyncio.Task[None]] = []
         self._closing: list[asyncio.Task[Any]] = []  # runs whose whole-run score is being computed
-        self._flight = LoopThread("flight")
+        self._flight = LoopThread("flight", priority=settings.server.fast_path_priority)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._last_state: TrackStatus | None = None
         self._latency_ms = 0.0

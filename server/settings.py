@@ -125,6 +125,11 @@ class ServerSettings(Section):
         (refused before decoding; server/pictures.py); 40 MP covers any camera's photo.
     max_video_clients: /ws/video connections at once (each is ~1 MB/s of sends on the API's event loop: 50
         of them slowed /api/status to a 221 ms p95); one more is refused with 1013.
+    fast_path_priority: the fast path's threads (frame reader, tracker, setpoint stream and telemetry) run
+        this much less nice than the GCS was started with, where the OS allows it (root, CAP_SYS_NICE or
+        an RLIMIT_NICE; server/pipeline/priority.py): beside a browser that raises its own threads, at
+        equal priority the tracker's 15 ms step waited up to 0.4 s for a core and the offboard watchdog
+        stopped the follow (docs/benchmarks.md). 0: no change.
     """
 
     host: str = "127.0.0.1"
@@ -135,6 +140,7 @@ class ServerSettings(Section):
     runs_dir: Path = Path("runs")
     template_max_mpx: float = Field(40.0, gt=0.0, le=100.0)
     max_video_clients: int = Field(8, ge=1, le=100)
+    fast_path_priority: int = Field(10, ge=0, le=20)
 
     @field_validator("viser_host")
     @classmethod

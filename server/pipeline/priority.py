@@ -1,7 +1,12 @@
-"""Model work below the fast path in the OS scheduler: per-thread niceness (Linux).
+"""The fast path above other work in the OS scheduler: per-thread niceness (Linux).
 
 The fast path (frame reading, the tracker, the setpoint stream) and the models (SAM, DINO, searches) share
-the CPU. A thread's nice value is its own on Linux and a new thread inherits its creator's, so:
+the CPU with each other and with whatever else the machine runs (the operator's browser raises its own GPU
+and compositor threads to nice -8 where it may). A thread's nice value is its own on Linux and a new thread
+inherits its creator's, so:
+- the fast path's threads (the vision loop, which opens the frame reader, and the flight loop) raise
+  themselves (`raise_this_thread`, `server.fast_path_priority`) where the OS allows it (root, CAP_SYS_NICE
+  or an RLIMIT_NICE, e.g. `LimitNICE=` of a systemd unit); elsewhere they say once that they could not;
 - the session's worker thread lowers itself (`lower_this_thread`) before it runs any job;
 - onnxruntime creates an InferenceSession's intra-op threads when the session is created, so the session
   is created on a short-lived thread that lowered itself first (`call_lowered`): those threads inherit it.
@@ -40,6 +45,53 @@ def lower_this_thread(nice: int) -> int | None:
         log.debug("cannot lower thread %d's priority: %s", tid, exc)
         return None
     return value
+
+
+_warned: set[str] = set()
+
+
+def raise_this_thread(amount: int, what: str = "the fast path") -> int | None:
+    """Lower the calling thread's nice value by `amount` (>= 0), as far as RLIMIT_NICE allows.
+
+    Returns:
+        The thread's new nice value, None when nothing changed (amount 0, not Linux, or not permitted: then
+        a WARNING once per `what` says so and why).
+    """
+    if amount <= 0 or not sys.platform.startswith("linux"):
+        return None
+    import resource
+
+    tid = threading.get_native_id()
+    now = os.getpriority(os.PRIO_PROCESS, tid)
+    want = max(-20, now - int(amount))
+    soft, _ = resource.getrlimit(resource.RLIMIT_NICE)  # without CAP_SYS_NICE the lowest nice is 20 - soft
+    allowed = -20 if soft == resource.RLIM_INFINITY else 20 - int(soft)
+    why = f"RLIMIT_NICE {soft} allows nice {allowed} at the lowest"
+    for value in dict.fromkeys((want, max(want, allowed))):  # CAP_SYS_NICE first, else what the limit allows
+        if value >= now:
+            continue
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, value)
+            return value
+        except OSError as exc:
+            why = str(exc)
+    if what not in _warned:
+        _warned.add(what)
+        log.warning(
+            "%s runs at nice %d, not %d (%s): it shares the CPU equally with other programs; grant "
+            "CAP_SYS_NICE or an RLIMIT_NICE (docs/architecture.md) to keep it ahead of them",
+            what, now, want, why,
+        )  # fmt: skip
+    return None
+
+
+def set_this_thread_nice(value: int) -> None:
+    """Set the calling thread's nice value (Linux; raising it always works, lowering may not)."""
+    if sys.platform.startswith("linux"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), int(value))
+        except OSError as exc:
+            log.debug("cannot set thread nice %d: %s", value, exc)
 
 
 def thread_nice() -> int | None:

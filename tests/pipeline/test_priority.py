@@ -66,3 +66,68 @@ def test_model_threads_leave_the_fast_path_a_core_unless_set() -> None:
     assert model_threads(None, cores=8) == 7
     assert model_threads(None, cores=1) == 1  # one core: the models still run
     assert model_threads(3, cores=2) == 3  # the operator's setting wins
+
+
+def _in_thread(fn):  # type: ignore[no-untyped-def]
+    out: list = []
+    t = threading.Thread(target=lambda: out.append(fn()))
+    t.start()
+    t.join()
+    return out[0]
+
+
+def test_a_raised_thread_runs_less_nice_where_permitted_and_says_so_where_not(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import os
+
+    from server.pipeline import priority
+
+    before = thread_nice()
+    assert before is not None
+
+    def raised_and_child() -> tuple[int | None, int | None, int | None]:
+        got = priority.raise_this_thread(3, "test fast path")
+        return got, thread_nice(), _in_thread(thread_nice)
+
+    got, own, child = _in_thread(raised_and_child)
+    if got is None:  # this machine grants no lower nice: the refusal is the case below
+        pytest.skip("no CAP_SYS_NICE or RLIMIT_NICE here")
+    assert own == got == max(-20, before - 3)
+    assert child == own  # the frame reader the vision loop opens inherits it
+    assert thread_nice() == before
+
+    def refuse(*_: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "setpriority", refuse)
+    monkeypatch.setattr(priority, "_warned", set())
+    with caplog.at_level("WARNING", logger="server.pipeline.priority"):
+        assert _in_thread(lambda: priority.raise_this_thread(3, "test fast path")) is None
+        assert _in_thread(lambda: priority.raise_this_thread(3, "test fast path")) is None
+    warnings = [r.getMessage() for r in caplog.records]
+    assert len(warnings) == 1, warnings  # once, not per call
+    assert "test fast path runs at nice" in warnings[0]
+    assert "CAP_SYS_NICE" in warnings[0]
+
+
+def test_a_raised_loop_thread_keeps_its_executor_at_the_starting_priority() -> None:
+    import asyncio
+
+    from server.loop_thread import LoopThread
+
+    before = thread_nice()
+    lt = LoopThread("test-flight", priority=2)
+    lt.start()
+
+    async def probe() -> tuple[int | None, int | None]:
+        return thread_nice(), await asyncio.to_thread(thread_nice)
+
+    try:
+        loop_nice, pool_nice = asyncio.run(lt.run(probe()))
+    finally:
+        lt.stop()
+    if loop_nice == before:
+        pytest.skip("no CAP_SYS_NICE or RLIMIT_NICE here")
+    assert loop_nice == max(-20, before - 2)
+    assert pool_nice == before  # scores and files run at the priority the GCS started with
