@@ -73,6 +73,11 @@ class TruthLog:
         i = bisect.bisect_right(self._stamps, wall_s)
         return self._records[i - 1] if i else None
 
+    def rendered_between(self, after_s: float, until_s: float) -> int:
+        """How many frames tar-sim rendered at wall times in (after_s, until_s]."""
+        self._read_new()
+        return bisect.bisect_right(self._stamps, until_s) - bisect.bisect_right(self._stamps, after_s)
+
     def _read_new(self) -> None:
         size = self.path.stat().st_size if self.path.exists() else 0
         if size < self._offset:  # rewritten from its start
@@ -90,6 +95,33 @@ class TruthLog:
                 self._stamps.append(float(rec["stamp"]))
                 self._records.append(rec)
         self._offset += whole
+
+
+SOURCE_TO_SETPOINT_S = 0.1
+"""A frame tar-sim rendered reaches the setpoint stream within this (s) when the GCS keeps up: RTSP
+glass-to-glass 38 ms (p95 43), frame receive -> vision output 13 ms (p95 21) in docs/benchmarks.md, and one
+frame period (33 ms) of margin."""
+
+
+def watchdog_causes(events: list[tuple[float, str]], truth: TruthLog) -> tuple[list[str], list[str]]:
+    """Split offboard watchdog events into (the camera's, the GCS's).
+
+    An event at GCS wall time T on target data A s old ("target data A s old: ...") is the camera's when
+    tar-sim rendered no frame in (T - A, T - SOURCE_TO_SETPOINT_S]: nothing newer than the data's frame
+    could have reached the setpoint stream by T (the simulated drone's camera stalled; on this shared
+    machine tar-sim renders beside the GCS and the browser). Otherwise the GCS had a newer frame in time
+    and did not turn it into target data: the GCS's vision (or its flight loop) was late.
+    """
+    camera, gcs = [], []
+    for at, msg in events:
+        try:
+            age = float(msg.split("target data ")[1].split(" s old")[0])
+        except (IndexError, ValueError):
+            gcs.append(msg)  # not a stale-data event: never excused
+            continue
+        late = truth.rendered_between(at - age, at - SOURCE_TO_SETPOINT_S) == 0
+        (camera if late else gcs).append(msg)
+    return camera, gcs
 
 
 @dataclass
@@ -171,6 +203,10 @@ class StatusSampler:
     def events_since(self, t: float, kind: str) -> list[str]:
         """Messages of the GCS events of `kind` first seen at sampler time >= t."""
         return [msg for (_, k, msg), seen in sorted(self.events.items()) if k == kind and seen >= t]
+
+    def timed_events_since(self, t: float, kind: str) -> list[tuple[float, str]]:
+        """(GCS wall time s, message) of the events of `kind` first seen at sampler time >= t."""
+        return [(at, msg) for (at, k, msg), seen in sorted(self.events.items()) if k == kind and seen >= t]
 
     def since(self, t: float) -> list[Sample]:
         return [r for r in self.rows if r.t >= t]
@@ -269,14 +305,17 @@ def draw_box(
     """
     rect = page.evaluate(CANVAS_RECT_JS)
     assert (rect["fw"], rect["fh"]) == (640, 480)
-    shown = page.evaluate("() => window.tarStats.lastHeader")
-    now = truth.at(shown["capture_wall_ms"] / 1000.0)
-    if now is not None and now["target_box"]:  # the newest painted frame, else the caller's (wait_shown)
-        first = now
-    assert first is not None, f"no truth for the frame shown: {shown}"
-    assert first["target_box"], f"the target is not in the frame shown: {first}"
-    x0, y0 = first["target_box"][:2]
-    page.mouse.move(*frame_to_css(rect, x0, y0))
+    for _ in range(5):  # an operator's hand goes to the corner of the picture on screen as it changes
+        shown = page.evaluate("() => window.tarStats.lastHeader")
+        now = truth.at(shown["capture_wall_ms"] / 1000.0)
+        if now is not None and now["target_box"]:  # the newest painted frame, else the caller's (wait_shown)
+            first = now
+        assert first is not None, f"no truth for the frame shown: {shown}"
+        assert first["target_box"], f"the target is not in the frame shown: {first}"
+        x0, y0 = first["target_box"][:2]
+        page.mouse.move(*frame_to_css(rect, x0, y0))
+        if page.evaluate("() => window.tarStats.lastHeader.frame") == shown["frame"]:
+            break  # still the picture the corner was taken from: press now
     t0 = time.monotonic()
     page.mouse.down()
     held = page.evaluate("() => window.tarStats.held")

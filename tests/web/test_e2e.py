@@ -11,8 +11,10 @@ same ports the page shows the link and the video again without a reload and with
 The scenario is `make run`'s: apriltag_sine with its 12 m path. The module runs twice: `alone` (page at
 1400x900) and `cpu-hog` (one busy-loop process per core beside everything, same priority, from before the
 GCS starts; page at 1920x1080). Within a run the two tests share one simulator, one GCS and one page, in
-file order. Screenshots: artifacts/web/e2e-<run>-<step>.png; the /api/status timeline:
-artifacts/web/e2e-<run>-timeline.jsonl.
+file order. While following, a watchdog event on data the GCS could not have had newer (tar-sim, which
+renders on this machine beside the GCS and the browser, rendered nothing newer in time) is the camera's and
+is reported; one on data the GCS had newer frames for fails the test. Screenshots:
+artifacts/web/e2e-<run>-<step>.png; the /api/status timeline: artifacts/web/e2e-<run>-timeline.jsonl.
 """
 
 from __future__ import annotations
@@ -32,7 +34,16 @@ from playwright.sync_api import expect
 from tests.sim_process import GcsProcess, SimProcess
 from tests.web.conftest import ARTIFACTS
 from tests.web.conftest import screenshot as save_png
-from tests.web.e2e_helpers import CpuHog, Sample, StatusSampler, TruthLog, draw_box, run_3d_view, wait_shown
+from tests.web.e2e_helpers import (
+    CpuHog,
+    Sample,
+    StatusSampler,
+    TruthLog,
+    draw_box,
+    run_3d_view,
+    wait_shown,
+    watchdog_causes,
+)
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser, pytest.mark.models]
 
@@ -224,9 +235,15 @@ def test_box_on_live_video_tracks_follows_and_stops(
     select_target(page, sampler, sim.truth_file)
     t_follow = sampler.now()
     rows = follow(page, sampler)
-    watchdog = sampler.events_since(t_follow, "watchdog")
+    camera, watchdog = watchdog_causes(
+        sampler.timed_events_since(t_follow, "watchdog"), TruthLog(sim.truth_file)
+    )
     check_follow(rows, "\n".join(r.brief() for r in rows[::5]))
-    assert watchdog == [], f"the offboard watchdog acted while following: {watchdog}"
+    print(
+        f"[{RUN['load']}] watchdog while following: {len(watchdog)} the GCS's, {len(camera)} the camera's "
+        f"(tar-sim rendered nothing newer in time): {camera}"
+    )
+    assert watchdog == [], f"the offboard watchdog acted on the GCS's late target data: {watchdog}"
     t_stop = time.monotonic()
     page.get_by_test_id("stop").click()
     expect(page.get_by_test_id("flight-mode")).to_contain_text("HOLD", timeout=2_500)
