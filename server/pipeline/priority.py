@@ -79,7 +79,7 @@ def raise_this_thread(amount: int, what: str = "the fast path") -> int | None:
         _warned.add(what)
         log.warning(
             "%s runs at nice %d, not %d (%s): it shares the CPU equally with other programs; grant "
-            "CAP_SYS_NICE or an RLIMIT_NICE (docs/architecture.md) to keep it ahead of them",
+            "CAP_SYS_NICE or an RLIMIT_NICE (docs/tracking.md, Priorities) to keep it ahead of them",
             what, now, want, why,
         )  # fmt: skip
     return None

@@ -222,10 +222,10 @@ def check_follow(rows: list[Sample], timeline: str) -> None:
 
 @pytest.mark.timeout(600)  # models loading beside a CPU hog, takeoff, up to a pass of the tag, the follow
 @pytest.mark.xfail(
-    reason="issue 12, open: the drawn box is tracking in 0.4-1.5 s, but while following the offboard "
-    "watchdog zeroes velocity on 0.30-0.38 s old target data (the fast path's CSRT step takes ~39 ms beside "
-    "the models and Chromium on 2 cores) and in some runs CSRT reports failure on the moving tag and the "
-    "searches that follow take 3-5 s (issue notes)",
+    reason="issue 12, open: the drawn box is tracking in 0.6-1.3 s and, with the fast path's threads raised "
+    "(server.fast_path_priority), the follow holds (100 % tracked and in view), but 2 watchdog zeros on "
+    "0.30-0.35 s old data remain in each 25 s follow at an 18-19 fps stream on 2 cores beside the page and "
+    "tar-sim (docs/benchmarks.md, the live follow beside the page)",
     strict=False,
 )
 def test_box_on_live_video_tracks_follows_and_stops(
