@@ -117,8 +117,9 @@ class BoxTracker:
     Failure is reported when the tracker itself says so (CSRT: its correlation peak falls under its PSR
     threshold, e.g. when the target is covered), when the box leaves the frame (less than `min_visible` of
     it inside), or when it degenerates (a side under `min_side_px`, non-finite values, or an aspect ratio
-    beyond `max_aspect`). After a failure the tracker keeps its state; `update` may be called again (it may
-    recover) or it may be re-initialised.
+    beyond `max_aspect`). After a failure `update` may be called again or the tracker re-initialised; a
+    CSRT that reported failure has lost its search centre (OpenCV sets it to -1, -1), so only a re-init
+    brings it back.
     """
 
     def __init__(
@@ -159,9 +160,8 @@ class BoxTracker:
         _csrt_params(True, self.csrt_options)  # an unknown name fails here, not at the first init
         self._ego = GlobalShift() if stabilise else None
         self._offset = (0.0, 0.0)  # full-frame px: the view shows the frame moved back by this
-        self._patch: tuple[np.ndarray, int, int] | None = (
-            None  # stabilise: grey target patch, its x, y in view
-        )
+        # stabilise: the target's grey patch in the view and its top-left x, y there
+        self._patch: tuple[np.ndarray, int, int] | None = None
         self._inits = 0
         self._tracker: object | None = None
         self._scale = 1.0
@@ -260,6 +260,7 @@ class BoxTracker:
         self._box = None
         self._scale = 1.0
         self._offset = (0.0, 0.0)
+        self._patch = None
 
     def _set_scale(self, w: int, h: int, b: Box) -> None:
         """Choose the frame scale for box b in a w x h frame (CSRT: nudged to an FFT-friendly grid)."""
