@@ -51,7 +51,7 @@ _SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "geofence height above home, m (0: off)"),
     ParamSpec("RTL_RETURN_ALT", 60.0, 0.0, 150.0, "return altitude above home, m"),
     ParamSpec("SIM_VEL_TAU", 0.3, 0.01, 5.0, "simulator: velocity tracking time constant, s"),
-    ParamSpec("MC_ROLL_P", 6.5, 1.0, 12.0, "roll/pitch attitude P gain, 1/s (the tilt's time constant is 1/P)"),
+    ParamSpec("MC_ROLL_P", 6.5, 1.0, 12.0, "roll/pitch attitude P gain, 1/s (tilt time constant 1/P)"),
     ParamSpec("SIM_BAT_CAP_S", 1200.0, 1.0, 36000.0, "simulator: hover time on a full battery, s"),
 )
 
