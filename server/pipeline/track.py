@@ -229,7 +229,7 @@ class BoxTracker:
         big = (
             shift is not None
             and self._box is not None
-            and math.hypot(*shift) > EGO_MIN_SHIFT * _size(self._box)
+            and math.hypot(*shift) > EGO_MIN_SHIFT * math.sqrt(self._box.area)
         )
         if big and self._went_with_ground(view, shift):  # type: ignore[arg-type]
             self._offset = (self._offset[0] + shift[0], self._offset[1] + shift[1])  # type: ignore[index]
@@ -299,8 +299,8 @@ class BoxTracker:
         if self._ego is None or self._box is None:
             return
         x, y, w, h = self._to_rect(self._box)
-        grey = cv2.cvtColor(view, cv2.COLOR_RGB2GRAY)
-        self._patch = (grey[max(0, y) : y + h, max(0, x) : x + w].copy(), max(0, x), max(0, y))
+        x0, y0 = max(0, x), max(0, y)
+        self._patch = (cv2.cvtColor(view[y0 : y + h, x0 : x + w], cv2.COLOR_RGB2GRAY), x0, y0)
 
     def _went_with_ground(self, view: np.ndarray, shift: tuple[float, float]) -> bool:
         """Whether the target's last patch matches better where the ground's shift took it than where it
@@ -349,10 +349,6 @@ class BoxTracker:
         x, y, w, h = (float(v) for v in rect)
         box = Box(x / self._sx, y / self._sy, (x + w) / self._sx, (y + h) / self._sy)
         return self._shifted(box, 1.0)
-
-
-def _size(b: Box) -> float:
-    return math.sqrt(max(0.0, b.x1 - b.x0) * max(0.0, b.y1 - b.y0))
 
 
 def _window_outside(b: Box, w: int, h: int, padding: float = CSRT_PADDING) -> float:
