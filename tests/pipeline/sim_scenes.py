@@ -43,6 +43,7 @@ def h264_roundtrip(images: list[np.ndarray], fps: float = 30.0, kbps: int = 2048
         "tune": "zerolatency",
         "bframes": "0",
         "g": str(round(fps)),
+        "threads": "1",  # as sim.rtsp's x264enc; several threads also make the bitstream vary run to run
         "x264-params": f"vbv-maxrate={kbps}:vbv-bufsize={kbps}:nal-hrd=cbr",
     }
     dec = av.CodecContext.create("h264", "r")
