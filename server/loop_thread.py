@@ -13,7 +13,7 @@ from collections.abc import Callable, Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
-from server.pipeline.priority import raise_this_thread, set_this_thread_nice, thread_nice
+from server.pipeline.priority import name_this_thread, raise_this_thread, set_this_thread_nice, thread_nice
 
 T = TypeVar("T")
 
@@ -32,6 +32,7 @@ class LoopThread:
         self._thread = threading.Thread(target=self._main, name=name, daemon=True)
 
     def _main(self) -> None:
+        name_this_thread()
         asyncio.set_event_loop(self.loop)
         base = thread_nice()
         if raise_this_thread(self.priority, f"the {self.name} loop") is not None and base is not None:

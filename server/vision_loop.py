@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from server.pipeline.errors import PipelineError
-from server.pipeline.priority import raise_this_thread
+from server.pipeline.priority import name_this_thread, raise_this_thread
 from server.pipeline.source import FrameSource, SourceStats
 from server.pipeline.types import Frame, Query, TrackState, TrackStatus
 
@@ -156,6 +156,7 @@ class VisionLoop:
         return src
 
     def _run(self) -> None:
+        name_this_thread()
         raise_this_thread(self.priority, "the vision loop (frame reader and tracker)")
         while not self._stop.is_set():
             if self.source is None:

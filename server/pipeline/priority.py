@@ -94,6 +94,20 @@ def set_this_thread_nice(value: int) -> None:
             log.debug("cannot set thread nice %d: %s", value, exc)
 
 
+def name_this_thread(name: str | None = None) -> None:
+    """Give the calling thread's OS thread this name (default its Python name; Linux keeps 15 bytes), so
+    `top -H`, `ps -L`, py-spy and /proc/PID/task/TID/comm tell the GCS's threads apart (else all "python")."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    raw = (name or threading.current_thread().name).encode(errors="replace")[:15]
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(15, ctypes.c_char_p(raw), 0, 0, 0)  # 15: PR_SET_NAME
+    except (OSError, AttributeError) as exc:
+        log.debug("cannot name thread %r: %s", raw, exc)
+
+
 def thread_nice() -> int | None:
     """The calling thread's nice value (Linux), else None."""
     if not sys.platform.startswith("linux"):

@@ -20,6 +20,7 @@ import av
 import numpy as np
 
 from server.pipeline.errors import SourceError
+from server.pipeline.priority import name_this_thread
 from server.pipeline.types import Frame
 
 BACKOFF_MIN_S = 0.5
@@ -111,7 +112,11 @@ class _LiveSource:
         self._connected = False
         self._error: str | None = None
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name=name)
+        self._thread = threading.Thread(target=self._named_run, daemon=True, name=name)
+
+    def _named_run(self) -> None:
+        name_this_thread()
+        self._run()
 
     def _run(self) -> None:
         raise NotImplementedError

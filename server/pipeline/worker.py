@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from server.pipeline.calibration import Calibration
-from server.pipeline.priority import lower_this_thread
+from server.pipeline.priority import lower_this_thread, name_this_thread
 from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Frame, Mask, Query
 
@@ -215,6 +215,7 @@ class Worker:
         self._thread.join(timeout_s)
 
     def _loop(self) -> None:
+        name_this_thread()
         lower_this_thread(self._nice)
         while True:
             with self._cond:

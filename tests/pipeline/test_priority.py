@@ -131,3 +131,32 @@ def test_a_raised_loop_thread_keeps_its_executor_at_the_starting_priority() -> N
         pytest.skip("no CAP_SYS_NICE or RLIMIT_NICE here")
     assert loop_nice == max(-20, before - 2)
     assert pool_nice == before  # scores and files run at the priority the GCS started with
+
+
+def test_the_fast_path_threads_carry_their_names_in_the_os() -> None:
+    """name_this_thread: /proc/.../comm (what top -H and schedstat readers see) is the Python name."""
+    from server.loop_thread import LoopThread
+    from server.pipeline.priority import name_this_thread
+
+    names: dict[str, str] = {}
+
+    def named() -> None:
+        name_this_thread()
+        names["comm"] = open(f"/proc/self/task/{threading.get_native_id()}/comm").read().strip()
+
+    t = threading.Thread(target=named, name="rtsp-source-with-a-long-name")
+    t.start()
+    t.join()
+    assert names["comm"] == "rtsp-source-wit"  # Linux keeps 15 bytes
+    assert open("/proc/self/comm").read().strip() != "rtsp-source-wit"  # the caller's own name unchanged
+    loop = LoopThread("flight")
+    loop.start()
+    try:
+        tid = loop._thread.native_id
+        for _ in range(100):
+            if open(f"/proc/self/task/{tid}/comm").read().strip() == "flight":
+                break
+            threading.Event().wait(0.01)
+        assert open(f"/proc/self/task/{tid}/comm").read().strip() == "flight"
+    finally:
+        loop.stop()
