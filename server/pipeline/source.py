@@ -8,97 +8,32 @@ exponential backoff (0.5 s .. 5 s) and never blocks longer than its timeout.
 
 from __future__ import annotations
 
-import collections
 import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
 from types import TracebackType
-from typing import Any, Protocol, Self, runtime_checkable
+from typing import Self
 
 import av
 import numpy as np
 
 from server.pipeline.errors import SourceError
+from server.pipeline.file_source import FileSource
 from server.pipeline.priority import name_this_thread
+from server.pipeline.source_stats import STALE_AFTER_S, FrameCounter, FrameSource, SourceStats, one_line
 from server.pipeline.types import Frame
+
+__all__ = [
+    "STALE_AFTER_S",
+    "CameraSource",
+    "FileSource",
+    "FrameSource",
+    "RtspSource",
+    "SourceStats",
+    "open_source",
+]
 
 BACKOFF_MIN_S = 0.5
 BACKOFF_MAX_S = 5.0
-_FPS_WINDOW_S = 2.0
-# A live camera sends 15-60 frames/s: a second without one is a frozen or stopped stream, not jitter.
-STALE_AFTER_S = 1.0
-
-
-@dataclass(frozen=True)
-class SourceStats:
-    """What a source reports about itself.
-
-    Attributes:
-        fps: frames received per second over the last 2 s (0 while stale).
-        frames: frames received (live) or returned (file) so far.
-        dropped: frames replaced before anyone read them (the consumer fell behind).
-        reconnects: connection attempts after the first one (they climb while a stream is down).
-        connected: the source is delivering frames now.
-        last_frame_age_s: seconds since the last frame arrived, None before the first.
-        error: the last error, one line, or None.
-    """
-
-    fps: float
-    frames: int
-    dropped: int
-    reconnects: int
-    connected: bool
-    last_frame_age_s: float | None
-    error: str | None
-
-    @property
-    def stale(self) -> bool:
-        """No frame for more than STALE_AFTER_S (or none yet): the picture on screen is not live."""
-        return self.last_frame_age_s is None or self.last_frame_age_s > STALE_AFTER_S
-
-
-@runtime_checkable
-class FrameSource(Protocol):
-    """Anything that yields RGB frames."""
-
-    def read(self, timeout_s: float = 1.0) -> Frame | None:
-        """The newest frame not returned before, or None after timeout_s (or at the end of a file)."""
-        ...
-
-    def stats(self) -> SourceStats: ...
-
-    def close(self) -> None: ...
-
-    def __enter__(self) -> Self: ...
-
-    def __exit__(self, *exc: object) -> None: ...
-
-
-class _Counter:
-    """Frame counts and a sliding-window rate (thread-safe under the owner's lock)."""
-
-    def __init__(self) -> None:
-        self.frames = 0
-        self.dropped = 0
-        self.last_monotonic: float | None = None
-        self._times: collections.deque[float] = collections.deque()
-
-    def tick(self, now: float) -> None:
-        self.frames += 1
-        self.last_monotonic = now
-        self._times.append(now)
-        while self._times and now - self._times[0] > _FPS_WINDOW_S:
-            self._times.popleft()
-
-    def fps(self, now: float) -> float:
-        recent = [t for t in self._times if now - t <= _FPS_WINDOW_S]
-        if len(recent) < 2 or now - recent[-1] > STALE_AFTER_S:
-            return 0.0
-        return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-6)
-
-    def age(self, now: float) -> float | None:
-        return None if self.last_monotonic is None else now - self.last_monotonic
 
 
 class _LiveSource:
@@ -107,7 +42,7 @@ class _LiveSource:
     def __init__(self, name: str) -> None:
         self._cond = threading.Condition()
         self._slot: Frame | None = None
-        self._count = _Counter()
+        self._count = FrameCounter()
         self._reconnects = 0
         self._connected = False
         self._error: str | None = None
@@ -236,7 +171,7 @@ class RtspSource(_LiveSource):
         try:
             container = av.open(self.url, options=self._options(), timeout=(self.timeout_s, self.timeout_s))
         except (av.FFmpegError, OSError) as exc:
-            self._set_state(connected=False, error=f"cannot open {self.url}: {_one_line(exc)}")
+            self._set_state(connected=False, error=f"cannot open {self.url}: {one_line(exc)}")
             return False
         before = self._count.frames
         try:
@@ -249,7 +184,7 @@ class RtspSource(_LiveSource):
                     break
             error = f"stream {self.url} ended"
         except (av.FFmpegError, OSError, IndexError) as exc:
-            error = f"stream {self.url} failed: {_one_line(exc)}"
+            error = f"stream {self.url} failed: {one_line(exc)}"
         finally:
             container.close()
         self._set_state(connected=False, error=None if self._stop.is_set() else error)
@@ -299,116 +234,6 @@ class CameraSource(_LiveSource):
         self._cap.release()
 
 
-class FileSource:
-    """A video file, paced at its own frame rate like a live stream, or as fast as it decodes.
-
-    Args:
-        path: a video file PyAV can read.
-        paced: True: frames come at the file's rate from the first `read()`, and frames the consumer was
-            too slow for are skipped (counted as dropped). False: every frame, as fast as possible.
-
-    Raises:
-        SourceError: the file is missing, unreadable, or has no decodable video frame.
-    """
-
-    def __init__(self, path: str | Path, *, paced: bool = True):
-        self.path, self.paced = Path(path), paced
-        if not self.path.is_file():
-            raise SourceError(f"video file {self.path} does not exist")
-        try:
-            self._container = av.open(str(self.path))
-            stream = self._container.streams.video[0]
-        except (av.FFmpegError, OSError, IndexError) as exc:
-            raise SourceError(f"cannot read video file {self.path}: {_one_line(exc)}") from exc
-        rate = stream.average_rate or stream.guessed_rate
-        self.frame_rate = float(rate) if rate else 30.0
-        self._frames = self._container.decode(stream)
-        self._index = 0
-        self._pending: Any = None
-        self._start: float | None = None
-        self._count = _Counter()
-        self._error: str | None = None
-        self.eof = False
-        if self._peek() is None:
-            self._container.close()
-            raise SourceError(f"cannot read video file {self.path}: no decodable video frame")
-        self._t0 = self._frame_time(self._pending[1], 0)
-
-    def _frame_time(self, frame: Any, index: int) -> float:
-        return float(frame.time) if frame.time is not None else index / self.frame_rate
-
-    def _peek(self) -> tuple[int, Any] | None:
-        """The next decoded (index, av.VideoFrame) without consuming it; None at the end."""
-        if self._pending is None and not self.eof:
-            try:
-                self._pending = (self._index, next(self._frames))
-                self._index += 1
-            except StopIteration:
-                self.eof = True
-            except (av.FFmpegError, OSError) as exc:
-                self.eof, self._error = True, f"decoding {self.path} failed: {_one_line(exc)}"
-        return self._pending
-
-    def _due_s(self, item: tuple[int, Any]) -> float:
-        """When item is due, s after the first read."""
-        return self._frame_time(item[1], item[0]) - self._t0
-
-    def _take(self, item: tuple[int, Any] | None = None) -> Frame:
-        """Convert item (default: consume the pending frame) to a Frame."""
-        if item is None:
-            item, self._pending = self._pending, None
-        index, frame = item
-        now = time.monotonic()
-        self._count.tick(now)
-        t = self._frame_time(frame, index)
-        return Frame(image=frame.to_ndarray(format="rgb24"), index=index, t=t, received_monotonic=now)
-
-    def read(self, timeout_s: float = 1.0) -> Frame | None:
-        """The next frame (paced: the newest one that is due), or None at the end or after timeout_s."""
-        if not self.paced:
-            return self._take() if self._peek() is not None else None
-        now = time.monotonic()
-        if self._start is None:
-            self._start = now
-        elapsed = now - self._start
-        latest = None
-        while (nxt := self._peek()) is not None and self._due_s(nxt) <= elapsed:
-            if latest is not None:
-                self._count.dropped += 1
-            latest, self._pending = nxt, None
-        if latest is not None:
-            return self._take(latest)
-        if nxt is None:
-            return None
-        wait = self._due_s(nxt) - elapsed
-        time.sleep(min(wait, timeout_s))
-        return self._take() if wait <= timeout_s else None
-
-    def stats(self) -> SourceStats:
-        now = time.monotonic()
-        return SourceStats(
-            fps=self._count.fps(now),
-            frames=self._count.frames,
-            dropped=self._count.dropped,
-            reconnects=0,
-            connected=not self.eof,
-            last_frame_age_s=self._count.age(now),
-            error=self._error,
-        )
-
-    def close(self) -> None:
-        self.eof = True
-        self._container.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
-
 def open_source(spec: str, *, paced: bool = True, timeout_s: float = 5.0) -> FrameSource:
     """A frame source for spec: rtsp:// or rtsps:// URL, a camera index ("0"), or a video file path.
 
@@ -425,8 +250,3 @@ def open_source(spec: str, *, paced: bool = True, timeout_s: float = 5.0) -> Fra
             f"unsupported source {spec!r} (expected rtsp://, rtsps://, a camera index or a file)"
         )
     return FileSource(spec, paced=paced)
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__

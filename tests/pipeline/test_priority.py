@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -138,25 +139,28 @@ def test_the_fast_path_threads_carry_their_names_in_the_os() -> None:
     from server.loop_thread import LoopThread
     from server.pipeline.priority import name_this_thread
 
+    def comm(tid: int | str) -> str:
+        return Path(f"/proc/self/task/{tid}/comm").read_text().strip()
+
     names: dict[str, str] = {}
 
     def named() -> None:
         name_this_thread()
-        names["comm"] = open(f"/proc/self/task/{threading.get_native_id()}/comm").read().strip()
+        names["comm"] = comm(threading.get_native_id())
 
     t = threading.Thread(target=named, name="rtsp-source-with-a-long-name")
     t.start()
     t.join()
     assert names["comm"] == "rtsp-source-wit"  # Linux keeps 15 bytes
-    assert open("/proc/self/comm").read().strip() != "rtsp-source-wit"  # the caller's own name unchanged
+    assert Path("/proc/self/comm").read_text().strip() != "rtsp-source-wit"  # the caller's own name unchanged
     loop = LoopThread("flight")
     loop.start()
     try:
         tid = loop._thread.native_id
         for _ in range(100):
-            if open(f"/proc/self/task/{tid}/comm").read().strip() == "flight":
+            if comm(tid) == "flight":
                 break
             threading.Event().wait(0.01)
-        assert open(f"/proc/self/task/{tid}/comm").read().strip() == "flight"
+        assert comm(tid) == "flight"
     finally:
         loop.stop()
