@@ -13,12 +13,12 @@ from pathlib import Path
 
 from server.commands.output import one_line
 from server.pipeline.errors import ModelError
+from server.pipeline.model_install import install_models
 from server.pipeline.models import (
     INT8_FILES,
     ROLES,
     SOURCES,
     default_file,
-    install_models,
     models_dir,
     resolve_model_paths,
     verify_models,
