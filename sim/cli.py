@@ -17,6 +17,7 @@ H.264 is capped at --bitrate-kbps (x264 CBR, default 2048: a 640x480 link's budg
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
@@ -53,7 +54,7 @@ class VehicleLike(Protocol):
 class FrameSink(Protocol):
     """What the loop needs of a video output: sim.rtsp.RtspServer fits."""
 
-    def push(self, image: Any) -> bool: ...
+    def push(self, image: Any, frame: int | None = None) -> bool: ...
 
 
 class BadInputError(Exception):
@@ -66,6 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mavlink", default="udpout:127.0.0.1:14540", help="vehicle's MAVLink URL")
     parser.add_argument("--rtsp-port", type=int, default=8554, help="RTSP port (0: a free one)")
     parser.add_argument("--truth", default=None, help="write truth records to this JSONL file")
+    parser.add_argument(
+        "--frames-log",
+        default=None,
+        help="write {frame, sent} JSONL: when each frame left the encoder (UNIX s), to tell a late camera "
+        "from a late GCS",
+    )
     parser.add_argument(
         "--truth-udp", default="{}:{}".format(*DEFAULT_TRUTH_UDP), help="HOST:PORT for live truth, or off"
     )
@@ -129,7 +136,7 @@ def run_loop(
         pose = pose_from_state(vehicle.state())
         if video is not None:
             image, view = renderer.render(pose, t)
-            video.push(image)
+            video.push(image, frame)
         else:
             view = renderer.observe(pose, t)
         boxes = distractor_boxes(world, renderer.camera, pose, t) if scenario.distractors else []
@@ -166,6 +173,27 @@ def _stop_on_signals() -> Iterator[threading.Event]:
             signal.signal(s, handler)
 
 
+class _FramesLog:
+    """--frames-log: one JSON line per frame sent, {"frame": n, "sent": UNIX s}, flushed per line."""
+
+    def __init__(self, path: str) -> None:
+        self._f = open(path, "w", encoding="utf-8")  # noqa: SIM115 (closed by __exit__)
+        self._lock = threading.Lock()
+
+    def write(self, frame: int, sent_s: float) -> None:
+        with self._lock:
+            if not self._f.closed:
+                self._f.write(json.dumps({"frame": frame, "sent": round(sent_s, 4)}) + "\n")
+                self._f.flush()
+
+    def __enter__(self) -> _FramesLog:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        with self._lock:
+            self._f.close()
+
+
 def _check(args: argparse.Namespace) -> tuple[Scenario, tuple[str, int] | None]:
     if not 1.0 <= args.fps <= 120.0:
         raise BadInputError(f"--fps {args.fps} is outside 1..120")
@@ -197,8 +225,9 @@ def _start_parts(stack: ExitStack, args: argparse.Namespace, scenario: Scenario)
     from sim.rtsp import RtspServer
 
     cam = scenario.camera
+    on_sent = stack.enter_context(_FramesLog(args.frames_log)).write if args.frames_log else None
     rtsp = RtspServer(width=cam.width, height=cam.height, fps=args.fps, port=args.rtsp_port, path="/live",
-                      bitrate_kbps=args.bitrate_kbps)  # fmt: skip
+                      bitrate_kbps=args.bitrate_kbps, on_sent=on_sent)  # fmt: skip
     rtsp.start()
     stack.callback(rtsp.stop)
     return vehicle, rtsp

@@ -12,9 +12,11 @@ Run `python -m sim.rtsp --pattern` to serve a moving test pattern for manual che
 from __future__ import annotations
 
 import argparse
+import collections
 import functools
 import threading
 import time
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
@@ -69,6 +71,9 @@ class RtspServer:
         path: mount path, e.g. "/live".
         key_int: frames between key frames (a late joiner waits at most this long for a picture).
         bitrate_kbps: x264 target bitrate, kbit/s.
+        on_sent: called as on_sent(frame, wall_s) when the first RTP packet of a frame pushed with
+            `push(image, frame)` leaves the payloader (encoded and on its way: UNIX time, s), from
+            GStreamer's streaming thread; frames appsrc dropped (its queue full) are never reported.
     """
 
     def __init__(
@@ -82,6 +87,7 @@ class RtspServer:
         path: str = "/live",
         key_int: int = 30,
         bitrate_kbps: int = 2048,
+        on_sent: Callable[[int, float], None] | None = None,
     ) -> None:
         if width < 16 or height < 16 or width % 2 or height % 2:
             raise RtspError(f"frame size {width}x{height} must be even and at least 16x16")
@@ -91,6 +97,10 @@ class RtspServer:
         self.host, self.path = host, "/" + path.lstrip("/")
         self._port, self._key_int, self._bitrate = port, key_int, bitrate_kbps
         self._lock = threading.Lock()
+        self._on_sent = on_sent
+        # numbers of the frames in the encoder, oldest first; the PTS of the last packet out
+        self._encoding: collections.deque[int] = collections.deque(maxlen=64)
+        self._last_pts: int | None = None
         self._appsrcs: list[Any] = []
         self._encoders: list[Any] = []
         self._thread: threading.Thread | None = None
@@ -185,6 +195,15 @@ class RtspServer:
     def _on_media_configure(self, _factory: Any, media: Any) -> None:
         element = media.get_element()
         appsrc, enc = element.get_by_name("src"), element.get_by_name("enc")
+        if self._on_sent is not None:
+            from gi.repository import Gst
+
+            with self._lock:
+                self._encoding.clear()
+                self._last_pts = None
+            appsrc.get_static_pad("src").add_probe(Gst.PadProbeType.BUFFER, self._on_encoder_input)
+            kinds = Gst.PadProbeType.BUFFER | Gst.PadProbeType.BUFFER_LIST
+            element.get_by_name("pay0").get_static_pad("src").add_probe(kinds, self._on_packet)
         with self._lock:
             self._appsrcs.append(appsrc)
             self._encoders.append(enc)
@@ -221,11 +240,37 @@ class RtspServer:
             enc.get_static_pad("src").send_event(event)
         return False
 
-    def push(self, image: np.ndarray) -> bool:
+    def _on_encoder_input(self, _pad: Any, info: Any) -> Any:
+        """appsrc's output (streaming thread): a numbered frame goes to the encoder (offset = its number)."""
+        from gi.repository import Gst
+
+        buf = info.get_buffer()
+        if buf is not None and buf.offset != Gst.BUFFER_OFFSET_NONE:
+            with self._lock:
+                self._encoding.append(int(buf.offset))
+        return Gst.PadProbeReturn.OK
+
+    def _on_packet(self, _pad: Any, info: Any) -> Any:
+        """The payloader's output: the first packet of each new frame (its PTS changes) reports the frame
+        the encoder took next sent (x264 in zerolatency mode keeps their order and drops none)."""
+        from gi.repository import Gst
+
+        buf = info.get_buffer() if info.type & Gst.PadProbeType.BUFFER else info.get_buffer_list().get(0)
+        frame = None
+        with self._lock:
+            if buf.pts != self._last_pts:
+                self._last_pts = buf.pts
+                frame = self._encoding.popleft() if self._encoding else None
+        if frame is not None and self._on_sent is not None:
+            self._on_sent(frame, time.time())
+        return Gst.PadProbeReturn.OK
+
+    def push(self, image: np.ndarray, frame: int | None = None) -> bool:
         """Send one frame to every connected client (dropped when nobody watches).
 
         Args:
             image: height x width x 3 uint8 RGB, the configured size.
+            frame: its number, for `on_sent` (None: not reported).
 
         Returns:
             True when the frame went into a live stream.
@@ -244,6 +289,8 @@ class RtspServer:
         data = np.ascontiguousarray(image).tobytes()
         for appsrc in appsrcs:
             buf = Gst.Buffer.new_wrapped(data)
+            if frame is not None and self._on_sent is not None:
+                buf.offset = frame
             buf.duration = int(1e9 / self.fps)
             appsrc.emit("push-buffer", buf)
         self.frames_sent += 1

@@ -40,11 +40,13 @@ class FedServer:
         height: int = 480,
         fps: float = 30.0,
         path: str = "/live",
+        on_sent: Callable[[int, float], None] | None = None,
     ) -> None:
         self.frames_fn = frames_fn or (lambda i: pattern_frame(i, width, height))
-        self.server = RtspServer(width=width, height=height, fps=fps, port=port, path=path)
+        self.server = RtspServer(width=width, height=height, fps=fps, port=port, path=path, on_sent=on_sent)
         self.pushed = 0
         self.sent_monotonic: dict[int, float] = {}
+        self.pushed_wall: dict[int, float] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -69,7 +71,8 @@ class FedServer:
         while not self._stop.is_set():
             image = self.frames_fn(self.pushed)
             self.sent_monotonic[self.pushed] = time.monotonic()
-            self.server.push(image)
+            self.pushed_wall[self.pushed] = time.time()
+            self.server.push(image, self.pushed)
             self.pushed += 1
             self._stop.wait(max(0.0, start + self.pushed * period - time.monotonic()))
 

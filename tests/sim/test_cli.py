@@ -50,7 +50,7 @@ class _Sink:
     def __init__(self) -> None:
         self.frames: list[np.ndarray] = []
 
-    def push(self, image: np.ndarray) -> bool:
+    def push(self, image: np.ndarray, frame: int | None = None) -> bool:
         self.frames.append(image)
         return True
 
@@ -142,6 +142,7 @@ def _iou(a: tuple[float, ...], b: list[float]) -> float:
 @pytest.mark.slow
 def test_tar_sim_streams_video_truth_file_and_udp(tmp_path: Path) -> None:
     scenario, truth_path = tmp_path / "ground_tag.yaml", tmp_path / "truth.jsonl"
+    sent_path = tmp_path / "sent.jsonl"
     scenario.write_text(GROUND_TAG)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
@@ -149,7 +150,8 @@ def test_tar_sim_streams_video_truth_file_and_udp(tmp_path: Path) -> None:
         udp = "{}:{}".format(*rx.getsockname())
         mav = f"udpout:127.0.0.1:{free_udp_port()}"
         proc, info = _start(["--scenario", str(scenario), "--mavlink", mav, "--rtsp-port", "0",
-                             "--truth", str(truth_path), "--truth-udp", udp, "--duration", "6"])  # fmt: skip
+                             "--truth", str(truth_path), "--truth-udp", udp, "--duration", "6",
+                             "--frames-log", str(sent_path)])  # fmt: skip
         try:
             assert info["mavlink"] == mav
             assert info["video"].startswith("rtsp://127.0.0.1:")
@@ -171,6 +173,13 @@ def test_tar_sim_streams_video_truth_file_and_udp(tmp_path: Path) -> None:
     seen = _tag_box(frames[-1], 4)
     assert seen is not None
     assert _iou(seen, last["target_box"]) > 0.85
+    # --frames-log: frames that left the encoder while the client watched, each after its truth record
+    # (stamped after the push) minus the push itself, in frame order
+    sent = [json.loads(line) for line in sent_path.read_text().splitlines()]
+    assert len(sent) >= 15
+    stamps = {r["frame"]: r["stamp"] for r in records}
+    assert [s["frame"] for s in sent] == sorted(s["frame"] for s in sent)
+    assert all(0.0 <= s["sent"] - stamps[s["frame"]] + 0.05 < 1.0 for s in sent), sent[:3]
 
 
 @pytest.mark.slow

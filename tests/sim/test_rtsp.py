@@ -14,7 +14,7 @@ import pytest
 
 import sim.rtsp
 from sim.rtsp import RtspError, RtspServer, draw_counter, pattern_frame, read_counter
-from tests.video_helpers import rtsp_server
+from tests.video_helpers import FedServer, rtsp_server
 
 
 @pytest.mark.parametrize("value", [0, 1, 255, 1234, 40000, 65535])
@@ -133,6 +133,28 @@ def test_pyav_reads_the_stream_at_30_fps_with_intact_frames() -> None:
     assert np.all(np.diff(counters) >= 1)
     assert np.mean(np.diff(counters) == 1) > 0.9
     assert frames[0][1].shape == (480, 640, 3)
+
+
+def test_each_frame_is_reported_when_it_leaves_the_encoder() -> None:
+    """on_sent: every frame a client decoded was reported sent after its push and before its receipt."""
+    sent: dict[int, float] = {}
+    with FedServer(port=0, on_sent=lambda n, t: sent.setdefault(n, t)) as fed:
+        with av.open(fed.url, options={"rtsp_transport": "tcp"}, timeout=(5, 5)) as container:
+            got = []
+            for frame in container.decode(video=0):
+                got.append((time.time(), read_counter(frame.to_ndarray(format="rgb24"))))
+                if len(got) == 40:
+                    break
+        pushed = dict(fed.pushed_wall)
+    for received, n in got:
+        assert n is not None
+        assert n in sent, (n, sorted(sent)[:5])
+        assert pushed[n] <= sent[n] <= received
+    # frames are reported in the order they were pushed, each once (a frame appsrc's full queue dropped
+    # is neither reported nor decoded)
+    assert [sent[n] for n in sorted(sent)] == sorted(sent.values())
+    decoded = [n for _, n in got]
+    assert [n for n in sorted(sent) if decoded[0] <= n <= decoded[-1]] == decoded  # type: ignore[operator]
 
 
 def test_main_without_pattern_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:

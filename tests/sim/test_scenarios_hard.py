@@ -174,7 +174,7 @@ class _Vehicle:
 
 
 class _Sink:
-    def push(self, image: np.ndarray) -> bool:
+    def push(self, image: np.ndarray, frame: int | None = None) -> bool:
         return True
 
 
