@@ -15,7 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
-from server.api import flight, live, runs, status, target
+from server.api import flight, live, runs, status, target, view3d
 from server.api import settings as settings_api
 from server.api.errors import method_not_allowed_handler, responses, validation_error_handler
 from server.api.limits import BodyLimitMiddleware
@@ -60,7 +60,7 @@ def create_app(
     app = FastAPI(title="TAR GCS", version="0.1.0", lifespan=lifespan, responses=responses(413))
     app.state.token = token or operator_token(settings)
     app.state.settings = settings
-    for module in (status, target, flight, settings_api, runs, live):
+    for module in (status, target, flight, settings_api, runs, live, view3d):
         app.include_router(module.router)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.add_exception_handler(405, method_not_allowed_handler)

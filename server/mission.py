@@ -136,7 +136,7 @@ class Mission:
             from server.viz import Scene3D
 
             s = self.settings.server
-            self.viz = Scene3D(host=s.viser_host, port=s.viser_port)  # loopback only (no token)
+            self.viz = Scene3D(host=s.viser_host, port=s.viser_port)  # loopback: the app relays it
         except Exception as exc:  # the 3D view is optional: a busy port must not stop the GCS
             self._event("error", f"3D view unavailable: {exc}")
 
@@ -288,6 +288,11 @@ class Mission:
         tilt = -(90.0 - self.settings.flight.camera_tilt_deg)
         with contextlib.suppress(Exception):
             self.viz.update((p.north_m, p.east_m, p.down_m), tel.yaw_deg, target, camera_tilt_deg=tilt)
+
+    @property
+    def view3d_upstream(self) -> str | None:
+        """viser's own loopback address (http://host:port), None without a 3D view (server/api/view3d.py)."""
+        return self.viz.url if self.viz is not None else None
 
     def snapshot(self) -> dict[str, Any]:
         """The state every subscriber gets (see server.mission_state.snapshot)."""

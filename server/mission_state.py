@@ -265,6 +265,7 @@ def snapshot(m: Mission) -> dict[str, Any]:
         # a run stays "recording" until its summary.json is written (detach -> finish)
         "run": {"id": m.run.recorder.folder.name if m.run.recorder else m.run.finishing,
                 "recording": m.run.recorder is not None or m.run.finishing is not None},
-        "viser_url": m.viz.url if m.viz is not None else None,
+        # the page's address of the 3D view: viser itself listens on loopback, relayed by server/api/view3d.py
+        "viser_url": "/view3d" if m.viz is not None else None,
         "events": list(m.events)[-15:],
     }  # fmt: skip

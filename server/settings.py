@@ -120,7 +120,7 @@ class ServerSettings(Section):
 
     host: the HTTP bind address (127.0.0.1: this machine only; 0.0.0.0 for an operator elsewhere).
     viser_host: the 3D view's bind address. viser has no token of its own, so it only ever binds a loopback
-        address; an operator on another machine reaches it through an SSH tunnel.
+        address; the app relays it at /view3d behind the operator token (server/api/view3d.py).
     template_max_mpx: an uploaded or `--template` picture's header may declare at most this many megapixels
         (refused before decoding; server/pictures.py); 40 MP covers any camera's photo.
     max_video_clients: /ws/video connections at once (each is ~1 MB/s of sends on the API's event loop: 50

@@ -95,8 +95,10 @@ function applyState(s) {
   chip("stream-state", st.connected ? `video: ${(st.fps || 0).toFixed(0)} fps${g2g != null ? ` ${g2g} ms` : ""}`
     : `video: ${st.error ? "down" : "-"}`, st.connected ? "ok" : "bad");
   const ob = s.offboard || {};
-  chip("offboard-state", `offboard: ${ob.engaged ? "engaged" : "off"}${ob.reason ? " (" + ob.reason + ")" : ""}`,
+  // engaged: who engaged it is in the tooltip; off: why it stopped is the news ("watchdog: ...")
+  chip("offboard-state", ob.engaged ? "offboard: engaged" : `offboard: off${ob.reason ? " (" + ob.reason + ")" : ""}`,
     ob.engaged ? (ob.stale ? "warn" : "ok") : "");
+  if (ob.engaged && ob.reason) $("offboard-state").title = `offboard: engaged (${ob.reason})`;
   if (st.width && st.height && (st.width !== state.frameW || st.height !== state.frameH)) setFrameSize(st.width, st.height);
   if (s.truth) pushTraj(s.truth);
   else if (v.position_ned) pushTraj({ drone: v.position_ned, target: null });

@@ -23,7 +23,7 @@ function webglInfo() {
   return { renderer, software: SOFTWARE_GL.test(renderer), available: true };
 }
 
-const view3d = { url: null, loaded: false, running: false, gl: null };
+const view3d = { url: null, loaded: false, running: false, gl: null, noticesHidden: 0 };
 
 // Lay the iframe out >= VISER_LAYOUT_PX wide, scaled to the box; returns the scale (<= 1).
 function fitViser() {
@@ -36,29 +36,59 @@ function fitViser() {
   return k;
 }
 
-// Run: load viser once (its own notices, e.g. "Software WebGL rendering detected", then show once per
-// page), later runs only show it again. Pause: hide it; Chromium does not render a hidden cross-origin
-// iframe, and the GCS sends it at most a few small updates a second.
-function setViserRunning(run) {
+// viser's own "Software WebGL rendering detected" notice would cover a third of the small view and says
+// what the panel's header already says: hidden in the (same-origin, relayed) viser page as it appears.
+const VISER_SOFTWARE_NOTICE = "Software WebGL rendering detected";
+
+function hideViserSoftwareNotice(f) {
+  let doc = null;
+  try { doc = f.contentDocument; } catch (_) { doc = null; }
+  if (!doc || !doc.body) return;
+  const sweep = () => {
+    doc.querySelectorAll('[role="alert"]').forEach((n) => {
+      if (n.textContent.includes(VISER_SOFTWARE_NOTICE) && n.style.display !== "none") {
+        n.style.display = "none";
+        view3d.noticesHidden += 1;
+        window.tarStats.view3d.noticesHidden = view3d.noticesHidden;
+      }
+    });
+  };
+  new MutationObserver(sweep).observe(doc.body, { childList: true, subtree: true });
+  sweep();
+}
+
+// Run: load viser once (after the GCS set this browser's 3D view cookie: the view is behind the operator
+// token), later runs only show it again. Pause: hide it; Chromium does not render a hidden iframe, and
+// the GCS sends it at most a few small updates a second.
+async function setViserRunning(run) {
   const f = $("viser");
   view3d.running = run;
   if (run && !view3d.loaded) {
+    view3d.loaded = true;  // before the await: a second click meanwhile loads nothing twice
+    try {
+      await api("POST", "/api/view3d/session");
+    } catch (_) {  // api() said why
+      view3d.loaded = view3d.running = false;
+      return;
+    }
     // Draw at the scaled size: at the layout size the software renderer would fill 1/k^2 more pixels.
     const dpr = Math.round(fitViser() * (window.devicePixelRatio || 1) * 100) / 100;
+    f.addEventListener("load", () => hideViserSoftwareNotice(f), { once: true });
     f.src = `${view3d.url}/?fixedDpr=${dpr}`;
-    view3d.loaded = true;
   }
   f.hidden = !run;
   $("viser-none").hidden = run;
   $("viser-run").hidden = run;
   $("viser-toggle").hidden = !run;
+  const soft = view3d.gl && view3d.gl.software ? view3d.gl.renderer.match(SOFTWARE_GL)[0] : null;
+  $("viser-soft").hidden = !(run && soft);
+  $("viser-soft").textContent = soft ? `software WebGL (${soft}): costs CPU` : "";
   if (!run) {
-    const soft = view3d.gl && view3d.gl.software ? view3d.gl.renderer.match(SOFTWARE_GL)[0] : null;
     $("viser-why").textContent = soft
       ? `3D view paused: WebGL is software here (${soft}) and would take CPU from tracking`
       : "3D view paused";
   }
-  window.tarStats.view3d = { running: run, loaded: view3d.loaded, ...view3d.gl };
+  window.tarStats.view3d = { running: run, loaded: view3d.loaded, noticesHidden: view3d.noticesHidden, ...view3d.gl };
 }
 
 // Called once from app.js's init with /api/status's viser_url (null: no 3D view on this GCS).

@@ -19,6 +19,9 @@ class MissionControl(Protocol):
 
     settings: Settings
 
+    @property
+    def view3d_upstream(self) -> str | None: ...  # viser's loopback address, None without a 3D view
+
     def snapshot(self) -> dict[str, Any]: ...
     async def set_target(self, query: TargetQuery) -> None: ...
     async def clear_target(self) -> None: ...

@@ -18,6 +18,7 @@ class FakeMission:
 
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
+        self.view3d_upstream: str | None = None  # no 3D view
         self.queries: list[Query] = []
         self.actions: list[str] = []
         self.started = False

@@ -84,7 +84,7 @@ class ScriptedMission:
         state_hz: state publish rate, Hz.
         loop_frames: frames in one loop of the scene.
         acquire_s: time from a target query to `tracking`, s.
-        viser_url: what /api/status reports as `viser_url` (None: no 3D view).
+        view3d_upstream: a real viser server's address, relayed at /view3d (None: no 3D view).
     """
 
     def __init__(
@@ -95,14 +95,14 @@ class ScriptedMission:
         state_hz: float = 15.0,
         loop_frames: int = 90,
         acquire_s: float = 0.3,
-        viser_url: str | None = None,
+        view3d_upstream: str | None = None,
     ) -> None:
         self.settings = settings
         self.fps = fps
         self.state_hz = state_hz
         self.loop_frames = loop_frames
         self.acquire_s = acquire_s
-        self.viser_url = viser_url
+        self.view3d_upstream = view3d_upstream
         self.queries: list[Query] = []
         self.actions: list[str] = []
         self.settings_puts: list[dict[str, Any]] = []
@@ -115,6 +115,7 @@ class ScriptedMission:
         self.jpegs: list[bytes] = []
         self.boxes: list[Box | None] = []
         self._vehicle: dict[str, Any] = {"armed": False, "in_air": False, "flight_mode": "HOLD"}
+        self.offboard_reason = ""
         self._engaged = False
         self._target_since: float | None = None
         self._index = 0
@@ -157,6 +158,7 @@ class ScriptedMission:
         self.link_up = self.stream_up = True
         self._vehicle = {"armed": False, "in_air": False, "flight_mode": "HOLD"}
         self._engaged = False
+        self.offboard_reason = ""
         self._target_since = None
 
     def set_stream(self, up: bool) -> None:
@@ -254,10 +256,10 @@ class ScriptedMission:
                 "height": HEIGHT,
                 "error": None if self.stream_up else "no frames from the scripted stream",
             },
-            "offboard": {"engaged": self._engaged, "stale": False, "reason": ""},
+            "offboard": {"engaged": self._engaged, "stale": False, "reason": self.offboard_reason},
             "truth": truth,
             "dtw": {"mean_m": round(1.0 + 0.2 * math.sin(time.monotonic() - self._t0), 3)},
-            "viser_url": self.viser_url,
+            "viser_url": "/view3d" if self.view3d_upstream else None,
             "events": self.events[-15:],
         }
 

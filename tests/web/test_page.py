@@ -277,9 +277,9 @@ def test_dashboard_and_runs(gcs: Gcs, page: Any) -> None:
 
 @pytest.fixture(scope="module")
 def gcs_with_viser() -> Iterator[Gcs]:
-    """A GCS whose status points at a real viser scene (server.viz.Scene3D) on a free port."""
+    """A GCS that relays a real viser scene (server.viz.Scene3D on a free loopback port) at /view3d."""
     scene = Scene3D(port=0)
-    server, g = serve_scripted(viser_url=scene.url)
+    server, g = serve_scripted(view3d_upstream=scene.url)
     scene.update([0.0, 0.0, -5.0], 30.0, [3.0, 1.0, 0.0])
     yield g
     server.stop()
@@ -299,11 +299,15 @@ def test_viser_iframe_comes_from_status(gcs_with_viser: Gcs, open_page: Callable
     screenshot(page, "viser-paused")
     page.get_by_test_id("viser-run").click()
     expect(frame).to_be_visible()
-    url = gcs_with_viser.mission.viser_url or "-"
-    expect(frame).to_have_attribute("src", re.compile("^" + re.escape(f"{url}/?")))
+    # viser itself listens on loopback only; the page loads it through the app, behind the token's cookie
+    expect(frame).to_have_attribute("src", re.compile(r"^/view3d/\?"))
     inner = page.frame_locator('[data-testid="viser"]')
     expect(inner.locator("canvas").first).to_be_attached(timeout=20_000)
-    viser = next(f for f in page.frames if f.url.startswith(url))
+    viser = next(f for f in page.frames if f.url.startswith(gcs_with_viser.url + "/view3d/"))
+    # its own software-WebGL notice is hidden as it appears; the panel's header says it instead
+    page.wait_for_function("window.tarStats.view3d.noticesHidden >= 1", timeout=10_000)
+    expect(inner.get_by_text("Software WebGL rendering detected")).to_be_hidden()
+    expect(page.get_by_test_id("viser-soft")).to_have_text("software WebGL (SwiftShader): costs CPU")
     # viser's desktop layout (its control panel minimised to a bar) needs >= 576 CSS px; the box is narrower
     assert viser.evaluate("window.innerWidth") >= 576
     assert page.evaluate("document.getElementById('viser').getBoundingClientRect().width") < 576
@@ -384,3 +388,25 @@ def test_runs_table_fits_its_panel(gcs: Gcs, open_page: Callable[..., Any], view
     assert fit["cut"] == [], f"cells cut off (only the run id may be): {fit}"
     expect(rows.first.get_by_test_id("replay")).to_be_in_viewport()
     screenshot(page, f"runs-{viewport['width']}x{viewport['height']}")
+
+
+@pytest.mark.parametrize("viewport", [{"width": 1400, "height": 900}, {"width": 1920, "height": 1080}])
+def test_the_top_bar_shows_every_chip_whole(
+    gcs: Gcs, open_page: Callable[..., Any], viewport: dict[str, int]
+) -> None:
+    """The longest values a flight shows (PX4's longest mode name, a stop reason) are not cut off."""
+    gcs.mission.reset()
+    gcs.mission._vehicle.update(armed=True, in_air=True, flight_mode="RETURN_TO_LAUNCH")
+    gcs.mission.offboard_reason = "flight mode changed to RETURN_TO_LAUNCH by another controller"
+    page = open_page(gcs, viewport=viewport)
+    expect(page.get_by_test_id("offboard-state")).to_contain_text("another controller", timeout=10_000)
+    expect(page.get_by_test_id("flight-mode")).to_have_text("mode: RETURN_TO_LAUNCH")
+    fit = page.evaluate(
+        """() => [...document.querySelectorAll('.bar .chip')].map((c) => {
+             const r = c.getBoundingClientRect();
+             return {id: c.id, text: c.textContent, cut: c.scrollWidth > c.clientWidth,
+                     inside: r.left >= 0 && r.right <= window.innerWidth}; })"""
+    )
+    assert [c for c in fit if c["cut"] or not c["inside"]] == [], fit
+    expect(page.get_by_test_id("video")).to_be_in_viewport()  # the bar grew, the video still shows
+    screenshot(page, f"bar-{viewport['width']}x{viewport['height']}")
