@@ -13,7 +13,7 @@ from collections.abc import Callable, Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
-from server.pipeline.priority import name_this_thread, raise_this_thread, set_this_thread_nice, thread_nice
+from server.pipeline.priority import name_this_thread, raise_fast_path, set_this_thread_nice, thread_nice
 
 T = TypeVar("T")
 
@@ -22,20 +22,21 @@ class LoopThread:
     """Owns one event loop running forever on a daemon thread until `stop()`.
 
     priority: the loop's thread lowers its nice value by this much (where permitted,
-    server.pipeline.priority); the threads of its default executor (asyncio.to_thread) go back to the
-    nice value the loop started with: they run the slow side work (scores, files), not the loop's.
+    server.pipeline.priority); realtime: then it runs SCHED_RR at this priority (0: not); the threads of
+    its default executor (asyncio.to_thread) go back to the normal policy and the nice value the loop
+    started with: they run the slow side work (scores, files), not the loop's.
     """
 
-    def __init__(self, name: str, priority: int = 0) -> None:
+    def __init__(self, name: str, priority: int = 0, realtime: int = 0) -> None:
         self.loop = asyncio.new_event_loop()
-        self.name, self.priority = name, int(priority)
+        self.name, self.priority, self.realtime = name, int(priority), int(realtime)
         self._thread = threading.Thread(target=self._main, name=name, daemon=True)
 
     def _main(self) -> None:
         name_this_thread()
         asyncio.set_event_loop(self.loop)
         base = thread_nice()
-        if raise_this_thread(self.priority, f"the {self.name} loop") is not None and base is not None:
+        if raise_fast_path(self.priority, self.realtime, f"the {self.name} loop") and base is not None:
             pool = ThreadPoolExecutor(
                 thread_name_prefix=f"{self.name}-pool", initializer=set_this_thread_nice, initargs=(base,)
             )

@@ -84,6 +84,7 @@ class Mission:
             lambda: build_track_session(settings),
             self._on_vision,
             priority=settings.server.fast_path_priority,
+            realtime=settings.server.fast_path_realtime,
         )
         self.state_hub: LatestHub[dict[str, Any]] = LatestHub()
         self.video_hub: LatestHub[tuple[dict[str, Any], bytes]] = LatestHub()
@@ -97,7 +98,8 @@ class Mission:
         self.viz: Any = None
         self._tasks: list[asyncio.Task[None]] = []
         self._closing: list[asyncio.Task[Any]] = []  # runs whose whole-run score is being computed
-        self._flight = LoopThread("flight", priority=settings.server.fast_path_priority)
+        s = settings.server
+        self._flight = LoopThread("flight", priority=s.fast_path_priority, realtime=s.fast_path_realtime)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._last_state: TrackStatus | None = None
         self._latency_ms = 0.0

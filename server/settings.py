@@ -130,6 +130,9 @@ class ServerSettings(Section):
         an RLIMIT_NICE; server/pipeline/priority.py): beside a browser that raises its own threads, at
         equal priority the tracker's 15 ms step waited up to 0.4 s for a core and the offboard watchdog
         stopped the follow (docs/benchmarks.md). 0: no change.
+    fast_path_realtime: and they run real-time (SCHED_RR at this priority, 1..99) where the OS allows it
+        (root, CAP_SYS_NICE or an RLIMIT_RTPRIO): nice ranks threads only within one login session, and a
+        browser in its own session still delayed the tracker by up to 0.4 s (docs/benchmarks.md). 0: not.
     """
 
     host: str = "127.0.0.1"
@@ -141,6 +144,7 @@ class ServerSettings(Section):
     template_max_mpx: float = Field(40.0, gt=0.0, le=100.0)
     max_video_clients: int = Field(8, ge=1, le=100)
     fast_path_priority: int = Field(10, ge=0, le=20)
+    fast_path_realtime: int = Field(10, ge=0, le=99)
 
     @field_validator("viser_host")
     @classmethod

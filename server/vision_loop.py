@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from server.pipeline.errors import PipelineError
-from server.pipeline.priority import name_this_thread, raise_this_thread
+from server.pipeline.priority import name_this_thread, raise_fast_path
 from server.pipeline.source import FrameSource, SourceStats
 from server.pipeline.types import Frame, Query, TrackState, TrackStatus
 
@@ -74,6 +74,7 @@ class VisionLoop:
             reconnect the old track must not carry on in the new stream.
         priority: the loop's thread lowers its nice value by this much when it starts (where permitted;
             server.pipeline.priority); the frame reader it opens inherits it, the models' threads do not.
+        realtime: then it runs SCHED_RR at this priority (0: not; where permitted), the reader with it.
     """
 
     def __init__(
@@ -85,13 +86,14 @@ class VisionLoop:
         retry_s: float = 2.0,
         gap_s: float = 1.0,
         priority: int = 0,
+        realtime: int = 0,
     ) -> None:
         self._source_factory = source_factory
         self._session_factory = session_factory
         self._on_output = on_output
         self.retry_s = retry_s
         self.gap_s = gap_s
-        self.priority = int(priority)
+        self.priority, self.realtime = int(priority), int(realtime)
         # the last frame's (index, received_monotonic, the source's reconnect count)
         self._prev: tuple[int, float, int] | None = None
         self.source: FrameSource | None = None
@@ -157,7 +159,7 @@ class VisionLoop:
 
     def _run(self) -> None:
         name_this_thread()
-        raise_this_thread(self.priority, "the vision loop (frame reader and tracker)")
+        raise_fast_path(self.priority, self.realtime, "the vision loop (frame reader and tracker)")
         while not self._stop.is_set():
             if self.source is None:
                 self.source = self._open_source()

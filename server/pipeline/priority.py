@@ -6,7 +6,9 @@ and compositor threads to nice -8 where it may). A thread's nice value is its ow
 inherits its creator's, so:
 - the fast path's threads (the vision loop, which opens the frame reader, and the flight loop) raise
   themselves (`raise_this_thread`, `server.fast_path_priority`) where the OS allows it (root, CAP_SYS_NICE
-  or an RLIMIT_NICE, e.g. `LimitNICE=` of a systemd unit); elsewhere they say once that they could not;
+  or an RLIMIT_NICE, e.g. `LimitNICE=` of a systemd unit), and run real-time (SCHED_RR,
+  `make_this_thread_realtime`, `server.fast_path_realtime`) where it allows that, which also puts them
+  before other sessions' programs; elsewhere they say once that they could not;
 - the session's worker thread lowers itself (`lower_this_thread`) before it runs any job;
 - onnxruntime creates an InferenceSession's intra-op threads when the session is created, so the session
   is created on a short-lived thread that lowered itself first (`call_lowered`): those threads inherit it.
@@ -30,13 +32,15 @@ T = TypeVar("T")
 
 
 def lower_this_thread(nice: int) -> int | None:
-    """Raise the calling thread's nice value by `nice` (>= 0; capped at 19).
+    """Raise the calling thread's nice value by `nice` (>= 0; capped at 19); a thread that inherited the
+    real-time policy from its creator returns to the normal one first (nice means nothing to SCHED_RR).
 
     Returns:
         The thread's new nice value, None when this platform cannot set it per thread.
     """
     if nice <= 0 or not sys.platform.startswith("linux"):
         return None
+    _normal_policy()
     tid = threading.get_native_id()
     try:
         value = min(19, os.getpriority(os.PRIO_PROCESS, tid) + int(nice))
@@ -85,9 +89,59 @@ def raise_this_thread(amount: int, what: str = "the fast path") -> int | None:
     return None
 
 
+def make_this_thread_realtime(priority: int, what: str = "the fast path") -> bool:
+    """Put the calling thread (and the threads it creates later) under SCHED_RR at `priority` (1..99).
+
+    Per-thread nice only ranks threads inside one autogroup (one login session): a browser in its own
+    session still takes its half of the CPU whatever our nice. A real-time thread runs before every normal
+    one, of any session, as a control loop needs; it stays cheap because the fast path sleeps between
+    frames (the kernel also keeps 5 % of each period for normal threads). Permitted to root, CAP_SYS_NICE
+    or an RLIMIT_RTPRIO >= priority (e.g. `LimitRTPRIO=` of a systemd unit); elsewhere a WARNING once per
+    `what` says so, and the caller's nice value is what it has.
+
+    Returns:
+        True when the thread now runs SCHED_RR.
+    """
+    if priority <= 0 or not sys.platform.startswith("linux") or not hasattr(os, "SCHED_RR"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(int(priority)))
+        return True
+    except OSError as exc:
+        if what not in _warned_rt:
+            _warned_rt.add(what)
+            log.warning(
+                "%s cannot run real-time (SCHED_RR %d: %s): a busy browser or program in another session "
+                "can delay it; grant CAP_SYS_NICE or an RLIMIT_RTPRIO (docs/tracking.md, Priorities)",
+                what, priority, exc,
+            )  # fmt: skip
+        return False
+
+
+_warned_rt: set[str] = set()
+
+
+def raise_fast_path(nice_amount: int, realtime: int, what: str) -> bool:
+    """The calling fast-path thread: nice lowered by `nice_amount` (raise_this_thread), then SCHED_RR at
+    `realtime` (make_this_thread_realtime; 0: not). True when either took effect."""
+    niced = raise_this_thread(nice_amount, what) is not None
+    return make_this_thread_realtime(realtime, what) or niced
+
+
+def _normal_policy() -> None:
+    """Back to SCHED_OTHER (always permitted) where the thread inherited SCHED_RR."""
+    if hasattr(os, "SCHED_OTHER") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError as exc:
+            log.debug("cannot return thread to SCHED_OTHER: %s", exc)
+
+
 def set_this_thread_nice(value: int) -> None:
-    """Set the calling thread's nice value (Linux; raising it always works, lowering may not)."""
+    """Set the calling thread's nice value, under the normal policy (Linux; raising it always works,
+    lowering may not)."""
     if sys.platform.startswith("linux"):
+        _normal_policy()
         try:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), int(value))
         except OSError as exc:

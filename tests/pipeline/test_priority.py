@@ -164,3 +164,52 @@ def test_the_fast_path_threads_carry_their_names_in_the_os() -> None:
         assert comm(tid) == "flight"
     finally:
         loop.stop()
+
+
+def test_a_realtime_fast_path_thread_runs_sched_rr_and_its_model_and_pool_threads_do_not(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    import asyncio
+    import os
+
+    from server.loop_thread import LoopThread
+    from server.pipeline import priority
+
+    def realtime_with_children() -> tuple[bool, int, int, int]:
+        got = priority.make_this_thread_realtime(3, "test rt")
+        lowered = _in_thread(lambda: (priority.lower_this_thread(5), os.sched_getscheduler(0))[1])
+        return got, os.sched_getscheduler(0), _in_thread(lambda: os.sched_getscheduler(0)), lowered
+
+    got, own, child, lowered = _in_thread(realtime_with_children)
+    if not got:
+        pytest.skip("no CAP_SYS_NICE or RLIMIT_RTPRIO here")
+    assert own == os.SCHED_RR
+    assert child == os.SCHED_RR  # the frame reader (and its decoder threads) inherit it
+    assert lowered == os.SCHED_OTHER  # a model worker created by it goes back to the normal policy
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the caller untouched
+
+    lt = LoopThread("test-rt", realtime=3)
+    lt.start()
+
+    async def probe() -> tuple[int, int]:
+        return os.sched_getscheduler(0), await asyncio.to_thread(os.sched_getscheduler, 0)
+
+    try:
+        loop_policy, pool_policy = asyncio.run(lt.run(probe()))
+    finally:
+        lt.stop()
+    assert loop_policy == os.SCHED_RR
+    assert pool_policy == os.SCHED_OTHER  # scores and files never run real-time
+
+    def refuse(*_: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(priority, "_warned_rt", set())
+    with caplog.at_level("WARNING", logger="server.pipeline.priority"):
+        assert _in_thread(lambda: priority.make_this_thread_realtime(3, "test rt")) is False
+        assert _in_thread(lambda: priority.make_this_thread_realtime(3, "test rt")) is False
+    warnings = [r.getMessage() for r in caplog.records]
+    assert len(warnings) == 1, warnings
+    assert "cannot run real-time" in warnings[0]
+    assert "RLIMIT_RTPRIO" in warnings[0]
