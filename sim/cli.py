@@ -68,6 +68,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rtsp-port", type=int, default=8554, help="RTSP port (0: a free one)")
     parser.add_argument("--truth", default=None, help="write truth records to this JSONL file")
     parser.add_argument(
+        "--realtime",
+        type=int,
+        default=5,
+        metavar="PRIORITY",
+        help="the vehicle's and the video encoder/sender's threads SCHED_RR at this priority where permitted "
+        "(root, CAP_SYS_NICE, RLIMIT_RTPRIO), as a drone's autopilot and camera encoder have their own "
+        "hardware; the renderer keeps normal priority (0: all normal; default 5, below the GCS's 10)",
+    )
+    parser.add_argument(
         "--frames-log",
         default=None,
         help="write {frame, sent} JSONL: when each frame left the encoder (UNIX s), to tell a late camera "
@@ -199,6 +208,8 @@ def _check(args: argparse.Namespace) -> tuple[Scenario, tuple[str, int] | None]:
         raise BadInputError(f"--fps {args.fps} is outside 1..120")
     if args.duration is not None and args.duration <= 0:
         raise BadInputError(f"--duration {args.duration} must be positive")
+    if not 0 <= args.realtime <= 99:
+        raise BadInputError(f"--realtime {args.realtime} is outside 0..99")
     if not 0 <= args.rtsp_port <= 65535:
         raise BadInputError(f"--rtsp-port {args.rtsp_port} is outside 0..65535")
     if args.seed < 0:
@@ -217,7 +228,7 @@ def _start_parts(stack: ExitStack, args: argparse.Namespace, scenario: Scenario)
     v = scenario.vehicle
     home = (v.home_lat_deg, v.home_lon_deg, v.home_alt_m)
     wind = wind_model(scenario, args.seed)
-    vehicle = SimVehicle(args.mavlink, home=home, params=v.params, wind=wind)
+    vehicle = SimVehicle(args.mavlink, home=home, params=v.params, wind=wind, realtime=args.realtime)
     vehicle.start()
     stack.callback(vehicle.stop)
     if args.no_video:
@@ -227,7 +238,8 @@ def _start_parts(stack: ExitStack, args: argparse.Namespace, scenario: Scenario)
     cam = scenario.camera
     on_sent = stack.enter_context(_FramesLog(args.frames_log)).write if args.frames_log else None
     rtsp = RtspServer(width=cam.width, height=cam.height, fps=args.fps, port=args.rtsp_port, path="/live",
-                      bitrate_kbps=args.bitrate_kbps, on_sent=on_sent)  # fmt: skip
+                      bitrate_kbps=args.bitrate_kbps, on_sent=on_sent,
+                      realtime=args.realtime)  # fmt: skip
     rtsp.start()
     stack.callback(rtsp.stop)
     return vehicle, rtsp

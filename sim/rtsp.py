@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import collections
 import functools
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -21,6 +22,8 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+
+from sim.priority import realtime
 
 # Element -> the Debian package that provides it.
 _ELEMENTS = {
@@ -32,6 +35,7 @@ _ELEMENTS = {
 _GI_PACKAGES = "python3-gi (or pip pygobject==3.50.2) and gir1.2-gst-rtsp-server-1.0"
 _KEY_FRAME_DELAYS_MS = (150, 400)
 _CLOCK_TIME_NONE = 0xFFFFFFFFFFFFFFFF
+_PROMOTE_EVERY_MS = 500
 COUNTER_BITS = 16
 COUNTER_STRIP_PX = 24
 
@@ -71,6 +75,9 @@ class RtspServer:
         path: mount path, e.g. "/live".
         key_int: frames between key frames (a late joiner waits at most this long for a picture).
         bitrate_kbps: x264 target bitrate, kbit/s.
+        realtime: the encoder's and the RTSP sender's threads run SCHED_RR at this priority where the OS
+            permits (0: not): a drone's camera encodes and sends on its own hardware, so on a machine
+            shared with a GCS and a browser its stream must not wait for their CPU time.
         on_sent: called as on_sent(frame, wall_s) when the first RTP packet of a frame pushed with
             `push(image, frame)` leaves the payloader (encoded and on its way: UNIX time, s), from
             GStreamer's streaming thread; frames appsrc dropped (its queue full) are never reported.
@@ -88,6 +95,7 @@ class RtspServer:
         key_int: int = 30,
         bitrate_kbps: int = 2048,
         on_sent: Callable[[int, float], None] | None = None,
+        realtime: int = 0,
     ) -> None:
         if width < 16 or height < 16 or width % 2 or height % 2:
             raise RtspError(f"frame size {width}x{height} must be even and at least 16x16")
@@ -98,6 +106,8 @@ class RtspServer:
         self._port, self._key_int, self._bitrate = port, key_int, bitrate_kbps
         self._lock = threading.Lock()
         self._on_sent = on_sent
+        self.realtime = int(realtime)
+        self._realtime_threads: set[int] = set()
         # numbers of the frames in the encoder, oldest first; the PTS of the last packet out
         self._encoding: collections.deque[int] = collections.deque(maxlen=64)
         self._last_pts: int | None = None
@@ -154,6 +164,8 @@ class RtspServer:
 
     def _run(self, gst: tuple[Any, Any, Any], ready: dict[str, Any], event: threading.Event) -> None:
         Gst, GstRtspServer, GLib = gst
+        if realtime(self.realtime):  # this GLib loop writes the clients' sockets
+            self._promote_streaming_threads()
         ctx = GLib.MainContext.new()
         ctx.push_thread_default()
         try:
@@ -172,6 +184,10 @@ class RtspServer:
                 ready["error"] = f"cannot listen on {self.host}:{self._port} ({exc.message})"
                 return
             source.attach(ctx)
+            if self.realtime > 0:  # GStreamer starts its streaming threads as clients come: promote them
+                promoter = GLib.timeout_source_new(_PROMOTE_EVERY_MS)
+                promoter.set_callback(lambda *_: self._promote_streaming_threads())
+                promoter.attach(ctx)
             self._port = server.get_bound_port()
             self._loop, self._context = GLib.MainLoop.new(ctx, False), ctx
             event.set()
@@ -239,6 +255,24 @@ class RtspServer:
             event = GstVideo.video_event_new_upstream_force_key_unit(_CLOCK_TIME_NONE, True, 0)
             enc.get_static_pad("src").send_event(event)
         return False
+
+    def _promote_streaming_threads(self) -> bool:
+        """Every GStreamer thread of this process (named "element:pad", its thread pools "pool-...", the
+        RTP session's) under SCHED_RR at `realtime`; the renderer's and the vehicle's threads are Python's
+        and keep theirs. True: keep calling (a GLib timeout)."""
+        for name in os.listdir("/proc/self/task"):
+            tid = int(name)
+            if tid in self._realtime_threads:
+                continue
+            try:
+                with open(f"/proc/self/task/{name}/comm", encoding="utf-8") as f:
+                    comm = f.read().strip()
+            except OSError:
+                continue  # the thread ended
+            if ":" in comm or comm.startswith(("pool-", "rtpsession")):
+                self._realtime_threads.add(tid)
+                realtime(self.realtime, tid)
+        return True
 
     def _on_encoder_input(self, _pad: Any, info: Any) -> Any:
         """appsrc's output (streaming thread): a numbered frame goes to the encoder (offset = its number)."""

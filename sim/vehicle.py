@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from types import TracebackType
 
@@ -21,6 +21,7 @@ from sim.link import LinkError, UdpLink
 from sim.messages import Encoder, battery_voltage_v
 from sim.modes import Commander, CommandResult, FlightMode, Setpoint
 from sim.params import ParamError, ParamStore
+from sim.priority import realtime
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat, lon deg, alt AMSL m)
 FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that forces disarming in the air
@@ -91,6 +92,8 @@ class SimVehicle:
         wind: a ``dynamics.WindGusts``, or a mean wind (north, east, down m/s) that gets gusts of
             1 m/s seeded with ``seed``; None: still air.
         seed: seed of the gusts when ``wind`` is a mean wind.
+        realtime: the vehicle's threads run SCHED_RR at this priority where permitted (an autopilot's own
+            hardware; sim.priority), 0: normal threads.
 
     Raises:
         SimVehicleError: physics_hz below 50 or a bad parameter override.
@@ -105,6 +108,7 @@ class SimVehicle:
         physics_hz: float = 100.0,
         wind: dynamics.WindGusts | tuple[float, float, float] | None = None,
         seed: int = 0,
+        realtime: int = 0,
     ) -> None:
         if physics_hz < 50.0:
             raise SimVehicleError(f"physics_hz={physics_hz} too low (need >= 50)")
@@ -116,6 +120,7 @@ class SimVehicle:
         if wind is not None and not isinstance(wind, dynamics.WindGusts):
             wind = dynamics.WindGusts(tuple(wind), seed=seed)
         self._wind_model = wind
+        self.realtime = int(realtime)
         self._lock = threading.RLock()
         self._events: list[tuple[float, str]] = []
         self._commander = Commander(self.params, self._log)
@@ -146,11 +151,16 @@ class SimVehicle:
         self._stop.clear()
         for name, target in (("physics", self._physics_loop), ("telemetry", self._telemetry_loop),
                              ("receiver", self._receive_loop)):  # fmt: skip
-            thread = threading.Thread(target=target, name=f"sim-{name}", daemon=True)
+            thread = threading.Thread(target=self._run_thread, args=(target,), name=f"sim-{name}")
+            thread.daemon = True
             thread.start()
             self._threads.append(thread)
         self._log(0.0, f"started on {self.mavlink_url}")
         return self
+
+    def _run_thread(self, target: Callable[[], None]) -> None:
+        realtime(self.realtime)
+        target()
 
     def stop(self) -> None:
         """Stop the threads and close the socket (idempotent)."""

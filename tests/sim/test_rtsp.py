@@ -6,7 +6,9 @@ import json
 import socket
 import subprocess
 import sys
+import threading
 import time
+from pathlib import Path
 
 import av
 import numpy as np
@@ -162,3 +164,51 @@ def test_main_without_pattern_is_a_usage_error(capsys: pytest.CaptureFixture[str
         sim.rtsp.main([])
     assert exc.value.code == 2
     assert "--pattern" in capsys.readouterr().err
+
+
+def test_the_encoder_and_sender_threads_run_real_time_where_permitted() -> None:
+    """realtime=N: GStreamer's threads (appsrc's streaming thread that converts, encodes and payloads, the
+    RTSP stream's and its pools) and the GLib loop that writes the sockets run SCHED_RR N (a camera's own
+    hardware); the thread that renders and pushes does not."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        pytest.skip("no CAP_SYS_NICE or RLIMIT_RTPRIO here")
+    server = RtspServer(port=0, realtime=4)
+    server.start()
+    stop = threading.Event()
+
+    def feed() -> None:
+        i = 0
+        while not stop.is_set():
+            server.push(pattern_frame(i), i)
+            i += 1
+            stop.wait(1 / 30)
+
+    pusher = threading.Thread(target=feed, daemon=True)
+    pusher.start()
+    try:
+        with av.open(server.url, options={"rtsp_transport": "tcp"}, timeout=(5, 5)) as container:
+            for n, _ in enumerate(container.decode(video=0)):
+                if n == 10:
+                    break
+        time.sleep(0.7)  # one promotion round after the client's threads started
+        comms = {
+            int(t): Path(f"/proc/self/task/{t}/comm").read_text().strip()
+            for t in os.listdir("/proc/self/task")
+        }
+        streaming = {
+            c: os.sched_getscheduler(t) for t, c in comms.items() if ":" in c or c.startswith("pool-")
+        }
+        loop_tid = server._thread.native_id  # type: ignore[union-attr]
+        assert set(streaming.values()) == {os.SCHED_RR}, streaming
+        assert os.sched_getscheduler(loop_tid) == os.SCHED_RR
+        assert os.sched_getparam(loop_tid).sched_priority == 4
+        assert os.sched_getscheduler(pusher.native_id) == os.SCHED_OTHER  # type: ignore[arg-type]
+    finally:
+        stop.set()
+        pusher.join(2.0)
+        server.stop()

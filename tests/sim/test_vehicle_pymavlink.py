@@ -200,3 +200,24 @@ def test_bad_url_and_busy_port_are_clear_errors() -> None:
         busy.stop()
     with pytest.raises(SimVehicleError, match="bad parameter override"):
         SimVehicle(params={"MPC_XY_VEL_MAX": 1e6})
+
+
+def test_the_vehicle_threads_run_real_time_where_permitted() -> None:
+    """realtime=N: physics, telemetry and receiver run SCHED_RR N (an autopilot's own hardware); the
+    thread that started the vehicle (tar-sim's renderer) keeps the normal policy."""
+    import os
+
+    from sim.vehicle import SimVehicle
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except PermissionError:
+        pytest.skip("no CAP_SYS_NICE or RLIMIT_RTPRIO here")
+    with SimVehicle(f"udpout:127.0.0.1:{free_udp_port()}", realtime=3) as vehicle:
+        time.sleep(0.2)
+        tids = [t.native_id for t in vehicle._threads]
+        assert len(tids) == 3
+        assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_RR}  # type: ignore[arg-type]
+        assert {os.sched_getparam(t).sched_priority for t in tids} == {3}  # type: ignore[arg-type]
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER
