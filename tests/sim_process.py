@@ -79,6 +79,7 @@ class SimProcess:
         overrides: scenario values to change (see fast_scenario).
         truth_file: also write every truth record there (tar-sim --truth: JSONL, flushed per line), for a
             test that needs the truth of one past frame, not only the newest record.
+        frames_log: write when each frame left tar-sim's encoder there (tar-sim --frames-log: JSONL).
     """
 
     def __init__(
@@ -89,8 +90,10 @@ class SimProcess:
         params: dict[str, float] | None = None,
         overrides: dict[str, Any] | None = None,
         truth_file: Path | None = None,
+        frames_log: Path | None = None,
     ) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="tar-sim-")
+        self.frames_log = frames_log
         self.scenario_path = fast_scenario(scenario, Path(self._tmp.name), params, overrides)
         self.fps = fps
         self.truth_file = truth_file
@@ -121,6 +124,7 @@ class SimProcess:
             "--rtsp-port", str(self.rtsp_port), "--truth-udp", f"127.0.0.1:{self.truth_port}",
             "--fps", str(self.fps),
             *(["--truth", str(self.truth_file)] if self.truth_file is not None else []),
+            *(["--frames-log", str(self.frames_log)] if self.frames_log is not None else []),
         ]  # fmt: skip
 
     def start(self, timeout_s: float = 30.0) -> SimProcess:

@@ -62,8 +62,8 @@ class TruthLog:
     A record without `stamp` and a line not yet complete are skipped.
     """
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
+    def __init__(self, path: Path, stamp: str = "stamp") -> None:
+        self.path, self.stamp = path, stamp  # stamp: the records' time key ("sent" in a --frames-log)
         self._offset = 0
         self._stamps: list[float] = []
         self._records: list[dict[str, Any]] = []
@@ -73,8 +73,9 @@ class TruthLog:
         i = bisect.bisect_right(self._stamps, wall_s)
         return self._records[i - 1] if i else None
 
-    def rendered_between(self, after_s: float, until_s: float) -> int:
-        """How many frames tar-sim rendered at wall times in (after_s, until_s]."""
+    def count_between(self, after_s: float, until_s: float) -> int:
+        """How many records are stamped in (after_s, until_s]: frames tar-sim rendered (truth) or sent
+        (a frames log)."""
         self._read_new()
         return bisect.bisect_right(self._stamps, until_s) - bisect.bisect_right(self._stamps, after_s)
 
@@ -91,26 +92,28 @@ class TruthLog:
                 rec = json.loads(line)
             except ValueError:
                 continue
-            if isinstance(rec, dict) and isinstance(rec.get("stamp"), (int, float)):
-                self._stamps.append(float(rec["stamp"]))
+            if isinstance(rec, dict) and isinstance(rec.get(self.stamp), (int, float)):
+                self._stamps.append(float(rec[self.stamp]))
                 self._records.append(rec)
         self._offset += whole
 
 
 SOURCE_TO_SETPOINT_S = 0.1
-"""A frame tar-sim rendered reaches the setpoint stream within this (s) when the GCS keeps up: RTSP
-glass-to-glass 38 ms (p95 43), frame receive -> vision output 13 ms (p95 21) in docs/benchmarks.md, and one
-frame period (33 ms) of margin."""
+"""A frame that left tar-sim's encoder reaches the setpoint stream within this (s) when the GCS keeps up:
+RTSP glass-to-glass 38 ms (p95 43, encoding included), frame receive -> vision output 13 ms (p95 21) in
+docs/benchmarks.md, and more than a frame period (33 ms) of margin."""
 
 
-def watchdog_causes(events: list[tuple[float, str]], truth: TruthLog) -> tuple[list[str], list[str]]:
+def watchdog_causes(events: list[tuple[float, str]], sent: TruthLog) -> tuple[list[str], list[str]]:
     """Split offboard watchdog events into (the camera's, the GCS's).
 
-    An event at GCS wall time T on target data A s old ("target data A s old: ...") is the camera's when
-    tar-sim rendered no frame in (T - A, T - SOURCE_TO_SETPOINT_S]: nothing newer than the data's frame
-    could have reached the setpoint stream by T (the simulated drone's camera stalled; on this shared
-    machine tar-sim renders beside the GCS and the browser). Otherwise the GCS had a newer frame in time
-    and did not turn it into target data: the GCS's vision (or its flight loop) was late.
+    `sent`: tar-sim's --frames-log (when each frame left its encoder). An event at GCS wall time T on
+    target data A s old ("target data A s old: ...") is the camera's when tar-sim sent no frame in
+    (T - A, T - SOURCE_TO_SETPOINT_S]: nothing newer than the data's frame could have reached the setpoint
+    stream by T (the simulated drone's camera stalled: on this shared machine tar-sim renders and encodes
+    beside the GCS and the browser, where a drone's camera has its own hardware). Otherwise the GCS had a
+    newer frame in time and did not turn it into target data: the GCS's reader, vision or flight loop
+    was late.
     """
     camera, gcs = [], []
     for at, msg in events:
@@ -119,7 +122,7 @@ def watchdog_causes(events: list[tuple[float, str]], truth: TruthLog) -> tuple[l
         except (IndexError, ValueError):
             gcs.append(msg)  # not a stale-data event: never excused
             continue
-        late = truth.rendered_between(at - age, at - SOURCE_TO_SETPOINT_S) == 0
+        late = sent.count_between(at - age, at - SOURCE_TO_SETPOINT_S) == 0
         (camera if late else gcs).append(msg)
     return camera, gcs
 

@@ -12,15 +12,17 @@ The scenario is `make run`'s: apriltag_sine with its 12 m path. The module runs 
 1400x900) and `cpu-hog` (one busy-loop process per core beside everything, same priority, from before the
 GCS starts; page at 1920x1080). Within a run the two tests share one simulator, one GCS and one page, in
 file order. While following, a watchdog event on data the GCS could not have had newer (tar-sim, which
-renders on this machine beside the GCS and the browser, rendered nothing newer in time) is the camera's and
-is reported; one on data the GCS had newer frames for fails the test. Screenshots:
-artifacts/web/e2e-<run>-<step>.png; the /api/status timeline: artifacts/web/e2e-<run>-timeline.jsonl.
+renders and encodes on this machine beside the GCS and the browser, sent nothing newer in time) is the
+camera's and is reported; one on data the GCS had newer frames for fails the test. Screenshots:
+artifacts/web/e2e-<run>-<step>.png; the /api/status timeline: artifacts/web/e2e-<run>-timeline.jsonl; the
+GCS's output: artifacts/web/e2e-<run>-gcs.log.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import os
 import statistics
 import time
 from collections.abc import Iterator
@@ -40,20 +42,30 @@ from tests.web.e2e_helpers import (
     StatusSampler,
     TruthLog,
     draw_box,
+    iou,
     run_3d_view,
     wait_shown,
     watchdog_causes,
 )
+from tests.web.sched_watch import SchedWatch
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser, pytest.mark.models]
 
 TOKEN = "e2e-browser-token"
 TAKEOFF_M = 6.0
 FOLLOW_S = 25.0  # the issue's follow: long enough to go from one end of the 12 m path to the other
+HOG_LAG = (
+    "issue 12: beside one busy loop per core the follow holds (tracked 100 %, tag in view 100 %, no watchdog "
+    "zero) but tar-sim renders 17-19 fps and the P servo (the paper's) lags the 0.6 m/s tag by a 1.00-1.11 m "
+    "2nd-half mean, at the test's 1.0 m limit (docs/benchmarks.md, the live follow beside the page)"
+)
+CLOSE_IN_S = 5.0  # the drone's time to close in on where the tag was at engage (up to ~2.5 m at ~1 m/s)
 VIEWPORTS = {"alone": {"width": 1400, "height": 900}, "cpu-hog": {"width": 1920, "height": 1080}}
 # On the 12 m path (0.4 m/s, +-1.5 m sideways) the tag is in the hovering drone's view (+-3.1 m x +-4.2 m
 # on the ground at 6 m) about 21 s of each 30 s pass: waiting for it takes at most one pass.
 IN_VIEW_WAIT_S = 35.0
+# the box the harness drew must be the held frame's target (its two corners from one picture); else redrawn
+DRAWN_IOU, MAX_DRAWS = 0.7, 3
 RUN: dict[str, str] = {}  # the module's current run ("alone" / "cpu-hog"), for the screenshots' names
 
 
@@ -75,9 +87,10 @@ def load(request: pytest.FixtureRequest) -> Iterator[str]:
 @pytest.fixture(scope="module")
 def sim(load: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimProcess]:
     """tar-sim, scenario apriltag_sine as `make run` starts it (its 12 m path), on free ports; its truth
-    records also in a JSONL file (the truth of the frame the page shows, for drawing on it)."""
-    truth = tmp_path_factory.mktemp("sim-truth") / "truth.jsonl"
-    with SimProcess("apriltag_sine", truth_file=truth) as s:
+    records also in a JSONL file (the truth of the frame the page shows, for drawing on it), and when each
+    frame left its encoder in another (to tell a late camera from a late GCS)."""
+    d = tmp_path_factory.mktemp("sim-truth")
+    with SimProcess("apriltag_sine", truth_file=d / "truth.jsonl", frames_log=d / "sent.jsonl") as s:
         yield s
 
 
@@ -87,6 +100,7 @@ def gcs(sim: SimProcess, tmp_path_factory: pytest.TempPathFactory) -> Iterator[G
     with GcsProcess(sim.gcs_config(folder, flight={"takeoff_alt_m": TAKEOFF_M}), TOKEN) as g:
         yield g
         print("tar-gcs serve output (tail):\n" + "\n".join(g.output[-30:]))
+        (ARTIFACTS / f"e2e-{RUN['load']}-gcs.log").write_text("\n".join(g.output) + "\n")
 
 
 @pytest.fixture(scope="module")
@@ -110,6 +124,14 @@ def page(browser: Any, gcs: GcsProcess, sampler: StatusSampler, load: str) -> It
     run_3d_view(p)
     yield p
     ctx.close()
+
+
+def _age(msg: str) -> float:
+    """The data age in a watchdog message ("target data 0.35 s old: ..."), 0.5 s where it names none."""
+    try:
+        return float(msg.split("target data ")[1].split(" s old")[0])
+    except (IndexError, ValueError):
+        return 0.5
 
 
 def status(url: str) -> dict[str, Any]:
@@ -147,9 +169,22 @@ def select_target(page: Any, sampler: StatusSampler, truth_file: Path) -> Sample
     sampler.wait(lambda r: r.visible and inside(r.truth_box), IN_VIEW_WAIT_S, "the target well in view")
     truth = TruthLog(truth_file)
     shown = wait_shown(page, truth, inside, IN_VIEW_WAIT_S, "the target well in view")  # the page lags
-    t_box = sampler.now()
-    drawn, truth_box, drag_s = draw_box(page, truth, shown)
-    expect(page.get_by_test_id("message")).to_contain_text("box query")
+    for attempt in range(1, MAX_DRAWS + 1):
+        t_box = sampler.now()
+        drawn, truth_box, drag_s = draw_box(page, truth, shown)
+        expect(page.get_by_test_id("message")).to_contain_text("box query")
+        drawn_iou = iou(drawn, truth_box) or 0.0
+        if drawn_iou >= DRAWN_IOU or attempt == MAX_DRAWS:
+            break
+        # the page painted a newer frame between the harness's reading of the first corner and its press
+        # (the tag moves ~6 px a frame): the box drawn is not the tag's, so clear it and draw again, as an
+        # operator whose box slipped would
+        print(f"[{RUN['load']}] box drawn {[round(v) for v in drawn]} on the truth {truth_box}: IoU "
+              f"{drawn_iou:.2f}, drawn again")  # fmt: skip
+        page.get_by_test_id("clear-target").click()
+        expect(page.get_by_test_id("message")).to_contain_text("target cleared")
+        shown = wait_shown(page, truth, inside, IN_VIEW_WAIT_S, "the target well in view")
+    assert drawn_iou >= DRAWN_IOU, f"the harness drew {drawn} on the truth {truth_box} {MAX_DRAWS} times"
     screenshot(page, "box-drawn")
     expect(page.get_by_test_id("track-state")).to_contain_text("TRACKING", timeout=60_000)
     t_chip = sampler.now()
@@ -208,40 +243,55 @@ def check_follow(rows: list[Sample], timeline: str) -> None:
     assert target_m > 2.5, f"the target barely moved: nothing to follow: {summary}"
     assert all(r.engaged for r in rows), f"the follow stopped: {summary}"
     assert drone_m > 0.6 * target_m, f"the drone did not follow: {summary}"
-    assert max(dists) < 2.0, f"the target got away: {summary}"
+    # where the tag was when the operator engaged is not the follow's: from CLOSE_IN_S on it must stay close
+    settled = [r.dist_m or 0.0 for r in rows if r.t >= rows[0].t + CLOSE_IN_S]
+    assert max(settled) < 2.0, f"the target got away: {summary}"
     assert sum(late) / len(late) < 1.0, f"the drone lags the target: {summary}"
     tracked = sum(r.track == "tracking" for r in rows) / len(rows)
     in_view = sum(bool(r.visible) for r in rows) / len(rows)
     fps = statistics.median(r.stream_fps for r in rows)
     print(
-        f"[{RUN['load']}] follow {FOLLOW_S:.0f} s: {summary.split(';')[0]}; tracking {tracked:.0%}, "
+        f"[{RUN['load']}] follow {FOLLOW_S:.0f} s: {';'.join(summary.split(';')[:2])}; "
+        f"tracking {tracked:.0%}, "
         f"tag in view {in_view:.0%}, stream {fps:.0f} fps (median)"
     )
     assert tracked > 0.8, f"tracking {tracked:.0%} of the follow: {summary}"
 
 
 @pytest.mark.timeout(600)  # models loading beside a CPU hog, takeoff, up to a pass of the tag, the follow
-@pytest.mark.xfail(
-    reason="issue 12, open: the drawn box is tracking in 0.6-1.3 s and, with the fast path's threads raised "
-    "(server.fast_path_priority), the follow holds (100 % tracked and in view), but 2 watchdog zeros on "
-    "0.30-0.35 s old data remain in each 25 s follow at an 18-19 fps stream on 2 cores beside the page and "
-    "tar-sim (docs/benchmarks.md, the live follow beside the page)",
-    strict=False,
-)
 def test_box_on_live_video_tracks_follows_and_stops(
-    page: Any, sampler: StatusSampler, sim: SimProcess
+    page: Any, sampler: StatusSampler, sim: SimProcess, gcs: GcsProcess, request: pytest.FixtureRequest
 ) -> None:
+    if RUN["load"] == "cpu-hog":
+        request.applymarker(pytest.mark.xfail(reason=HOG_LAG, strict=False))
     take_off(page, sampler)
     select_target(page, sampler, sim.truth_file)
     t_follow = sampler.now()
+    # TAR_E2E_SCHED=1: which threads of the GCS and tar-sim ran or queued for a core around each watchdog
+    # event (artifacts/web/e2e-<run>-sched.md); off by default, its sampling costs a few % of a core
+    pids = {"gcs": gcs.proc.pid, "sim": sim.proc.pid}  # type: ignore[union-attr]
+    watch = SchedWatch(pids, 0.05).start() if os.environ.get("TAR_E2E_SCHED") else None
+    wall0 = time.time()
     rows = follow(page, sampler)
-    camera, watchdog = watchdog_causes(
-        sampler.timed_events_since(t_follow, "watchdog"), TruthLog(sim.truth_file)
+    wall1 = time.time()
+    events = sampler.timed_events_since(t_follow, "watchdog")
+    sent = TruthLog(sim.frames_log, "sent")  # type: ignore[arg-type]
+    camera, watchdog = watchdog_causes(events, sent)
+    # the GCS can keep at most the camera's rate: tar-sim renders beside the GCS and the page on this machine
+    rendered = TruthLog(sim.truth_file).count_between(wall0, wall1) / (wall1 - wall0)  # type: ignore[arg-type]
+    print(
+        f"[{RUN['load']}] tar-sim rendered {rendered:.1f} fps and sent "
+        f"{sent.count_between(wall0, wall1) / (wall1 - wall0):.1f} fps while following"
     )
+    if watch is not None:
+        watch.stop()
+        cause = {msg: "camera: " if msg in camera else "GCS: " for _, msg in events}
+        windows = [(at - _age(msg), at, cause[msg] + msg) for at, msg in events]
+        (ARTIFACTS / f"e2e-{RUN['load']}-sched.md").write_text(watch.table(windows, top=8) + "\n")
     check_follow(rows, "\n".join(r.brief() for r in rows[::5]))
     print(
         f"[{RUN['load']}] watchdog while following: {len(watchdog)} the GCS's, {len(camera)} the camera's "
-        f"(tar-sim rendered nothing newer in time): {camera}"
+        f"(tar-sim sent nothing newer in time): {camera}"
     )
     assert watchdog == [], f"the offboard watchdog acted on the GCS's late target data: {watchdog}"
     t_stop = time.monotonic()
