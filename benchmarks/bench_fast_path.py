@@ -44,6 +44,9 @@ CONFIGS: dict[str, tuple[int, CsrtOptions, bool]] = {  # max side px, CSRT overr
     "side64 scales17 stab": (64, {"number_of_scales": 17}, True),
     "side96 stab": (96, {}, True),
     "side96 scales17 stab": (96, {"number_of_scales": 17}, True),
+    "side48 stab": (48, {}, True),
+    "side64 admm2 stab": (64, {"admm_iterations": 2}, True),
+    "side64 scalearea256 stab": (64, {"scale_model_max_area": 256.0}, True),
 }
 SIM_SCENARIOS = ("apriltag_sine", "turtle_sine")
 SIM_STEPS = ((4.0, 11.0), (6.0, -11.0))  # (scenario time s, pitch change deg)
