@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import av
 
 from server.pipeline.errors import SourceError
-from server.pipeline.source_stats import FrameCounter, SourceStats, one_line
+from server.pipeline.source_stats import CloseOnExit, FrameCounter, SourceStats, one_line
 from server.pipeline.types import Frame
 
 
-class FileSource:
+class FileSource(CloseOnExit):
     """A video file, paced at its own frame rate like a live stream, or as fast as it decodes.
 
     Args:
@@ -114,11 +113,3 @@ class FileSource:
     def close(self) -> None:
         self.eof = True
         self._container.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()

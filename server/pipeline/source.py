@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import threading
 import time
-from types import TracebackType
-from typing import Self
 
 import av
 import numpy as np
@@ -19,7 +17,14 @@ import numpy as np
 from server.pipeline.errors import SourceError
 from server.pipeline.file_source import FileSource
 from server.pipeline.priority import name_this_thread
-from server.pipeline.source_stats import STALE_AFTER_S, FrameCounter, FrameSource, SourceStats, one_line
+from server.pipeline.source_stats import (
+    STALE_AFTER_S,
+    CloseOnExit,
+    FrameCounter,
+    FrameSource,
+    SourceStats,
+    one_line,
+)
 from server.pipeline.types import Frame
 
 __all__ = [
@@ -36,7 +41,7 @@ BACKOFF_MIN_S = 0.5
 BACKOFF_MAX_S = 5.0
 
 
-class _LiveSource:
+class _LiveSource(CloseOnExit):
     """A reader thread filling a one-frame slot; subclasses implement `_run()`."""
 
     def __init__(self, name: str) -> None:
@@ -107,14 +112,6 @@ class _LiveSource:
             self._cond.notify_all()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout_s)
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
 
 
 class RtspSource(_LiveSource):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -80,7 +81,6 @@ def _in_thread(fn):  # type: ignore[no-untyped-def]
 def test_a_raised_thread_runs_less_nice_where_permitted_and_says_so_where_not(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
-    import os
 
     from server.pipeline import priority
 
@@ -98,16 +98,10 @@ def test_a_raised_thread_runs_less_nice_where_permitted_and_says_so_where_not(
     assert child == own  # the frame reader the vision loop opens inherits it
     assert thread_nice() == before
 
-    def refuse(*_: object) -> None:
-        raise PermissionError(1, "Operation not permitted")
-
-    monkeypatch.setattr(os, "setpriority", refuse)
-    monkeypatch.setattr(priority, "_warned", set())
-    with caplog.at_level("WARNING", logger="server.pipeline.priority"):
-        assert _in_thread(lambda: priority.raise_this_thread(3, "test fast path")) is None
-        assert _in_thread(lambda: priority.raise_this_thread(3, "test fast path")) is None
-    warnings = [r.getMessage() for r in caplog.records]
-    assert len(warnings) == 1, warnings  # once, not per call
+    warnings = _refused_twice(
+        monkeypatch, caplog, "setpriority", "_warned", lambda: priority.raise_this_thread(3, "test fast path")
+    )
+    assert warnings[1:] == [None, None]
     assert "test fast path runs at nice" in warnings[0]
     assert "CAP_SYS_NICE" in warnings[0]
 
@@ -201,15 +195,34 @@ def test_a_realtime_fast_path_thread_runs_sched_rr_and_its_model_and_pool_thread
     assert loop_policy == os.SCHED_RR
     assert pool_policy == os.SCHED_OTHER  # scores and files never run real-time
 
+    warnings = _refused_twice(
+        monkeypatch,
+        caplog,
+        "sched_setscheduler",
+        "_warned_rt",
+        lambda: priority.make_this_thread_realtime(3, "rt"),
+    )
+    assert warnings[1:] == [False, False]
+    assert "cannot run real-time" in warnings[0]
+    assert "RLIMIT_RTPRIO" in warnings[0]
+
+
+def _refused_twice(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, call: str, warned: str, fn: Any
+) -> list[Any]:
+    """fn() twice on fresh threads with os.<call> refusing (EPERM): [the one WARNING, result 1, result 2];
+    fails unless exactly one WARNING (once per what, not per call) was logged."""
+    import os
+
+    from server.pipeline import priority
+
     def refuse(*_: object) -> None:
         raise PermissionError(1, "Operation not permitted")
 
-    monkeypatch.setattr(os, "sched_setscheduler", refuse)
-    monkeypatch.setattr(priority, "_warned_rt", set())
+    monkeypatch.setattr(os, call, refuse)
+    monkeypatch.setattr(priority, warned, set())
     with caplog.at_level("WARNING", logger="server.pipeline.priority"):
-        assert _in_thread(lambda: priority.make_this_thread_realtime(3, "test rt")) is False
-        assert _in_thread(lambda: priority.make_this_thread_realtime(3, "test rt")) is False
+        results = [_in_thread(fn), _in_thread(fn)]
     warnings = [r.getMessage() for r in caplog.records]
     assert len(warnings) == 1, warnings
-    assert "cannot run real-time" in warnings[0]
-    assert "RLIMIT_RTPRIO" in warnings[0]
+    return [warnings[0], *results]

@@ -21,6 +21,7 @@ import uvicorn
 
 from server.app import create_app
 from server.settings import Settings
+from server.viz import Scene3D
 from tests.web.scripted_mission import ScriptedMission
 
 CHROMIUM = "/usr/bin/chromium"
@@ -92,6 +93,17 @@ def serve_scripted(**mission_kwargs: Any) -> tuple[ServerThread, Gcs]:
     server = ServerThread(app)
     server.start()
     return server, Gcs(server.url, TOKEN, app)
+
+
+@pytest.fixture(scope="module")
+def gcs_with_viser() -> Iterator[Gcs]:
+    """A GCS that relays a real viser scene (server.viz.Scene3D on a free loopback port) at /view3d."""
+    scene = Scene3D(port=0)
+    server, g = serve_scripted(view3d_upstream=scene.url)
+    scene.update([0.0, 0.0, -5.0], 30.0, [3.0, 1.0, 0.0])
+    yield g
+    server.stop()
+    scene.stop()
 
 
 @pytest.fixture(scope="session")

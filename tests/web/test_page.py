@@ -9,7 +9,7 @@ from __future__ import annotations
 import base64
 import re
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -18,7 +18,6 @@ import pytest
 from playwright.sync_api import expect
 
 from server.pipeline.types import Box, Click, Template
-from server.viz import Scene3D
 from tests.web.conftest import Gcs, PageErrors, screenshot, serve_scripted
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -273,17 +272,6 @@ def test_dashboard_and_runs(gcs: Gcs, page: Any) -> None:
     rows.first.get_by_test_id("replay").click()
     expect(page.get_by_test_id("message")).to_contain_text("run-0002 shown in the 3D view")
     assert "replay run-0002" in gcs.mission.actions
-
-
-@pytest.fixture(scope="module")
-def gcs_with_viser() -> Iterator[Gcs]:
-    """A GCS that relays a real viser scene (server.viz.Scene3D on a free loopback port) at /view3d."""
-    scene = Scene3D(port=0)
-    server, g = serve_scripted(view3d_upstream=scene.url)
-    scene.update([0.0, 0.0, -5.0], 30.0, [3.0, 1.0, 0.0])
-    yield g
-    server.stop()
-    scene.stop()
 
 
 def test_viser_iframe_comes_from_status(gcs_with_viser: Gcs, open_page: Callable[..., Any]) -> None:

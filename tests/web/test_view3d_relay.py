@@ -6,8 +6,6 @@ WebSocket only to a browser that got the 3D view's cookie with the operator toke
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import httpx
 import pytest
 import viser
@@ -15,20 +13,14 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from server.api.view3d import COOKIE, cookie_value
-from server.viz import Scene3D
-from tests.web.conftest import Gcs, serve_scripted
+from tests.web.conftest import Gcs
 
 VISER_PROTOCOL = f"viser-v{viser.__version__}"
 
 
 @pytest.fixture(scope="module")
-def relayed() -> Iterator[Gcs]:
-    scene = Scene3D(port=0)
-    server, g = serve_scripted(view3d_upstream=scene.url)
-    scene.update([0.0, 0.0, -5.0], 30.0, [3.0, 1.0, 0.0])
-    yield g
-    server.stop()
-    scene.stop()
+def relayed(gcs_with_viser: Gcs) -> Gcs:
+    return gcs_with_viser
 
 
 def _ws_url(g: Gcs) -> str:
