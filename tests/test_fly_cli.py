@@ -81,6 +81,7 @@ def test_fly_against_the_simulator_takes_off_follows_and_lands(tmp_path: Path) -
     run = load_run(folder)
     assert run.summary is not None
     tr = run.streams["truth"]
+    assert len(tr["drone_d"]) > 0, "no truth recorded: " + proc.stdout[-2000:] + proc.stderr[-2000:]
     assert np.nanmin(tr["drone_d"]) < -(ALT_M - 1.0)  # flew at altitude while engaged
     gap = np.hypot(tr["drone_n"] - tr["target_n"], tr["drone_e"] - tr["target_e"])
     assert gap[-30:].mean() < 0.8  # still over the target when STOP came
