@@ -42,6 +42,11 @@ class LoopThread:
             )
             self.loop.set_default_executor(pool)
         self.loop.run_forever()
+        # stopped: cancel what is left and close, on this thread (the caller of stop() may run a loop)
+        for task in asyncio.all_tasks(self.loop):
+            task.cancel()
+        self.loop.run_until_complete(asyncio.sleep(0))
+        self.loop.close()
 
     def start(self) -> None:
         self._thread.start()
@@ -64,8 +69,3 @@ class LoopThread:
             return
         self.call_soon(self.loop.stop)
         self._thread.join(timeout_s)
-        if not self._thread.is_alive():
-            for task in asyncio.all_tasks(self.loop):
-                task.cancel()
-            self.loop.run_until_complete(asyncio.sleep(0))
-            self.loop.close()

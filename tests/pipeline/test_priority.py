@@ -119,7 +119,7 @@ def test_a_raised_loop_thread_keeps_its_executor_at_the_starting_priority() -> N
         return thread_nice(), await asyncio.to_thread(thread_nice)
 
     try:
-        loop_nice, pool_nice = asyncio.run(lt.run(probe()))
+        loop_nice, pool_nice = _in_thread(lambda: asyncio.run(lt.run(probe())))
     finally:
         lt.stop()
     if loop_nice == before:
@@ -189,7 +189,7 @@ def test_a_realtime_fast_path_thread_runs_sched_rr_and_its_model_and_pool_thread
         return os.sched_getscheduler(0), await asyncio.to_thread(os.sched_getscheduler, 0)
 
     try:
-        loop_policy, pool_policy = asyncio.run(lt.run(probe()))
+        loop_policy, pool_policy = _in_thread(lambda: asyncio.run(lt.run(probe())))
     finally:
         lt.stop()
     assert loop_policy == os.SCHED_RR
