@@ -259,8 +259,13 @@ class RtspServer:
     def _promote_streaming_threads(self) -> bool:
         """Every GStreamer thread of this process (named "element:pad", its thread pools "pool-...", the
         RTP session's) under SCHED_RR at `realtime`; the renderer's and the vehicle's threads are Python's
-        and keep theirs. True: keep calling (a GLib timeout)."""
-        for name in os.listdir("/proc/self/task"):
+        and get theirs from SimVehicle. True: keep calling (a GLib timeout); False where there is no
+        /proc (not Linux)."""
+        try:
+            names = os.listdir("/proc/self/task")
+        except OSError:
+            return False
+        for name in names:
             tid = int(name)
             if tid in self._realtime_threads:
                 continue
