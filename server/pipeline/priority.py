@@ -38,9 +38,11 @@ def lower_this_thread(nice: int) -> int | None:
     Returns:
         The thread's new nice value, None when this platform cannot set it per thread.
     """
-    if nice <= 0 or not sys.platform.startswith("linux"):
+    if not sys.platform.startswith("linux"):
         return None
-    _normal_policy()
+    _normal_policy()  # a model thread never runs real-time, whatever its nice
+    if nice <= 0:
+        return None
     tid = threading.get_native_id()
     try:
         value = min(19, os.getpriority(os.PRIO_PROCESS, tid) + int(nice))
