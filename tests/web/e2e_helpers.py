@@ -104,6 +104,14 @@ RTSP glass-to-glass 38 ms (p95 43, encoding included), frame receive -> vision o
 docs/benchmarks.md, and more than a frame period (33 ms) of margin."""
 
 
+def watchdog_age(msg: str) -> float | None:
+    """The data age in a watchdog message ("target data 0.35 s old: ..."), s; None where it names none."""
+    try:
+        return float(msg.split("target data ")[1].split(" s old")[0])
+    except (IndexError, ValueError):
+        return None
+
+
 def watchdog_causes(events: list[tuple[float, str]], sent: TruthLog) -> tuple[list[str], list[str]]:
     """Split offboard watchdog events into (the camera's, the GCS's).
 
@@ -117,9 +125,8 @@ def watchdog_causes(events: list[tuple[float, str]], sent: TruthLog) -> tuple[li
     """
     camera, gcs = [], []
     for at, msg in events:
-        try:
-            age = float(msg.split("target data ")[1].split(" s old")[0])
-        except (IndexError, ValueError):
+        age = watchdog_age(msg)
+        if age is None:
             gcs.append(msg)  # not a stale-data event: never excused
             continue
         late = sent.count_between(at - age, at - SOURCE_TO_SETPOINT_S) == 0

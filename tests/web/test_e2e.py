@@ -45,6 +45,7 @@ from tests.web.e2e_helpers import (
     iou,
     run_3d_view,
     wait_shown,
+    watchdog_age,
     watchdog_causes,
 )
 from tests.web.sched_watch import SchedWatch
@@ -125,14 +126,6 @@ def page(browser: Any, gcs: GcsProcess, sampler: StatusSampler, load: str) -> It
     run_3d_view(p)
     yield p
     ctx.close()
-
-
-def _age(msg: str) -> float:
-    """The data age in a watchdog message ("target data 0.35 s old: ..."), 0.5 s where it names none."""
-    try:
-        return float(msg.split("target data ")[1].split(" s old")[0])
-    except (IndexError, ValueError):
-        return 0.5
 
 
 def status(url: str) -> dict[str, Any]:
@@ -287,7 +280,8 @@ def test_box_on_live_video_tracks_follows_and_stops(
     if watch is not None:
         watch.stop()
         cause = {msg: "camera: " if msg in camera else "GCS: " for _, msg in events}
-        windows = [(at - _age(msg), at, cause[msg] + msg) for at, msg in events]
+        ages = {msg: watchdog_age(msg) for _, msg in events}  # a message naming no age: its last 0.5 s
+        windows = [(at - (ages[msg] or 0.5), at, cause[msg] + msg) for at, msg in events]
         (ARTIFACTS / f"e2e-{RUN['load']}-sched.md").write_text(watch.table(windows, top=8) + "\n")
     check_follow(rows, "\n".join(r.brief() for r in rows[::5]))
     print(
