@@ -164,8 +164,7 @@ class RtspServer:
 
     def _run(self, gst: tuple[Any, Any, Any], ready: dict[str, Any], event: threading.Event) -> None:
         Gst, GstRtspServer, GLib = gst
-        if realtime(self.realtime):  # this GLib loop writes the clients' sockets
-            self._promote_streaming_threads()
+        realtime(self.realtime)  # this GLib loop writes the clients' sockets
         ctx = GLib.MainContext.new()
         ctx.push_thread_default()
         try:
