@@ -9,10 +9,14 @@ update() time (median, p95), frames tracked, and the worker's job time (median, 
 
 Conditions, each in the same run, alone and beside one busy-loop process per core at the GCS's own
 priority (an operator's laptop that also runs other things): `--vary threads` (default) onnxruntime's
-intra-op threads at one per core (what the station did before) and at the models.threads default (cores
-less one); `--vary nice` the worker and onnxruntime's threads at nice 0 and at `--nice N`.
+intra-op threads at one per core and at the cores less one (models.threads unset: the cores where the
+fast path runs real-time, else the cores less one); `--vary nice` the worker and onnxruntime's threads at
+nice 0 and at `--nice N`. With `--realtime P` the fast path's thread runs SCHED_RR at P, as the GCS's
+vision loop does where the OS permits it (server.fast_path_realtime); the model threads stay normal, the
+busy loops too.
 
-Prints a markdown table. Usage: python benchmarks/bench_load.py [--seconds S] [--vary threads|nice] [--nice N]
+Prints a markdown table.
+Usage: python benchmarks/bench_load.py [--seconds S] [--vary threads|nice] [--nice N] [--realtime P]
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.factory import build_track_session
+from server.pipeline.priority import make_this_thread_realtime
 from server.pipeline.runtime import model_threads
 from server.pipeline.types import Frame, TrackStatus
 from server.settings import load_settings
@@ -37,6 +42,8 @@ FPS = 30.0
 
 
 def _hog(stop: mp.Event) -> None:  # type: ignore[valid-type]
+    if hasattr(os, "SCHED_OTHER"):  # a busy loop of another program: never the real-time policy it inherited
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     while not stop.is_set():  # type: ignore[attr-defined]
         sum(i * i for i in range(10_000))
 
@@ -89,14 +96,19 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=12.0, help="seconds per condition")
     ap.add_argument("--vary", choices=("threads", "nice"), default="threads", help="what the rows compare")
     ap.add_argument("--nice", type=int, default=5, help="--vary nice: the lowered niceness")
+    ap.add_argument("--realtime", type=int, default=0, help="SCHED_RR priority of the fast path (0: normal)")
     args = ap.parse_args()
+    if args.realtime and not make_this_thread_realtime(args.realtime, "bench_load's fast path"):
+        print(f"cannot run the fast path at SCHED_RR {args.realtime} here (see the warning)", file=sys.stderr)
+        return 2
     cores = os.cpu_count() or 1
     # (label, nice, threads) per condition: the old setting first, then the one to compare
     if args.vary == "threads":
         base = load_settings(None).models.nice
+        default = model_threads(None, fast_path_realtime=args.realtime > 0)
         variants = [
-            (f"{cores} (one per core)", base, cores),
-            (f"{model_threads(None)} (default)", base, None),
+            (f"{n} ({what}{', default' if n == default else ''})", base, n)
+            for n, what in ((cores, "one per core"), (max(1, cores - 1), "the cores less one"))
         ]
     else:
         variants = [("nice 0", 0, None), (f"nice {args.nice}", args.nice, None)]
@@ -119,8 +131,9 @@ def main() -> int:
             stop.set()
             for p in hogs:
                 p.join(5.0)
+    rt = f"fast path SCHED_RR {args.realtime}" if args.realtime else "fast path normal priority"
     print(f"bench_load: {args.seconds:.0f} s per condition, 30 fps live source, checks back to back, "
-          f"{os.cpu_count()} cores")  # fmt: skip
+          f"{os.cpu_count()} cores, {rt}")  # fmt: skip
     print()
     head = (
         f"| busy loops | model {args.vary} | fast path fps | update p50 / p95 ms | tracked | job p50 / p95 ms"

@@ -435,18 +435,25 @@ class Detector:
         return entry.features
 
 
-def build_detector(settings: Settings) -> Detector:
+def build_detector(settings: Settings, fast_path_realtime: bool = False) -> Detector:
     """A Detector on the real models named by `settings` (vision section for its parameters).
+
+    Args:
+        fast_path_realtime: the fast path this detector serves runs real-time; with `models.threads`
+            unset the models then take every core (server.pipeline.runtime.model_threads).
 
     Raises:
         ModelError: a model file is missing or corrupt (the message names the fixing command).
     """
     from server.pipeline.models import load_describer, load_segmenter
+    from server.pipeline.runtime import model_threads
 
-    v = settings.vision
+    v, m = settings.vision, settings.models
+    if m.threads is None:
+        m = m.model_copy(update={"threads": model_threads(None, fast_path_realtime=fast_path_realtime)})
     return Detector(
-        load_segmenter(settings.models),
-        load_describer(settings.models),
+        load_segmenter(m),
+        load_describer(m),
         proposals=v.proposals,
         threshold=v.similarity_threshold,
         margin=v.margin,
