@@ -111,6 +111,9 @@ class TrackSession(QueriesMixin, ResultsMixin):
         self._last_good: Box | None = None
         self._acquired_box: Box | None = None  # where the target was acquired (a search's size reference)
         self._appearance: np.ndarray | None = None  # anchor: grey crop of the first box a check passed
+        # What placed the box the tracker holds: "operator" (their box or click), "geometry" (a picture's
+        # keypoints) or "appearance" (a DINO region alone: a guess until a check passes, see _on_check).
+        self._lock_evidence = "appearance"
         self._confidence: float | None = None
         self._fails = self._lost_frames = self._redetections = self._search_passes = 0
         self._since = 0.0  # frame time the current phase began, s

@@ -46,7 +46,7 @@ class QueriesMixin:
         if isinstance(first, Box):  # the operator's box is the target on the frame it was drawn on
             box = first.clipped(frame.width, frame.height)
             self._acquired_box, self._appearance = box, appearance_crop(given.image, box)  # the anchor
-            job.box = box
+            self._lock_evidence, job.box = "operator", box
             lag = frame.index - given.index
             why = f"box drawn on frame {given.index}, {lag} frames ago" if lag else "box query"
             tracker = self._carry(given, box, frame) if lag <= CARRY_MAX_FRAMES else None

@@ -115,6 +115,8 @@ class ResultsMixin:
                  r.score or 0.0)  # fmt: skip
         self._drop_tracker()  # results of the job that found it are done
         self._start_tracker(frame, box, new)
+        if r.kind != "check":  # a check's re-centring keeps the lock's evidence
+            self._lock_evidence = r.evidence
         self._tracker_at = frame.index
         if r.kind == "check":
             self._transition(self._phase, "check re-centred the tracker", frame)
@@ -153,7 +155,12 @@ class ResultsMixin:
         why = f"check failed {self._fails} time(s) (similarity {r.score:.2f}, confidence {conf:.2f})"
         if self._phase == Phase.CONFIRMING:
             self._back_to_search(f"first {why}", frame)
-            self.scores.add_distractor(r.descriptor, r.score)  # what the lock held: not this again
+            # What the lock held is a known look-alike only when the operator or keypoints placed it (the
+            # tracker then drifted onto it). A picture's DINO region that fails its first check may be the
+            # target itself, off-centre in its box (a ring negative then holds the rest of it): remembered,
+            # every later search would refuse the target.
+            if self._lock_evidence != "appearance":
+                self.scores.add_distractor(r.descriptor, r.score)
         elif self._phase == Phase.VERIFYING:
             self.scores.add_distractor(r.descriptor, r.score)  # a false adoption: never this one again
             self._lose(f"re-detection refused: {why}", frame)

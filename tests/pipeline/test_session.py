@@ -775,3 +775,33 @@ def test_a_check_never_re_centres_on_what_a_search_would_refuse() -> None:
     boxes = [s.box for s, _ in out if s.box is not None]
     assert boxes
     assert all(iou(b, background) < 0.5 for b in boxes)
+
+
+def test_a_template_region_that_fails_its_first_check_is_not_remembered_as_a_look_alike() -> None:
+    """The picture's object is found, but its first check reads the box unlike the target (a real run:
+    the tracker's box held the cup's right half, a ring negative the rest of it). It may be the target
+    itself: every later search found the cup and refused it as "a known look-alike" for 90 s. Refused once,
+    the same object is adopted again by the next search and verified."""
+    frames, truth = make_frames(40, motion=scenes.ellipse_motion(rx=40, ry=20))
+    det = _TemplateFake(truth)
+    misread: list[int] = []
+    seen = det._seen
+
+    def first_check_misreads(frame: Frame, box: Box, own: bool) -> np.ndarray:
+        on_target = iou(box, truth.get(frame.index)) > 0.3
+        if frame.index > 0 and on_target and not misread:  # after frame 0's acquisition: the first check
+            misread.append(frame.index)
+        if misread and frame.index == misread[0]:  # on that check's frame the box reads like background
+            return OTHER
+        return seen(frame, box, own)
+
+    det._seen = first_check_misreads  # type: ignore[method-assign]
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([Template(np.full((100, 100, 3), 128, np.uint8))])
+        out = feed(session, frames, every=1)
+        assert session.scores.snapshot().distractors.shape[0] == 0  # the target is no look-alike
+    phases = [s.phase for s, _ in out]
+    assert misread
+    assert "acquire_search" in phases[phases.index("confirming") :]  # the first check failed...
+    assert out[-1][0].state == TrackStatus.TRACKING  # ...and the same object was found and verified
+    assert iou(out[-1][0].box, truth[39]) > 0.5
