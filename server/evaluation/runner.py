@@ -94,12 +94,16 @@ class SimProcess:
         log_path: file that gets the simulator's stdout and stderr (default: discarded).
         fps: render and truth rate, Hz.
         camera: tar-sim's camera: "sensor" (a real camera's effects, its default) or "clean".
+        truth_path: tar-sim also writes every frame's truth record here (JSONL, from its first frame: the
+            query phase too, which the run record, started at engage, does not hold).
     """
 
     def __init__(
-        self, scenario: str, *, log_path: Path | None = None, fps: float = 30.0, camera: str = "sensor"
-    ) -> None:
+        self, scenario: str, *, log_path: Path | None = None, fps: float = 30.0, camera: str = "sensor",
+        truth_path: Path | None = None,
+    ) -> None:  # fmt: skip
         self.scenario, self.log_path, self.fps, self.camera = scenario, log_path, fps, camera
+        self.truth_path = truth_path
         self.proc: subprocess.Popen[str] | None = None
         self.lines: list[str] = []
         self._log: IO[str] | None = None
@@ -111,6 +115,8 @@ class SimProcess:
         cmd = [sys.executable, "-m", "sim.cli", "--scenario", self.scenario, "--fps", f"{self.fps:g}",
                "--mavlink", f"udpout:127.0.0.1:{mav}", "--rtsp-port", "0",
                "--truth-udp", f"127.0.0.1:{truth}", "--camera", self.camera]  # fmt: skip
+        if self.truth_path is not None:
+            cmd += ["--truth", str(self.truth_path)]
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 (closed in stop())

@@ -213,8 +213,9 @@ async def run_case(
     config: str | None = None, progress: runner.Progress = print, name: str | None = None,
     camera: str = "sensor",
 ) -> dict[str, Any]:  # fmt: skip
-    """One evaluation run into out_dir (summary.json, trajectory.png, dtw.png, runs/, sim.log, and gcs.log:
-    the GCS's own log lines, e.g. every loss, re-detection and re-centring of the tracker, with reasons).
+    """One evaluation run into out_dir (summary.json, trajectory.png, dtw.png, runs/, sim.log, gcs.log: the
+    GCS's own log lines, e.g. every loss, re-detection and re-centring of the tracker, with reasons, and
+    sim_truth.jsonl: tar-sim's truth of every frame from its start, the query phase included).
     `camera`: tar-sim's camera, "sensor" (its default: a real camera's effects) or "clean".
 
     Raises:
@@ -226,7 +227,9 @@ async def run_case(
     template = Template(template_image(sc)) if modality == "template" and perception == "pipeline" else None
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
     t0 = time.time()
-    sim_process = runner.SimProcess(scenario, log_path=out_dir / "sim.log", camera=camera)
+    sim_process = runner.SimProcess(
+        scenario, log_path=out_dir / "sim.log", camera=camera, truth_path=out_dir / "sim_truth.jsonl"
+    )
     with sim_process as sim, _gcs_log(out_dir / "gcs.log"):
         ep = sim.start()
         progress(f"tar-sim up: {ep.video_url}, {ep.mavlink_url}, truth {ep.truth_url}")
