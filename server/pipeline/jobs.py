@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -238,8 +237,6 @@ def _acquire(
     templates = _template_features(job, encodings)
     checkpoint(job)
     located = [(i, e) for i, e in enumerate(encodings) if e.box is not None]
-    if not located:  # pictures alone: no frame of their own, and encoding them took seconds
-        job = _on_newest(job, frames)
     geo = None if located else _geometric(job, templates)
     evidence = "operator" if located else "appearance"
     if located:
@@ -286,18 +283,6 @@ def _acquire(
         tracked_to=done, gap=tracker is None and job.catch_up, negatives=negs, hard=hard,
         box_score=own, evidence=evidence, templates=templates,
     )  # fmt: skip
-
-
-def _on_newest(job: Job, frames: FrameBuffer) -> Job:
-    """The job moved to the newest buffered frame when there is a newer one than its own: a picture's
-    frame is any frame, and one a few seconds old (its encoding on a busy machine) costs a catch-up through
-    the buffer or, past its end, a search from scratch though the object was found."""
-    newest = frames.latest()
-    if newest is None or newest.index <= job.frame.index:
-        return job
-    log.debug("acquisition: the picture is looked for on frame %d (given on %d)", newest.index,
-              job.frame.index)  # fmt: skip
-    return replace(job, frame=newest)
 
 
 def _appearance_drift(job: Job, detector: Any, own: float, policy: TrackPolicy) -> QuickHit | None:

@@ -269,11 +269,6 @@ class FrameBuffer:
                 return None
             return next((f for f in self._frames if f.index == index), None)
 
-    def latest(self) -> Frame | None:
-        """The newest buffered frame, None when empty."""
-        with self._lock:
-            return self._frames[-1] if self._frames else None
-
     def since(self, index: int) -> tuple[list[Frame], bool]:
         """The buffered frames newer than `index`, oldest first, and whether they do NOT continue it.
 

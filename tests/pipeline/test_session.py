@@ -805,30 +805,3 @@ def test_a_template_region_that_fails_its_first_check_is_not_remembered_as_a_loo
     assert "acquire_search" in phases[phases.index("confirming") :]  # the first check failed...
     assert out[-1][0].state == TrackStatus.TRACKING  # ...and the same object was found and verified
     assert iou(out[-1][0].box, truth[39]) > 0.5
-
-
-def test_a_picture_is_looked_for_on_the_newest_frame_once_it_is_encoded() -> None:
-    """A picture has no frame of its own. Its encoding took longer than the buffer holds (a template run in
-    tar-sim: 5-6 s against 6 s); detected on the frame it was given on, the found object was stale and
-    a search from scratch followed. Detected on the newest frame, it is tracked from there at once."""
-    frames, truth = make_frames(40, motion=scenes.ellipse_motion(rx=40, ry=20))
-    det = _TemplateFake(truth, gate=threading.Event())
-    detected_on: list[int] = []
-    detect = det.detect
-
-    def recording(frame: Frame, d: np.ndarray) -> list[Detection]:
-        detected_on.append(frame.index)
-        return detect(frame, d)
-
-    det.detect = recording  # type: ignore[method-assign]
-    with _session(det, RedetectLevel.AUTO, buffer_frames=8) as session:
-        session.set_queries([Template(np.full((100, 100, 3), 128, np.uint8))])
-        early = [session.update(f) for f in frames[:20]]  # the picture is still being encoded
-        det.gate.set()
-        assert session.wait_worker(30.0)
-        out = feed(session, frames[20:], every=1)
-    assert {s.phase for s in early} == {"acquiring"}
-    assert detected_on[0] == 19  # the newest frame when the encoding was done, not frame 0
-    assert "acquire_search" not in [s.phase for s, _ in out]
-    assert out[-1][0].state == TrackStatus.TRACKING
-    assert iou(out[-1][0].box, truth[39]) > 0.5
