@@ -188,6 +188,11 @@ def test_eval_oracle_follows_and_leaves_nothing_behind(tmp_path: Path) -> None:
     assert (tmp_path / "out" / "trajectory.png").stat().st_size > 5000
     assert (tmp_path / "out" / "dtw.png").stat().st_size > 5000
     assert list((tmp_path / "out" / "runs").glob("*/truth.csv"))
+    # tar-sim's own truth from its first frame: the approach too, which the run record (from engage) lacks
+    sim_truth = [json.loads(line) for line in (tmp_path / "out" / "sim_truth.jsonl").read_text().splitlines()]
+    run_truth = next((tmp_path / "out" / "runs").glob("*/truth.csv")).read_text().splitlines()
+    assert len(sim_truth) > len(run_truth) - 1 > 0
+    assert sim_truth[0]["frame"] < int(run_truth[1].split(",")[1])
     assert "landed and disarmed" in proc.stdout
     assert _rtsp_port_closed(proc.stdout)
 
