@@ -240,7 +240,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
     def _reset_target(self) -> None:
         self._drop_tracker()
         self._last_good = self._acquired_box = self._appearance = self._confidence = None
-        self._templates = ()
+        self._templates, self._lock_evidence = (), "appearance"
         self._lost_frames = self._search_passes = 0
         self.memory.reset()
         self.box_memory.reset()
