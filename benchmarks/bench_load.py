@@ -9,11 +9,10 @@ update() time (median, p95), frames tracked, and the worker's job time (median, 
 
 Conditions, each in the same run, alone and beside one busy-loop process per core at the GCS's own
 priority (an operator's laptop that also runs other things): `--vary threads` (default) onnxruntime's
-intra-op threads at one per core and at the cores less one (models.threads unset: the cores where the
-fast path runs real-time, else the cores less one); `--vary nice` the worker and onnxruntime's threads at
-nice 0 and at `--nice N`. With `--realtime P` the fast path's thread runs SCHED_RR at P, as the GCS's
-vision loop does where the OS permits it (server.fast_path_realtime); the model threads stay normal, the
-busy loops too.
+intra-op threads at one per core and at the cores less one (models.threads unset); `--vary nice` the
+worker and onnxruntime's threads at nice 0 and at `--nice N`. With `--realtime P` the fast path's thread
+runs SCHED_RR at P, as the GCS's vision loop does where the OS permits it (server.fast_path_realtime);
+the model threads stay normal, the busy loops too.
 
 Prints a markdown table.
 Usage: python benchmarks/bench_load.py [--seconds S] [--vary threads|nice] [--nice N] [--realtime P]
@@ -105,7 +104,7 @@ def main() -> int:
     # (label, nice, threads) per condition: the old setting first, then the one to compare
     if args.vary == "threads":
         base = load_settings(None).models.nice
-        default = model_threads(None, fast_path_realtime=args.realtime > 0)
+        default = model_threads(None)
         variants = [
             (f"{n} ({what}{', default' if n == default else ''})", base, n)
             for n, what in ((cores, "one per core"), (max(1, cores - 1), "the cores less one"))

@@ -14,16 +14,12 @@ from server.pipeline.source import FrameSource, open_source
 from server.settings import Settings
 
 
-def build_track_session(
-    settings: Settings, detector: object | None = None, fast_path_realtime: bool = False
-) -> TrackSession:
-    """A TrackSession on the real models (loaded here unless a detector is given). Raises ModelError.
-
-    `fast_path_realtime`: the thread that will drive the session runs real-time (see build_detector)."""
+def build_track_session(settings: Settings, detector: object | None = None) -> TrackSession:
+    """A TrackSession on the real models (loaded here unless a detector is given). Raises ModelError."""
     if detector is None:
         from server.pipeline.detect import build_detector
 
-        detector = build_detector(settings, fast_path_realtime)
+        detector = build_detector(settings)
     v = settings.vision
     return TrackSession(
         detector,
@@ -34,16 +30,6 @@ def build_track_session(
         max_side_px=v.tracker_max_side_px,
         stabilise=v.tracker_stabilise,
         worker_nice=settings.models.nice,
-    )
-
-
-def build_live_track_session(settings: Settings) -> TrackSession:
-    """The session of the GCS's vision loop, whose thread runs real-time at server.fast_path_realtime where
-    the OS permits it (server.vision_loop): the models are sized for that fast path. Raises ModelError."""
-    from server.pipeline.priority import realtime_permitted
-
-    return build_track_session(
-        settings, fast_path_realtime=realtime_permitted(settings.server.fast_path_realtime)
     )
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from server.evaluation.records import RunRecorder, list_runs, load_run, new_run_id
 from server.evaluation.score import follow_dtw
-from server.factory import build_geofence, build_live_track_session, build_offboard, build_servo, build_source
+from server.factory import build_geofence, build_offboard, build_servo, build_source, build_track_session
 from server.flight.offboard import FlightEvent, SessionState
 from server.flight.types import FlightError, VelocityCommand
 from server.flight.vehicle import MavsdkVehicle, Vehicle
@@ -81,7 +81,7 @@ class Mission:
         self.truth = TruthReceiver(on_record=self._on_truth)
         self.vision = VisionLoop(
             lambda: build_source(settings),
-            lambda: build_live_track_session(settings),
+            lambda: build_track_session(settings),
             self._on_vision,
             priority=settings.server.fast_path_priority,
             realtime=settings.server.fast_path_realtime,

@@ -24,10 +24,8 @@ class ModelSettings(Section):
     """Where the model files live and how they run. Empty paths mean the embedded defaults in the cache dir.
 
     cache_dir: None -> env TAR_GCS_MODELS_DIR, else the user cache dir / tar-gcs / models.
-    threads: onnxruntime intra-op threads of each model; None (default) -> the machine's cores where the
-        GCS's fast path (tracker, frame reader, setpoints) runs real-time (server.fast_path_realtime,
-        permitted), which the scheduler then runs before any model thread; else the cores less one (at
-        least 1), so that the fast path always has a core of its own.
+    threads: onnxruntime intra-op threads of each model; None (default) -> the machine's cores less one (at
+        least 1), so that the fast path (tracker, frame reader, setpoints) always has a core of its own.
     dino_short_side_px: DINO input short side (multiple of 14; 336 -> 448x336 for 640x480, 32x24 patches).
     precision: "int8" (default) runs the installed int8 copies of the DINO and SAM image encoders, "fp32"
         the float32 originals; user files (the *_path settings) run as they are.

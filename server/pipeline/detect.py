@@ -435,25 +435,18 @@ class Detector:
         return entry.features
 
 
-def build_detector(settings: Settings, fast_path_realtime: bool = False) -> Detector:
+def build_detector(settings: Settings) -> Detector:
     """A Detector on the real models named by `settings` (vision section for its parameters).
-
-    Args:
-        fast_path_realtime: the fast path this detector serves runs real-time; with `models.threads`
-            unset the models then take every core (server.pipeline.runtime.model_threads).
 
     Raises:
         ModelError: a model file is missing or corrupt (the message names the fixing command).
     """
     from server.pipeline.models import load_describer, load_segmenter
-    from server.pipeline.runtime import model_threads
 
-    v, m = settings.vision, settings.models
-    if m.threads is None:
-        m = m.model_copy(update={"threads": model_threads(None, fast_path_realtime=fast_path_realtime)})
+    v = settings.vision
     return Detector(
-        load_segmenter(m),
-        load_describer(m),
+        load_segmenter(settings.models),
+        load_describer(settings.models),
         proposals=v.proposals,
         threshold=v.similarity_threshold,
         margin=v.margin,

@@ -123,26 +123,6 @@ def make_this_thread_realtime(priority: int, what: str = "the fast path") -> boo
 _warned_rt: set[str] = set()
 
 
-def realtime_permitted(priority: int) -> bool:
-    """Whether a thread of this process may run SCHED_RR at `priority` (what `make_this_thread_realtime`
-    would get), tried on a short-lived thread so that no thread of the caller changes policy."""
-    if priority <= 0 or not sys.platform.startswith("linux") or not hasattr(os, "SCHED_RR"):
-        return False
-    got: list[bool] = []
-
-    def probe() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(int(priority)))
-            got.append(True)
-        except OSError:
-            got.append(False)
-
-    t = threading.Thread(target=probe, name="rt-probe", daemon=True)
-    t.start()
-    t.join()
-    return bool(got and got[0])
-
-
 def raise_fast_path(nice_amount: int, realtime: int, what: str) -> bool:
     """The calling fast-path thread: nice lowered by `nice_amount` (raise_this_thread), then SCHED_RR at
     `realtime` (make_this_thread_realtime; 0: not). True when either took effect."""

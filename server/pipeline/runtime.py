@@ -45,16 +45,14 @@ class TensorSpec:
         return f"'{self.name}' ({dims})"
 
 
-def model_threads(threads: int | None, cores: int | None = None, fast_path_realtime: bool = False) -> int:
-    """onnxruntime intra-op threads per model: `threads` when set; else the cores (default: this process's
-    usable cores) when the fast path runs real-time, since the scheduler then runs it before any model
-    thread whenever it has a frame to process; else the cores less one (at least 1), so that the fast path
-    keeps a core while a model runs."""
+def model_threads(threads: int | None, cores: int | None = None) -> int:
+    """onnxruntime intra-op threads per model: `threads` when set, else the cores (default: this process's
+    usable cores) less one, at least 1: the fast path keeps a core while a model runs."""
     if threads is not None:
         return threads
     if cores is None:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, cores if fast_path_realtime else cores - 1)
+    return max(1, cores - 1)
 
 
 class OnnxModel:
@@ -73,9 +71,8 @@ class OnnxModel:
         self.path = Path(path)
         if not self.path.is_file():
             raise ModelError(f"model file {self.path} is missing: {FIX_HINT}")
-        self.threads = int(threads)  # intra-op threads one inference runs on
         opts = ort.SessionOptions()
-        opts.intra_op_num_threads = self.threads
+        opts.intra_op_num_threads = int(threads)
         opts.inter_op_num_threads = 1
         # No spin-waiting between inferences: on a few cores the spinning threads starve the tracker's
         # fast path (and the setpoint stream) that share the CPU with the worker.

@@ -61,36 +61,13 @@ def test_the_worker_thread_runs_its_jobs_nicer() -> None:
     assert seen == [min(19, base + 7)]
 
 
-def test_model_threads_leave_the_fast_path_a_core_unless_set_or_the_fast_path_is_realtime() -> None:
+def test_model_threads_leave_the_fast_path_a_core_unless_set() -> None:
     from server.pipeline.runtime import model_threads
 
     assert model_threads(None, cores=2) == 1
     assert model_threads(None, cores=8) == 7
     assert model_threads(None, cores=1) == 1  # one core: the models still run
     assert model_threads(3, cores=2) == 3  # the operator's setting wins
-    # a real-time fast path runs before any model thread: the models may use every core
-    assert model_threads(None, cores=2, fast_path_realtime=True) == 2
-    assert model_threads(3, cores=2, fast_path_realtime=True) == 3
-
-
-def test_the_realtime_probe_answers_what_a_thread_would_get_and_changes_no_thread(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    import os
-
-    from server.pipeline import priority
-
-    before = os.sched_getscheduler(0)
-    would = _in_thread(lambda: priority.make_this_thread_realtime(4, "probe test"))
-    assert priority.realtime_permitted(4) is would
-    assert os.sched_getscheduler(0) == before
-    assert priority.realtime_permitted(0) is False  # 0: real-time off
-
-    def refuse(*_: object) -> None:
-        raise PermissionError(1, "Operation not permitted")
-
-    monkeypatch.setattr(os, "sched_setscheduler", refuse)
-    assert priority.realtime_permitted(4) is False
 
 
 def _in_thread(fn):  # type: ignore[no-untyped-def]
@@ -249,30 +226,3 @@ def _refused_twice(
     warnings = [r.getMessage() for r in caplog.records]
     assert len(warnings) == 1, warnings
     return [warnings[0], *results]
-
-
-def test_the_gcs_sizes_its_models_for_its_fast_path_on_the_real_models() -> None:
-    """The vision loop's session (Mission) takes every core for the models when its real-time fast path is
-    permitted here, the cores less one when not; a session for an ordinary caller (tar-gcs track) leaves
-    the core either way."""
-    import os
-
-    from server.factory import build_live_track_session, build_track_session
-    from server.pipeline.priority import realtime_permitted
-    from server.settings import load_settings
-
-    settings = load_settings(None)
-    cores = len(os.sched_getaffinity(0))
-    live = build_live_track_session(settings)
-    plain = build_track_session(settings)
-    try:
-        rt = realtime_permitted(settings.server.fast_path_realtime)
-        want = cores if rt else max(1, cores - 1)
-        for session, n in ((live, want), (plain, max(1, cores - 1))):
-            d = session.detector
-            assert (d.segmenter.encoder.threads, d.segmenter.decoder.threads, d.describer.model.threads) == (
-                n, n, n,
-            )  # fmt: skip
-    finally:
-        live.close()
-        plain.close()
