@@ -21,11 +21,13 @@ Usage: python benchmarks/bench_load.py [--seconds S] [--vary threads|nice] [--ni
 from __future__ import annotations
 
 import argparse
+import contextlib
 import multiprocessing as mp
 import os
 import statistics
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -47,19 +49,35 @@ def _hog(stop: mp.Event) -> None:  # type: ignore[valid-type]
         sum(i * i for i in range(10_000))
 
 
+@contextlib.contextmanager
+def _normal_after() -> Iterator[None]:
+    """The calling thread back to SCHED_OTHER on exit (the next condition loads its models normal)."""
+    try:
+        yield
+    finally:
+        if hasattr(os, "SCHED_OTHER"):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def _pct(values: list[float], q: float) -> float:
     s = sorted(values)
     return s[min(len(s) - 1, round(q / 100.0 * (len(s) - 1)))] if s else float("nan")
 
 
-def run_condition(frames: list, nice: int, seconds: float, threads: int | None = None) -> dict[str, float]:
-    """One live run of `seconds`: the session at worker/model niceness `nice`, `threads` per model."""
+def run_condition(
+    frames: list, nice: int, seconds: float, threads: int | None = None, realtime: int = 0
+) -> dict[str, float]:
+    """One live run of `seconds`: the session at worker/model niceness `nice`, `threads` per model, its
+    fast path (this thread) at SCHED_RR `realtime` (0: normal) once the models are loaded (onnxruntime's
+    threads inherit the policy of the thread that creates a session: the GCS loads them on a normal one)."""
     settings = load_settings(None, vision={"tau_frames": 1}, models={"nice": nice, "threads": threads})
     session = build_track_session(settings)
     images = [img for img, _ in frames]
     first_box = next(b for _, b in frames if b is not None)
     update_ms, worker_ms, tracked, processed = [], [], 0, 0
-    with session:
+    if realtime and not make_this_thread_realtime(realtime, "bench_load's fast path"):
+        raise SystemExit(f"cannot run the fast path at SCHED_RR {realtime} here (see the warning)")
+    with session, _normal_after():
         start = time.perf_counter()
         session.set_queries([first_box])
         last = -1
@@ -97,9 +115,6 @@ def main() -> int:
     ap.add_argument("--nice", type=int, default=5, help="--vary nice: the lowered niceness")
     ap.add_argument("--realtime", type=int, default=0, help="SCHED_RR priority of the fast path (0: normal)")
     args = ap.parse_args()
-    if args.realtime and not make_this_thread_realtime(args.realtime, "bench_load's fast path"):
-        print(f"cannot run the fast path at SCHED_RR {args.realtime} here (see the warning)", file=sys.stderr)
-        return 2
     cores = os.cpu_count() or 1
     # (label, nice, threads) per condition: the old setting first, then the one to compare
     if args.vary == "threads":
@@ -124,7 +139,7 @@ def main() -> int:
             p.start()
         try:
             for label, n, threads in variants:
-                r = run_condition(frames, n, args.seconds, threads)
+                r = run_condition(frames, n, args.seconds, threads, args.realtime)
                 rows.append((hog, label, r))
         finally:
             stop.set()
