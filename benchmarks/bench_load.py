@@ -33,7 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.factory import build_track_session
-from server.pipeline.priority import make_this_thread_realtime
+from server.pipeline.priority import lower_this_thread, make_this_thread_realtime
 from server.pipeline.runtime import model_threads
 from server.pipeline.types import Frame, TrackStatus
 from server.settings import load_settings
@@ -43,8 +43,7 @@ FPS = 30.0
 
 
 def _hog(stop: mp.Event) -> None:  # type: ignore[valid-type]
-    if hasattr(os, "SCHED_OTHER"):  # a busy loop of another program: never the real-time policy it inherited
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    lower_this_thread(0)  # a busy loop of another program: never the real-time policy it may inherit
     while not stop.is_set():  # type: ignore[attr-defined]
         sum(i * i for i in range(10_000))
 
@@ -55,8 +54,7 @@ def _normal_after() -> Iterator[None]:
     try:
         yield
     finally:
-        if hasattr(os, "SCHED_OTHER"):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        lower_this_thread(0)
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -75,9 +73,9 @@ def run_condition(
     images = [img for img, _ in frames]
     first_box = next(b for _, b in frames if b is not None)
     update_ms, worker_ms, tracked, processed = [], [], 0, 0
-    if realtime and not make_this_thread_realtime(realtime, "bench_load's fast path"):
-        raise SystemExit(f"cannot run the fast path at SCHED_RR {realtime} here (see the warning)")
     with session, _normal_after():
+        if realtime and not make_this_thread_realtime(realtime, "bench_load's fast path"):
+            raise SystemExit(f"cannot run the fast path at SCHED_RR {realtime} here (see the warning)")
         start = time.perf_counter()
         session.set_queries([first_box])
         last = -1
