@@ -299,14 +299,40 @@ def _appearance_drift(job: Job, detector: Any, own: float, policy: TrackPolicy) 
     if own >= policy.drift_own_ncc:
         return None
     hit = quick_find(
-        detector, job.frame, job.query_vec, job.appearance, job.accept, min_ncc=policy.drift_hit_ncc
-    )
-    if hit is None or iou(hit.box, job.box) >= 0.3:
+        detector, job.frame, job.query_vec, job.appearance, job.accept, min_ncc=policy.drift_hit_ncc,
+        away_from=job.box,
+    )  # fmt: skip
+    if hit is None:
         log.debug("check of frame %d: box ncc %.2f, no better place for the appearance", job.frame.index, own)
         return None
     log.debug("check of frame %d: box ncc %.2f, the appearance is at %s (ncc %.2f, match %.2f)",
               job.frame.index, own, [round(v) for v in hit.box.as_list()], hit.ncc, hit.score)  # fmt: skip
     return hit
+
+
+def _quick_elsewhere(
+    job: Job, detector: Any, own: float, score: float, policy: TrackPolicy
+) -> QuickHit | None:
+    """Where the anchor sits at a DINO peak away from the tracked box, when it fits there clearly better
+    than in the box (anchor correlation `own`, DINO match `score`), by policy.drift_margin on both; else None.
+
+    The same test as a detection elsewhere, without SAM: a check that re-centred only through the detector
+    took 5 s live (one thread beside tar-sim and the page), while the drone followed the slid box.
+    """
+    assert job.appearance is not None
+    assert job.query_vec is not None
+    tried: list[str] = []
+    accept = max(job.accept, score + policy.drift_margin)
+    min_ncc = max(policy.drift_hit_ncc, own + policy.drift_margin)
+    hit = quick_find(detector, job.frame, job.query_vec, job.appearance, accept, min_ncc=min_ncc,
+                     tried=tried, away_from=job.box)  # fmt: skip
+    if hit is not None and _acceptable(job, detector, hit.box, hit.score, tried):
+        where = [round(v) for v in hit.box.as_list()]
+        log.debug("check of frame %d: the anchor is at %s (ncc %.2f vs %.2f, match %.2f vs %.2f)",
+                  job.frame.index, where, hit.ncc, own, hit.score, score)  # fmt: skip
+        return hit
+    log.debug("check of frame %d: no quick re-centring (%s)", job.frame.index, "; ".join(tried) or "no peak")
+    return None
 
 
 def _recentre(
@@ -367,6 +393,10 @@ def _check(
         return _recentre(result, hit.box, None, hit.score, job, frames, new_tracker, steps)
     if not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
         return result
+    quick = _quick_elsewhere(job, detector, own, result.score, policy) if anchor is not None else None
+    if quick is not None:
+        return _recentre(result, quick.box, None, quick.score, job, frames, new_tracker, steps)
+    checkpoint(job)
     found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
     if found and iou(found[0].box, job.box) < 0.5 and found[0].score >= result.score + policy.drift_margin:
         best = found[0]

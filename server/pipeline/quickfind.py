@@ -21,6 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from server.pipeline.track import iou
 from server.pipeline.types import Box, Frame
 
 ANGLES_DEG = tuple(range(-90, 91, 15))  # a square target seen from above looks the same every 90 deg
@@ -30,6 +31,7 @@ MAX_PEAKS = 3
 MIN_SIDE_PX = 8
 MATCH_SIDE_PX = 48  # templates with a longer side are matched downscaled to it
 REFIND_NCC = 0.7  # refind_near: least correlation of the anchor beside a failed tracker's last box
+AWAY_IOU = 0.3  # quick_find(away_from=): a placement overlapping that box this much is the same place
 
 
 @dataclass(frozen=True)
@@ -131,6 +133,7 @@ def quick_find(
     min_ncc: float = MIN_NCC,
     max_peaks: int = MAX_PEAKS,
     tried: list[str] | None = None,
+    away_from: Box | None = None,
 ) -> QuickHit | None:
     """The lost target near one of the DINO peaks, placed by its appearance, or None (then run SAM).
 
@@ -144,6 +147,8 @@ def quick_find(
         max_peaks: how many peaks, strongest first, are tried.
         tried: when given, gets one line per peak tried (where, its correlation, its DINO match) for the
             log of a miss.
+        away_from: a check's tracked box: a placement overlapping it (IoU >= AWAY_IOU) is where the tracker
+            already is, not an answer; the next peak is tried.
     """
     img = grey(frame.image)
     peaks = detector.peaks(frame, query, max_peaks)
@@ -152,9 +157,10 @@ def quick_find(
     for x, y, _ in peaks:
         placed = [_place(img, tpl, (x, y)) for tpl in templates]  # the best scale at this peak
         ncc, box = max((p for p in placed if p is not None), key=lambda p: p[0], default=(-1.0, None))
-        if box is None or ncc < min_ncc:
+        weak = box is None or ncc < min_ncc
+        if weak or iou(box, away_from) >= AWAY_IOU:
             if tried is not None:
-                tried.append(f"({x:.0f},{y:.0f}) ncc {ncc:.2f}")
+                tried.append(f"({x:.0f},{y:.0f}) ncc {ncc:.2f}{'' if weak else ' (the tracked box)'}")
             continue
         score = float(detector.match_in_box(frame, query, box))
         if tried is not None:

@@ -84,6 +84,17 @@ def test_no_hit_when_dino_does_not_confirm_the_place(appearance: np.ndarray) -> 
     assert tried[0].endswith("match 0.20")
 
 
+def test_a_placement_on_the_box_to_leave_is_no_answer(appearance: np.ndarray) -> None:
+    """A check asks for the target away from its tracked box: a peak placing the anchor there is skipped."""
+    frame, truth = _scene()
+    centre = ((truth.x0 + truth.x1) / 2, (truth.y0 + truth.y1) / 2)
+    det = PeakDetector(truth, [centre])
+    tried: list[str] = []
+    assert quick_find(det, frame, QUERY, appearance, accept=0.8, away_from=truth, tried=tried) is None
+    assert tried[0].endswith("(the tracked box)")
+    assert quick_find(det, frame, QUERY, appearance, accept=0.8, away_from=Box(0, 0, 60, 60)) is not None
+
+
 def test_no_peaks_means_no_work(appearance: np.ndarray) -> None:
     frame, truth = _scene()
     det = PeakDetector(truth, [])

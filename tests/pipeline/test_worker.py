@@ -9,6 +9,7 @@ import pytest
 
 from server.pipeline.detect import Detector
 from server.pipeline.jobs import run_job, size_consistent
+from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import appearance_crop
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Frame
@@ -159,6 +160,53 @@ def test_a_drift_check_recentres_only_on_a_clearly_better_match(tracked: float, 
     result = run_job(job, _DriftDetector(tracked, 0.92), buf, lambda: BoxTracker("csrt"), 6)
     assert (result.box is not None) == recentred  # a 0.92 look-alike is no reason to leave a 0.85 match
     assert result.score == pytest.approx(0.92 if recentred else tracked)
+
+
+class _PeaksOnTarget:
+    """The map peaks elsewhere than the tracked box, at the truth centre; DINO matches a box on the truth at
+    0.9, any other at `tracked_match`; `detect` (SAM) is counted and finds nothing."""
+
+    def __init__(self, truth: Box, tracked_match: float) -> None:
+        self.truth, self.tracked_match, self.detections = truth, tracked_match, 0
+
+    def describe_box(self, frame: Frame, box: Box) -> np.ndarray:
+        return np.ones(4, np.float32) / 2.0
+
+    def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box) -> float:
+        return 0.9 if iou(box, self.truth) > 0.5 else self.tracked_match
+
+    def peak_elsewhere(self, frame: Frame, descriptor: np.ndarray, box: Box) -> bool:
+        return True
+
+    def peaks(self, frame: Frame, descriptor: np.ndarray, k: int) -> list:
+        return [(*self.truth.center, 0.9)]
+
+    def detect(self, frame: Frame, descriptors: np.ndarray) -> list:
+        self.detections += 1
+        return []
+
+
+@pytest.mark.parametrize(("tracked_match", "quick"), [(0.5, True), (0.85, False)])
+def test_a_drift_check_recentres_on_the_anchor_at_a_peak_without_sam(
+    tracked_match: float, quick: bool
+) -> None:
+    """A check whose map peaks away from the slid box places the anchor there first (DINO + correlation):
+    a re-centring through SAM took 5 s live while the drone followed the slid box. Only a clearly better
+    match (policy.drift_margin) moves it; otherwise the detector still gets its say."""
+    frames, truth, buf = _buffered(12)
+    t = truth[8]
+    slid = Box(t.x1 + 20, t.y0, t.x1 + 20 + (t.x1 - t.x0), t.y1)  # beside the target, on the ground
+    det = _PeaksOnTarget(t, tracked_match)
+    job = Job("check", 0, frames[8], box=slid, query_vec=np.ones(4, np.float32) / 2.0, accept=0.6,
+              drift=True, appearance=appearance_crop(frames[0].image, truth[0]))  # fmt: skip
+    # drift_own_ncc -1: the slid box's own correlation never sends it to _appearance_drift, so only the
+    # peak-elsewhere path can move it
+    result = run_job(job, det, buf, lambda: BoxTracker("csrt"), 6, TrackPolicy(drift_own_ncc=-1.0))
+    assert (result.tracker is not None) is quick
+    assert det.detections == (0 if quick else 1)
+    if quick:
+        assert iou(result.box, t) > 0.5
+        assert result.box_score == pytest.approx(tracked_match)  # the slid box's own match stays known
 
 
 @pytest.mark.slow
