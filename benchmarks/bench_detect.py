@@ -27,8 +27,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.pipeline.calibration import ScoreModel
+from server.pipeline.candidates import negatives
 from server.pipeline.detect import Detector, build_detector
-from server.pipeline.jobs import negatives
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import appearance_crop, quick_find
 from server.pipeline.types import Box, Click, Frame

@@ -1,5 +1,6 @@
 """The slow path's jobs, run on the worker thread: acquire (encode the operator's queries), check (verify the
-tracked box, re-centre a drifted tracker) and search (re-detection: quickfind first, then the detector).
+tracked box, re-centre a drifted tracker: server.pipeline.check) and search (re-detection: quickfind first,
+then the detector).
 
 Every found object comes with a tracker caught up through the session's frame buffer (worker.catch_up).
 Every box is scored the same way, Detector.match_in_box against the target's (mask-pooled) memory: the
@@ -17,49 +18,18 @@ from typing import Any
 
 import numpy as np
 
-from server.pipeline.calibration import SIGMA_FLOOR, negative_boxes, stands_out
+from server.pipeline.calibration import SIGMA_FLOOR
+from server.pipeline.candidates import acceptable, negatives, size_consistent
+from server.pipeline.check import run_check
 from server.pipeline.geometry import GeoMatch
 from server.pipeline.memory import unit_mean
 from server.pipeline.policy import TrackPolicy
-from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
-from server.pipeline.track import BoxTracker, iou
-from server.pipeline.types import Box, Frame, Mask, Template
-from server.pipeline.worker import FrameBuffer, Job, Result, catch_up
+from server.pipeline.quickfind import quick_find
+from server.pipeline.track import BoxTracker
+from server.pipeline.types import Box, Mask, Template
+from server.pipeline.worker import FrameBuffer, Job, JobCancelledError, Result, catch_up, checkpoint
 
 log = logging.getLogger(__name__)
-
-HARD_NEGATIVES = 2  # the hardest negatives of a frame offered to the distractor memory
-
-
-def size_consistent(
-    box: Box,
-    size_refs: tuple[tuple[float, float], ...],
-    ratio_max: float = TrackPolicy.size_ratio_max,
-    max_area_px: float = float("inf"),
-) -> bool:
-    """Whether `box`'s area is within ratio_max (either way) of any reference (w, h) (True without one) and
-    at most `max_area_px`."""
-    area = max(box.x1 - box.x0, 1.0) * max(box.y1 - box.y0, 1.0)
-    if area > max_area_px:
-        return False
-    if not size_refs:
-        return True
-    ratios = [area / (max(w, 1.0) * max(h, 1.0)) for w, h in size_refs]
-    return any(1.0 / ratio_max <= r <= ratio_max for r in ratios)
-
-
-def negatives(
-    detector: Any, frame: Frame, box: Box, query: np.ndarray, hard_above: float = float("inf")
-) -> tuple[np.ndarray, list[tuple[float, np.ndarray]]]:
-    """The calibration's negatives of the target at `box`: similarities (N,) of calibration.negative_boxes
-    to `query` (Detector.match_in_box, as the target is scored), and, of the HARD_NEGATIVES highest, those
-    scoring at least `hard_above` (look-alikes) with their box descriptors."""
-    boxes = negative_boxes(box, frame.width, frame.height, seed=frame.index)
-    if not boxes:
-        return np.zeros(0), []
-    sims = np.array([detector.match_in_box(frame, query, b) for b in boxes], np.float64)
-    hardest = [i for i in np.argsort(sims)[::-1][:HARD_NEGATIVES] if sims[i] >= hard_above]
-    return sims, [(float(sims[i]), detector.describe_box(frame, boxes[i])) for i in hardest]
 
 
 def run_job(
@@ -88,16 +58,6 @@ def run_job(
         return Result(job.kind, job.generation, job.frame.index, 0.0)
 
 
-class JobCancelledError(Exception):
-    """The job's `cancelled` event was set: stop at this stage."""
-
-
-def checkpoint(job: Job) -> None:
-    """Raise JobCancelledError when the job was cancelled (called between model stages)."""
-    if job.cancelled.is_set():
-        raise JobCancelledError
-
-
 def _run(
     job: Job,
     detector: Any,
@@ -108,7 +68,7 @@ def _run(
 ) -> Result:
     checkpoint(job)
     if job.kind == "check":
-        return _check(job, detector, frames, new_tracker, steps, policy)
+        return run_check(job, detector, frames, new_tracker, steps, policy)
     if job.kind == "acquire":
         return _acquire(job, detector, frames, new_tracker, steps)
     return _search(job, detector, frames, new_tracker, steps)
@@ -135,7 +95,7 @@ def _search(
         return found
     if job.appearance is not None:
         hit = quick_find(detector, job.frame, job.query_vec, job.appearance, job.accept, tried=tried)
-        if hit is not None and _acceptable(job, detector, hit.box, hit.score, tried):
+        if hit is not None and acceptable(job, detector, hit.box, hit.score, tried):
             log.debug(
                 "search of frame %d: quick hit %.2f (ncc %.2f) at %s in %.0f ms", job.frame.index, hit.score,
                 hit.ncc, [round(v) for v in hit.box.as_list()], (time.perf_counter() - t0) * 1e3,
@@ -151,7 +111,7 @@ def _search(
         # The region's own (mask-pooled) similarity: a SAM mask's tight box, inset as a check's box is,
         # keeps only a small target's central patch or two (a 35 px robot scored 0.58 so, 0.78 by its mask).
         score = float(d.score)
-        if score >= job.accept and _acceptable(job, detector, d.box, score, tried):
+        if score >= job.accept and acceptable(job, detector, d.box, score, tried):
             log.debug("search of frame %d: found %.2f at %s in %.0f ms", job.frame.index, score,
                       [round(v) for v in d.box.as_list()], (time.perf_counter() - t0) * 1e3)  # fmt: skip
             return _found("search", job, d.box, d.mask, score, frames, new_tracker, steps)
@@ -159,26 +119,6 @@ def _search(
     log.debug("search of frame %d: nothing in %.0f ms (accept %.2f: %s)", job.frame.index,
               (time.perf_counter() - t0) * 1e3, job.accept, "; ".join(tried) or "no region")  # fmt: skip
     return Result("search", job.generation, job.frame.index, 0.0)
-
-
-def _acceptable(job: Job, detector: Any, box: Box, score: float, tried: list[str]) -> bool:
-    """Size and distractor tests of a search candidate whose similarity `score` reached job.accept."""
-    where = [round(v) for v in box.as_list()]
-    if not size_consistent(box, job.size_refs, job.size_ratio_max, job.max_area_px):
-        tried.append(f"{where} {score:.2f} refused: size")
-        return False
-    if job.stand_out is not None and job.query_vec is not None:  # scored like its negatives and checks
-        negs, _ = negatives(detector, job.frame, box, job.query_vec)
-        own = float(detector.match_in_box(job.frame, job.query_vec, box))
-        if not stands_out(own, negs, job.stand_out):
-            tried.append(f"{where} {score:.2f} refused: does not stand out of its frame")
-            return False
-    if job.calibration is not None and job.box_query is not None and len(job.calibration.distractors):
-        desc = detector.describe_box(job.frame, box)
-        if job.calibration.resembles_distractor(desc, float(desc @ job.box_query)):
-            tried.append(f"{where} {score:.2f} refused: resembles a known look-alike")
-            return False
-    return True
 
 
 def _geometric(job: Job, templates: tuple[Any, ...] | None = None) -> GeoMatch | None:
@@ -283,131 +223,3 @@ def _acquire(
         tracked_to=done, gap=tracker is None and job.catch_up, negatives=negs, hard=hard,
         box_score=own, evidence=evidence, templates=templates,
     )  # fmt: skip
-
-
-def _appearance_drift(job: Job, detector: Any, own: float, policy: TrackPolicy) -> QuickHit | None:
-    """Where quickfind places the anchor clearly away from the tracked box, when that box (anchor
-    correlation `own`) lost the target's look; None when it did not, or the anchor is nowhere better.
-
-    The DINO score of a box cannot tell a small target from look-alike ground (a 40 px cup and dark
-    patches of grass both score 0.85-0.93), but its grey appearance can: on simulator sequences the cup's
-    anchor correlates 0.92 (median) with the cup and at most 0.59 with grass.
-    """
-    assert job.appearance is not None
-    assert job.box is not None
-    assert job.query_vec is not None
-    if own >= policy.drift_own_ncc:
-        return None
-    hit = quick_find(
-        detector, job.frame, job.query_vec, job.appearance, job.accept, min_ncc=policy.drift_hit_ncc,
-        away_from=job.box,
-    )  # fmt: skip
-    if hit is None:
-        log.debug("check of frame %d: box ncc %.2f, no better place for the appearance", job.frame.index, own)
-        return None
-    log.debug("check of frame %d: box ncc %.2f, the appearance is at %s (ncc %.2f, match %.2f)",
-              job.frame.index, own, [round(v) for v in hit.box.as_list()], hit.ncc, hit.score)  # fmt: skip
-    return hit
-
-
-def _quick_elsewhere(
-    job: Job, detector: Any, own: float, score: float, policy: TrackPolicy
-) -> QuickHit | None:
-    """Where the anchor sits at a DINO peak away from the tracked box, when it fits there clearly better
-    than in the box (anchor correlation `own`, DINO match `score`), by policy.drift_margin on both; else None.
-
-    The same test as a detection elsewhere, without SAM: a check that re-centred only through the detector
-    took 5 s live (one thread beside tar-sim and the page), while the drone followed the slid box.
-    """
-    assert job.appearance is not None
-    assert job.query_vec is not None
-    tried: list[str] = []
-    accept = max(job.accept, score + policy.drift_margin)
-    min_ncc = max(policy.drift_hit_ncc, own + policy.drift_margin)
-    hit = quick_find(detector, job.frame, job.query_vec, job.appearance, accept, min_ncc=min_ncc,
-                     tried=tried, away_from=job.box)  # fmt: skip
-    if hit is not None and _acceptable(job, detector, hit.box, hit.score, tried):
-        where = [round(v) for v in hit.box.as_list()]
-        log.debug("check of frame %d: the anchor is at %s (ncc %.2f vs %.2f, match %.2f vs %.2f)",
-                  job.frame.index, where, hit.ncc, own, hit.score, score)  # fmt: skip
-        return hit
-    log.debug("check of frame %d: no quick re-centring (%s)", job.frame.index, "; ".join(tried) or "no peak")
-    return None
-
-
-def _recentre(
-    result: Result,
-    box: Box,
-    mask: Mask | None,
-    score: float,
-    job: Job,
-    frames: FrameBuffer,
-    new_tracker: Callable[[], BoxTracker],
-    steps: int,
-) -> Result:
-    """A check's result moved to `box` on the job's frame, with a tracker caught up from there (the tracked
-    box's own similarity stays in `box_score`: the check is judged on it if the move cannot be adopted)."""
-    result.box_score = result.score
-    result.box, result.mask, result.score = box, mask, score
-    result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, box, frames, steps, job.cancelled)
-    result.gap = result.tracker is None
-    return result
-
-
-def _check(
-    job: Job,
-    detector: Any,
-    frames: FrameBuffer,
-    new_tracker: Callable[[], BoxTracker],
-    steps: int,
-    policy: TrackPolicy,
-) -> Result:
-    """DINO-describe the tracked box (no SAM); look for the object elsewhere when the similarity map says so.
-
-    The check costs one DINO pass. With `job.drift` (auto level), when the similarity map to it peaks
-    away from the tracked box (Detector.peak_elsewhere), a detection runs on the same frame; when its best
-    detection (similarity >= job.accept) lies elsewhere than the tracked box (IoU < 0.5) and matches
-    clearly better than the tracked box does (by policy.drift_margin), the result carries it with a
-    caught-up tracker: the tracker drifted (onto the ground beside a small target, typically) and the session
-    re-centres it there. Without the margin a look-alike patch of ground (0.90-0.93 against a 40 px cup
-    that itself scores 0.85-0.93) pulled a tracker that was on the target away from it.
-
-    With the anchor appearance (`job.appearance`) the grey look decides as well: a box that no longer
-    correlates with it moves to where quickfind places it (`_appearance_drift`), and a DINO detection
-    elsewhere is taken only when it correlates with the anchor better than the tracked box does.
-    """
-    assert job.box is not None
-    desc = detector.describe_box(job.frame, job.box)
-    result = Result("check", job.generation, job.frame.index, 0.0, descriptor=desc)
-    result.crop = appearance_crop(job.frame.image, job.box)
-    if job.query_vec is None:
-        return result
-    result.score = detector.match_in_box(job.frame, job.query_vec, job.box)
-    result.negatives, result.hard = negatives(detector, job.frame, job.box, job.query_vec, job.hard_above)
-    if not job.drift:
-        return result
-    anchor = job.appearance
-    own = ncc_at(job.frame.image, job.box, anchor) if anchor is not None else -1.0
-    hit = _appearance_drift(job, detector, own, policy) if anchor is not None else None
-    if hit is not None:
-        return _recentre(result, hit.box, None, hit.score, job, frames, new_tracker, steps)
-    if not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
-        return result
-    quick = _quick_elsewhere(job, detector, own, result.score, policy) if anchor is not None else None
-    if quick is not None:
-        return _recentre(result, quick.box, None, quick.score, job, frames, new_tracker, steps)
-    checkpoint(job)
-    found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
-    if found and iou(found[0].box, job.box) < 0.5 and found[0].score >= result.score + policy.drift_margin:
-        best = found[0]
-        theirs = ncc_at(job.frame.image, best.box, anchor) if anchor is not None else None
-        log.debug("check of frame %d: detection elsewhere %.2f vs %.2f in the box, anchor ncc %s vs %.2f",
-                  job.frame.index, best.score, result.score, theirs, own)  # fmt: skip
-        if theirs is not None and theirs < own + policy.drift_margin:
-            return result  # it does not look more like the target than the tracked box
-        tried: list[str] = []
-        if not _acceptable(job, detector, best.box, best.score, tried):  # what a search would refuse
-            log.debug("check of frame %d: no re-centring: %s", job.frame.index, "; ".join(tried))
-            return result
-        return _recentre(result, best.box, best.mask, best.score, job, frames, new_tracker, steps)
-    return result

@@ -331,8 +331,8 @@ class TrackSession(QueriesMixin, ResultsMixin):
 
     def _candidate_tests(self, frame: Frame) -> dict[str, Any]:
         """What a job needs to judge a candidate found away from the tracked box, as a search's or a check's
-        re-centring (jobs._acceptable): the query, the calibrated accept, sizes, look-alikes and, while the
-        target has no verified view yet, that the candidate stands out of its frame."""
+        re-centring (candidates.acceptable): the query, the calibrated accept, sizes, look-alikes and, while
+        the target has no verified view yet, that the candidate stands out of its frame."""
         refs = tuple((b.x1 - b.x0, b.y1 - b.y0) for b in (self._last_good, self._acquired_box) if b)
         cal = self.scores.snapshot()
         return {

@@ -1,5 +1,6 @@
 """TrackSession's slow path: jobs, results, the single-slot worker thread, the frame buffer and catching a
-tracker up through buffered frames (the jobs themselves, acquire, check and search, are server.pipeline.jobs).
+tracker up through buffered frames (the jobs themselves, acquire, check and search, are in
+server.pipeline.jobs and server.pipeline.check).
 
 The frame buffer keeps the fast path's recent frames so a result computed on an older frame can be carried
 forward to the present. It knows where it cannot: frames that fell out of it (older than its capacity) and
@@ -97,6 +98,16 @@ class Job:
     geometry: Any = None
     templates: tuple[Any, ...] = ()
     cancelled: threading.Event = field(default_factory=threading.Event)
+
+
+class JobCancelledError(Exception):
+    """The job's `cancelled` event was set: stop at this stage."""
+
+
+def checkpoint(job: Job) -> None:
+    """Raise JobCancelledError when the job was cancelled (called between model stages)."""
+    if job.cancelled.is_set():
+        raise JobCancelledError
 
 
 @dataclass

@@ -7,8 +7,9 @@ import threading
 import numpy as np
 import pytest
 
+from server.pipeline.candidates import size_consistent
 from server.pipeline.detect import Detector
-from server.pipeline.jobs import run_job, size_consistent
+from server.pipeline.jobs import run_job
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import appearance_crop
 from server.pipeline.track import BoxTracker, iou

@@ -1,0 +1,155 @@
+"""The check job (run on the worker thread): verify the tracked box with one DINO pass and, when the tracker
+drifted off the target, re-centre it where the target is, with a tracker caught up to the present.
+
+A drifted box is found two ways, cheapest first: its grey appearance no longer correlates with the target's
+anchor (its first verified view), or the DINO similarity map peaks away from it. Either way the anchor is
+placed at the map's peaks first (server.pipeline.quickfind, no SAM); only when that finds nothing does the
+detector (SAM) look. A move is taken only as a search would take the candidate
+(server.pipeline.candidates.acceptable) and only when it matches clearly better than the tracked box
+(TrackPolicy.drift_margin).
+
+Pixels: XYXY, x right, y down, on the job's frame.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
+
+from server.pipeline.candidates import acceptable, negatives
+from server.pipeline.policy import TrackPolicy
+from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
+from server.pipeline.track import BoxTracker, iou
+from server.pipeline.types import Box, Mask
+from server.pipeline.worker import FrameBuffer, Job, Result, catch_up, checkpoint
+
+log = logging.getLogger(__name__)
+
+
+def _appearance_drift(job: Job, detector: Any, own: float, policy: TrackPolicy) -> QuickHit | None:
+    """Where quickfind places the anchor clearly away from the tracked box, when that box (anchor
+    correlation `own`) lost the target's look; None when it did not, or the anchor is nowhere better.
+
+    The DINO score of a box cannot tell a small target from look-alike ground (a 40 px cup and dark
+    patches of grass both score 0.85-0.93), but its grey appearance can: on simulator sequences the cup's
+    anchor correlates 0.92 (median) with the cup and at most 0.59 with grass.
+    """
+    assert job.appearance is not None
+    assert job.box is not None
+    assert job.query_vec is not None
+    if own >= policy.drift_own_ncc:
+        return None
+    hit = quick_find(
+        detector, job.frame, job.query_vec, job.appearance, job.accept, min_ncc=policy.drift_hit_ncc,
+        away_from=job.box,
+    )  # fmt: skip
+    if hit is None:
+        log.debug("check of frame %d: box ncc %.2f, no better place for the appearance", job.frame.index, own)
+        return None
+    log.debug("check of frame %d: box ncc %.2f, the appearance is at %s (ncc %.2f, match %.2f)",
+              job.frame.index, own, [round(v) for v in hit.box.as_list()], hit.ncc, hit.score)  # fmt: skip
+    return hit
+
+
+def _quick_elsewhere(
+    job: Job, detector: Any, own: float, score: float, policy: TrackPolicy
+) -> QuickHit | None:
+    """Where the anchor sits at a DINO peak away from the tracked box, when it fits there clearly better
+    than in the box (anchor correlation `own`, DINO match `score`), by policy.drift_margin on both; else None.
+
+    The same test as a detection elsewhere, without SAM: a check that re-centred only through the detector
+    took 5 s live (one thread beside tar-sim and the page), while the drone followed the slid box.
+    """
+    assert job.appearance is not None
+    assert job.query_vec is not None
+    tried: list[str] = []
+    accept = max(job.accept, score + policy.drift_margin)
+    min_ncc = max(policy.drift_hit_ncc, own + policy.drift_margin)
+    hit = quick_find(detector, job.frame, job.query_vec, job.appearance, accept, min_ncc=min_ncc,
+                     tried=tried, away_from=job.box)  # fmt: skip
+    if hit is not None and acceptable(job, detector, hit.box, hit.score, tried):
+        where = [round(v) for v in hit.box.as_list()]
+        log.debug("check of frame %d: the anchor is at %s (ncc %.2f vs %.2f, match %.2f vs %.2f)",
+                  job.frame.index, where, hit.ncc, own, hit.score, score)  # fmt: skip
+        return hit
+    log.debug("check of frame %d: no quick re-centring (%s)", job.frame.index, "; ".join(tried) or "no peak")
+    return None
+
+
+def _recentre(
+    result: Result,
+    box: Box,
+    mask: Mask | None,
+    score: float,
+    job: Job,
+    frames: FrameBuffer,
+    new_tracker: Callable[[], BoxTracker],
+    steps: int,
+) -> Result:
+    """A check's result moved to `box` on the job's frame, with a tracker caught up from there (the tracked
+    box's own similarity stays in `box_score`: the check is judged on it if the move cannot be adopted)."""
+    result.box_score = result.score
+    result.box, result.mask, result.score = box, mask, score
+    result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, box, frames, steps, job.cancelled)
+    result.gap = result.tracker is None
+    return result
+
+
+def run_check(
+    job: Job,
+    detector: Any,
+    frames: FrameBuffer,
+    new_tracker: Callable[[], BoxTracker],
+    steps: int,
+    policy: TrackPolicy,
+) -> Result:
+    """DINO-describe the tracked box (no SAM); look for the object elsewhere when the similarity map says so.
+
+    The check costs one DINO pass. With `job.drift` (auto level), when the similarity map to it peaks
+    away from the tracked box (Detector.peak_elsewhere), a detection runs on the same frame; when its best
+    detection (similarity >= job.accept) lies elsewhere than the tracked box (IoU < 0.5) and matches
+    clearly better than the tracked box does (by policy.drift_margin), the result carries it with a
+    caught-up tracker: the tracker drifted (onto the ground beside a small target, typically) and the session
+    re-centres it there. Without the margin a look-alike patch of ground (0.90-0.93 against a 40 px cup
+    that itself scores 0.85-0.93) pulled a tracker that was on the target away from it.
+
+    With the anchor appearance (`job.appearance`) the grey look decides as well: a box that no longer
+    correlates with it moves to where quickfind places it (`_appearance_drift`), and a DINO detection
+    elsewhere is taken only when it correlates with the anchor better than the tracked box does.
+    """
+    assert job.box is not None
+    desc = detector.describe_box(job.frame, job.box)
+    result = Result("check", job.generation, job.frame.index, 0.0, descriptor=desc)
+    result.crop = appearance_crop(job.frame.image, job.box)
+    if job.query_vec is None:
+        return result
+    result.score = detector.match_in_box(job.frame, job.query_vec, job.box)
+    result.negatives, result.hard = negatives(detector, job.frame, job.box, job.query_vec, job.hard_above)
+    if not job.drift:
+        return result
+    anchor = job.appearance
+    own = ncc_at(job.frame.image, job.box, anchor) if anchor is not None else -1.0
+    hit = _appearance_drift(job, detector, own, policy) if anchor is not None else None
+    if hit is not None:
+        return _recentre(result, hit.box, None, hit.score, job, frames, new_tracker, steps)
+    if not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
+        return result
+    quick = _quick_elsewhere(job, detector, own, result.score, policy) if anchor is not None else None
+    if quick is not None:
+        return _recentre(result, quick.box, None, quick.score, job, frames, new_tracker, steps)
+    checkpoint(job)
+    found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
+    if found and iou(found[0].box, job.box) < 0.5 and found[0].score >= result.score + policy.drift_margin:
+        best = found[0]
+        theirs = ncc_at(job.frame.image, best.box, anchor) if anchor is not None else None
+        log.debug("check of frame %d: detection elsewhere %.2f vs %.2f in the box, anchor ncc %s vs %.2f",
+                  job.frame.index, best.score, result.score, theirs, own)  # fmt: skip
+        if theirs is not None and theirs < own + policy.drift_margin:
+            return result  # it does not look more like the target than the tracked box
+        tried: list[str] = []
+        if not acceptable(job, detector, best.box, best.score, tried):  # what a search would refuse
+            log.debug("check of frame %d: no re-centring: %s", job.frame.index, "; ".join(tried))
+            return result
+        return _recentre(result, best.box, best.mask, best.score, job, frames, new_tracker, steps)
+    return result
