@@ -41,7 +41,7 @@ class Calibration:
     """A snapshot of a target's score model, safe to hand to the worker thread.
 
     Attributes:
-        mu_pos, mu_neg: mean similarity of the target and of the negatives.
+        mu_pos, mu_neg: mean similarity of the target and of the negatives (0.0 without that sample).
         sigma: pooled standard deviation (>= SIGMA_FLOOR).
         best_negative: highest negative similarity on the recent frames (-1 without negatives).
         n_pos, n_neg: sample sizes.
@@ -151,11 +151,14 @@ class ScoreModel:
 
     def snapshot(self) -> Calibration:
         """The current model as an immutable Calibration."""
-        if not self._pos or not self._neg_frames:
+        if not self._pos or not self._neg_frames:  # one sample alone: its mean, nothing pooled
             base = empty_calibration()
-            dis = self._distractor_rows()
-            return Calibration(base.mu_pos, base.mu_neg, base.sigma, self._best_negative(), len(self._pos),
-                               sum(len(f) for f in self._neg_frames), dis)  # fmt: skip
+            neg = np.concatenate(list(self._neg_frames)) if self._neg_frames else np.zeros(0)
+            pos = np.asarray(self._pos, np.float64)
+            return Calibration(float(pos.mean()) if pos.size else base.mu_pos,
+                               float(neg.mean()) if neg.size else base.mu_neg, base.sigma,
+                               self._best_negative(), int(pos.size), int(neg.size),
+                               self._distractor_rows())  # fmt: skip
         pos = np.asarray(self._pos, np.float64)
         neg = np.concatenate(list(self._neg_frames))
         var = (float(np.sum((pos - pos.mean()) ** 2)) + float(np.sum((neg - neg.mean()) ** 2))) / max(

@@ -58,8 +58,8 @@ def _quick_elsewhere(
     """Where the anchor sits at a DINO peak away from the tracked box, when it fits there clearly better
     than in the box (anchor correlation `own`, DINO match `score`), by policy.drift_margin on both; else None.
 
-    The same test as a detection elsewhere, without SAM: a check that re-centred only through the detector
-    took 5 s live (one thread beside tar-sim and the page), while the drone followed the slid box.
+    The same test as a detection elsewhere, without SAM, so that a drifted box is left within one DINO pass
+    rather than after a SAM embedding (docs/tracking.md).
     """
     assert job.appearance is not None
     assert job.query_vec is not None

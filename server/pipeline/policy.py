@@ -149,6 +149,19 @@ class TrackPolicy:
         at = cal.similarity_at(self.accept_confidence)
         return max(at, cal.best_negative + self.beat_negatives, self.floor_similarity)
 
+    def unverified_accept(self, cal: Calibration, seed: float | None) -> float:
+        """accept_similarity before any view of the target was verified (no positives yet), when the
+        operator's region (or a keypoint placement) gave the lock: `seed` is that region's own similarity
+        on its frame. A re-detection must then also resemble that region more than the background: at or
+        above the midpoint of `seed` and the negatives' mean, the one-positive model's boundary at even
+        odds (standing out of its own frame alone let a patch of ground that merely differs from the rest
+        of its frame be adopted while the target was hidden). Without a seed, or with positives, it is
+        accept_similarity."""
+        base = self.accept_similarity(cal)
+        if seed is None or cal.n_pos or not cal.n_neg:
+            return base
+        return max(base, 0.5 * (seed + cal.mu_neg))
+
     @classmethod
     def from_settings(cls, vision: Any) -> TrackPolicy:
         """The policy of a `server.settings.VisionSettings` (fields it lacks keep their defaults)."""

@@ -114,6 +114,9 @@ class TrackSession(QueriesMixin, ResultsMixin):
         # What placed the box the tracker holds: "operator" (their box or click), "geometry" (a picture's
         # keypoints) or "appearance" (a DINO region alone: a guess until a check passes, see _on_check).
         self._lock_evidence = "appearance"
+        # The acquired region's own similarity on its frame, when the operator or keypoints placed it: the
+        # only view of the target a search can compare with before a check verifies one (unverified_accept).
+        self._seed_similarity: float | None = None
         self._confidence: float | None = None
         self._fails = self._lost_frames = self._redetections = self._search_passes = 0
         self._since = 0.0  # frame time the current phase began, s
@@ -240,7 +243,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
     def _reset_target(self) -> None:
         self._drop_tracker()
         self._last_good = self._acquired_box = self._appearance = self._confidence = None
-        self._templates, self._lock_evidence = (), "appearance"
+        self._templates, self._lock_evidence, self._seed_similarity = (), "appearance", None
         self._lost_frames = self._search_passes = 0
         self.memory.reset()
         self.box_memory.reset()
@@ -336,7 +339,8 @@ class TrackSession(QueriesMixin, ResultsMixin):
         refs = tuple((b.x1 - b.x0, b.y1 - b.y0) for b in (self._last_good, self._acquired_box) if b)
         cal = self.scores.snapshot()
         return {
-            "query_vec": self.memory.query(), "accept": self.policy.accept_similarity(cal),
+            "query_vec": self.memory.query(),
+            "accept": self.policy.unverified_accept(cal, self._seed_similarity),
             "appearance": self._appearance, "size_refs": refs,
             "calibration": cal, "max_area_px": self._max_area(frame),
             "box_query": (self.box_memory if len(self.box_memory) else self.memory).query(),

@@ -75,7 +75,12 @@ class ResultsMixin:
         if trusted:
             if r.negatives is not None:
                 self.scores.add_negatives(r.negatives)
+            self._seed_similarity = r.box_score
             self._learn(r)
+            if r.box_score is not None and r.negatives is not None and r.negatives.size:
+                log.debug("acquisition of frame %d: own similarity %.2f, negatives %.2f +- %.2f (max %.2f)",
+                          r.frame_index, r.box_score, r.negatives.mean(), r.negatives.std(),
+                          r.negatives.max())  # fmt: skip
         if self._phase == Phase.CONFIRMING:  # a box query: the fast path already tracks it
             return False
         negs = r.negatives if r.negatives is not None else np.zeros(0)

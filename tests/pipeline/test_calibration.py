@@ -123,3 +123,16 @@ def test_policy_refuses_values_that_are_not_probabilities() -> None:
 
     p = TrackPolicy.from_settings(Vision())
     assert (p.tau_frames, p.loss_confidence, p.loss_checks) == (7, 0.4, TrackPolicy().loss_checks)
+
+
+def test_before_a_verified_view_a_redetection_must_resemble_the_operators_region_more_than_ground() -> None:
+    """No positives yet: the operator's region (own similarity 0.95 on its frame) is the only view of the
+    target, so a candidate must lie above the midpoint of it and the negatives' mean (0.2): 0.575."""
+    policy = TrackPolicy()
+    cal = _model([], [0.15, 0.2, 0.25]).snapshot()
+    assert cal.n_pos == 0
+    assert cal.mu_neg == pytest.approx(0.2)
+    assert policy.unverified_accept(cal, None) == pytest.approx(policy.accept_similarity(cal))
+    assert policy.unverified_accept(cal, 0.95) == pytest.approx(0.575)
+    verified = _model([0.7], [0.15, 0.2, 0.25]).snapshot()  # a check passed: the calibration decides
+    assert policy.unverified_accept(verified, 0.95) == pytest.approx(policy.accept_similarity(verified))

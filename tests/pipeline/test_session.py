@@ -805,3 +805,47 @@ def test_a_template_region_that_fails_its_first_check_is_not_remembered_as_a_loo
     assert "acquire_search" in phases[phases.index("confirming") :]  # the first check failed...
     assert out[-1][0].state == TrackStatus.TRACKING  # ...and the same object was found and verified
     assert iou(out[-1][0].box, truth[39]) > 0.5
+
+
+class _GrassFake(FakeDetector):
+    """While the target is hidden, a patch of ground scores `grass` against the target's memory, far above
+    the rest of its frame (0): it stands out of that frame, yet is far less like the operator's box (1.0)."""
+
+    grass_box: Box = Box(450, 340, 570, 440)  # the size of the target, away from its path
+    grass: float = 0.37
+
+    def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box) -> float:
+        if self.truth.get(frame.index) is None and iou(box, self.grass_box) > 0.5:
+            return self.grass
+        return super().match_in_box(frame, descriptor, box)
+
+    def describe_box(self, frame: Frame, box: Box) -> np.ndarray:
+        if self.truth.get(frame.index) is None and iou(box, self.grass_box) > 0.5:
+            return np.eye(384, dtype=np.float32)[2]  # unlike the look-alike the hidden lock was (OTHER)
+        return super().describe_box(frame, box)
+
+    def detect(self, frame: Frame, descriptors: np.ndarray) -> list[Detection]:
+        if self.truth.get(frame.index) is None:
+            self._enter("detect")
+            return [Detection(self.grass_box, self._mask(frame, self.grass_box), self.grass, 0, None)]
+        return super().detect(frame, descriptors)
+
+
+def test_before_any_verified_view_a_search_never_adopts_ground_far_less_like_the_operators_box() -> None:
+    """The operator's box is tracked, the target hides before its first check, and a search runs with no
+    verified view of it. A patch of ground that stands out of its own frame (0.37 against 0) is still far
+    less like the operator's region (1.0) than like the background: refused. The target is found again when
+    it comes back."""
+    frames, truth = make_frames(
+        90, occlusion=(1, 45), distractors=(), motion=scenes.ellipse_motion(rx=40, ry=20)
+    )
+    det = _GrassFake(truth)
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        out = feed(session, frames, every=1)
+    assert "detect" in det.calls  # the full searches ran while it was hidden, and saw the ground
+    hidden = [s for s, _ in out[3:45]]
+    assert TrackStatus.REDETECTING in [s.state for s in hidden]
+    assert all(s.box is None or iou(s.box, _GrassFake.grass_box) < 0.5 for s in hidden)
+    assert out[-1][0].state == TrackStatus.TRACKING
+    assert iou(out[-1][0].box, truth[89]) > 0.5
