@@ -4,9 +4,9 @@ For each scenario: a drone following a path over the moving target (5 m up, yawi
 pitching a few degrees), rendered frame by frame as tar-sim does, by the clean camera (`--camera clean`:
 sim.camera.Renderer) and by the sensor camera (the default: sim.sensor.SensorCamera, with each stage's
 median time: scene = the plain render, light = lighting + auto-exposure metering, blur, shutter = rolling
-shutter, expose = light x vignetting x gain + shot/read noise, truth = the target's View, out = the RGB
-copy handed to the stream). Prints a markdown table in ms per frame; the first frames (warm-up) are not
-counted.
+shutter, lens = radial distortion (a remap from the larger canvas), expose = light x vignetting x gain +
+shot/read noise, truth = the target's View, out = the RGB copy handed to the stream). Prints a markdown
+table in ms per frame; the first frames (warm-up) are not counted.
 
     .venv/bin/python benchmarks/bench_render.py [--frames N] [--scenario NAME ...]
 """
@@ -25,7 +25,7 @@ from sim.scenario import load_scenario, scenario_names
 from sim.sensor import SensorCamera
 from sim.world import World
 
-STAGES = ("scene", "light", "blur", "shutter", "expose", "truth", "out")
+STAGES = ("scene", "light", "blur", "shutter", "lens", "expose", "truth", "out")
 WARM_UP = 10
 
 

@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from sim.scenario import CameraSpec
 from sim.world import Quad, World
+
+if TYPE_CHECKING:
+    from sim.lens import Lens
 
 
 @dataclass(frozen=True)
@@ -228,7 +232,7 @@ class Renderer:
             pos, neg = self._noise[int(self._rng.integers(len(self._noise)))]
             img = cv2.subtract(cv2.add(img, pos.reshape(img.shape)), neg.reshape(img.shape))
         self._prev = (t, pose)
-        view = self._view(pose, t)
+        view = view_of(self.world, self.camera, pose, t)
         return (cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img), view
 
     def radiance(self, pose: CameraPose, t: float) -> np.ndarray:
@@ -241,7 +245,7 @@ class Renderer:
 
     def observe(self, drone: DronePose, t: float) -> View:
         """The View of the target at time t (s) without rendering an image."""
-        return self._view(self.camera.pose(drone), t)
+        return view_of(self.world, self.camera, self.camera.pose(drone), t)
 
     def _draw_ground(self, pose: CameraPose) -> np.ndarray:
         cam, world = self.camera, self.world
@@ -363,29 +367,28 @@ class Renderer:
         cv2.line(kernel, (round(c - d[0]), round(c - d[1])), (round(c + d[0]), round(c + d[1])), 1.0, 1)
         return cv2.filter2D(img, -1, kernel / kernel.sum())
 
-    def _view(self, pose: CameraPose, t: float) -> View:
-        cam, world = self.camera, self.world
-        tn, te, tyaw = world.target_pose(t)
-        target = world.target_quad(t)
-        uv, z = cam.project(pose, target.corners_ned)
-        box = None if np.any(z <= 0.01) else projected_box(uv, cam.width, cam.height)
-        if box is None:
-            return View(None, False, 0.0, (tn, te, 0.0), tyaw)
-        x0, y0 = int(box[0]), int(box[1])
-        mask = np.zeros((math.ceil(box[3]) - y0 + 1, math.ceil(box[2]) - x0 + 1), np.uint8)
-        cv2.fillConvexPoly(mask, _fixed_point(uv - [x0, y0]), 255, cv2.LINE_8, 4)
-        inside = cv2.countNonZero(mask)
-        occ = np.zeros_like(mask)
-        for quad in world.quads(t, pose.C):
-            if quad.role == "occluder" and quad.height_m > target.height_m:
-                ouv, oz = cam.project(pose, quad.corners_ned)
-                if np.all(oz > 0.01):
-                    cv2.fillConvexPoly(
-                        occ, np.round((ouv - [x0, y0]) * 16).astype(np.int32), 255, cv2.LINE_8, 4
-                    )
-        covered = cv2.countNonZero(cv2.bitwise_and(mask, occ))
-        area = 0.5 * abs(
-            float(np.dot(uv[:, 0], np.roll(uv[:, 1], 1)) - np.dot(uv[:, 1], np.roll(uv[:, 0], 1)))
-        )
-        fraction = float(np.clip((inside - covered) / max(area, 1.0), 0.0, 1.0))
-        return View(box, fraction >= cam.spec.visible_min_fraction, fraction, (tn, te, 0.0), tyaw)
+
+def view_of(world: World, cam: PinholeCamera, pose: CameraPose, t: float, lens: Lens | None = None) -> View:
+    """What `cam` at `pose` sees of the target at time t (s); with a lens, the box is the distorted image's
+    (the visible fraction is the pinhole image's)."""
+    tn, te, tyaw = world.target_pose(t)
+    target = world.target_quad(t)
+    uv, z = cam.project(pose, target.corners_ned)
+    box = None if np.any(z <= 0.01) else projected_box(uv, cam.width, cam.height)
+    if box is None:
+        return View(None, False, 0.0, (tn, te, 0.0), tyaw)
+    x0, y0 = int(box[0]), int(box[1])
+    mask = np.zeros((math.ceil(box[3]) - y0 + 1, math.ceil(box[2]) - x0 + 1), np.uint8)
+    cv2.fillConvexPoly(mask, _fixed_point(uv - [x0, y0]), 255, cv2.LINE_8, 4)
+    inside = cv2.countNonZero(mask)
+    occ = np.zeros_like(mask)
+    for quad in world.quads(t, pose.C):
+        if quad.role == "occluder" and quad.height_m > target.height_m:
+            ouv, oz = cam.project(pose, quad.corners_ned)
+            if np.all(oz > 0.01):
+                cv2.fillConvexPoly(occ, np.round((ouv - [x0, y0]) * 16).astype(np.int32), 255, cv2.LINE_8, 4)
+    covered = cv2.countNonZero(cv2.bitwise_and(mask, occ))
+    area = 0.5 * abs(float(np.dot(uv[:, 0], np.roll(uv[:, 1], 1)) - np.dot(uv[:, 1], np.roll(uv[:, 0], 1))))
+    fraction = float(np.clip((inside - covered) / max(area, 1.0), 0.0, 1.0))
+    seen = lens.box(uv) if lens is not None else box
+    return View(seen, fraction >= cam.spec.visible_min_fraction, fraction, (tn, te, 0.0), tyaw)

@@ -148,7 +148,8 @@ def run_loop(
             video.push(image, frame)
         else:
             view = renderer.observe(pose, t)
-        boxes = distractor_boxes(world, renderer.camera, pose, t) if scenario.distractors else []
+        lens = getattr(renderer, "lens", None)  # the sensor camera's; the clean render has none
+        boxes = distractor_boxes(world, renderer.camera, pose, t, lens) if scenario.distractors else []
         truth.publish(truth_record(t, time.time(), frame, pose, view, boxes, _sensor_state(renderer, video)))
         frame += 1
         deadline = max(deadline + period, time.monotonic())

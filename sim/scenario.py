@@ -92,6 +92,8 @@ class SensorSpec(_Spec):
     to bottom over `readout_s` (0: global shutter). Noise: shot noise of `full_well_e` electrons at 255
     grey levels (gain 1) plus `read_noise_e` electrons of read noise, both amplified by the gain.
     Vignetting: `vignetting` is the share of light lost in the image corners (radial, quadratic).
+    Lens: radial distortion `distortion_k1`, `distortion_k2` on normalised image coordinates (sim/lens.py;
+    k1 < 0 barrel, as a wide-angle lens; both 0: a pinhole).
     `seed` seeds the noise (tar-sim --seed adds to it).
     """
 
@@ -105,6 +107,8 @@ class SensorSpec(_Spec):
     full_well_e: float = Field(4000.0, gt=10.0, le=1e6)
     read_noise_e: float = Field(4.0, ge=0.0, le=1000.0)
     vignetting: float = Field(0.3, ge=0.0, lt=1.0)
+    distortion_k1: float = Field(-0.08, ge=-0.3, le=0.3)
+    distortion_k2: float = Field(0.0, ge=-0.3, le=0.3)
     seed: int = Field(0, ge=0)
 
     @model_validator(mode="after")

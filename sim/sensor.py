@@ -2,14 +2,18 @@
 
 `SensorCamera` is what tar-sim streams by default (`--camera sensor`; `--camera clean` streams
 sim.camera.Renderer's render as before). Per frame, in the order light reaches the pixels:
-    1. the scene (Renderer.radiance: full-sun radiance at the reference exposure, 0..255 per channel);
+    1. the scene (Renderer.radiance: full-sun radiance at the reference exposure, 0..255 per channel),
+       on the lens's larger canvas when the lens distorts (sim.lens.Lens);
     2. motion blur over the exposure the auto-exposure chose (sim.optics.MotionBlur);
     3. rolling-shutter skew (sim.optics.RollingShutter);
+    3b. the lens's radial distortion, to the camera's size (blur and skew are computed on the pinhole
+       canvas: the distortion bends their few-pixel streaks by a fraction of a pixel);
     4. x sunlight (sim.lighting: cloud shadows, shade edge) x vignetting x exposure/reference x gain;
     5. shot noise (Poisson, as Gaussian) and read noise, amplified by the gain; clipped to 0..255.
 H.264 at a capped bitrate follows in sim.rtsp. Settings: sim.scenario.SensorSpec (each effect has one,
 0 or False turns it off); every random draw comes from generators seeded by SensorSpec.seed + seed.
-The truth (View) is the scene's geometry at the frame's time, untouched by the effects.
+The truth (View) is the scene's geometry at the frame's time, untouched by the effects but the lens's
+(its boxes are where the distorted image shows the target and the look-alikes).
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ from typing import TypeVar
 import cv2
 import numpy as np
 
-from sim.camera import CameraPose, DronePose, PinholeCamera, Renderer, View
+from sim.camera import CameraPose, DronePose, PinholeCamera, Renderer, View, view_of
+from sim.lens import Lens
 from sim.lighting import Lighting
 from sim.optics import MotionBlur, RollingShutter
 from sim.scenario import LightingSpec, SensorSpec
@@ -148,12 +153,15 @@ class SensorCamera:
         self, world: World, camera: PinholeCamera, sensor: SensorSpec, lighting: LightingSpec, seed: int = 0
     ) -> None:
         self.world, self.camera, self.spec = world, camera, sensor
-        self.renderer = Renderer(world, camera, seed=seed)
+        k1, k2 = sensor.distortion_k1, sensor.distortion_k2
+        self.lens = Lens(camera, k1, k2) if k1 or k2 else None
+        canvas = camera if self.lens is None else self.lens.canvas
+        self.renderer = Renderer(world, canvas, seed=seed)
         shape = (camera.height, camera.width) + (() if world.grayscale else (3,))
         self.ae = AutoExposure(sensor)
         self.noise = SensorNoise(sensor, shape, sensor.seed + seed)
-        self.blur = MotionBlur(camera)
-        self.shutter = RollingShutter(camera, sensor.readout_s)
+        self.blur = MotionBlur(canvas)
+        self.shutter = RollingShutter(canvas, sensor.readout_s)
         self.lighting = Lighting(lighting, seed)
         self._vignette = vignetting_map(camera, sensor.vignetting)
         self._meter_w = self._meter_weights()
@@ -178,8 +186,8 @@ class SensorCamera:
     def render(self, drone: DronePose, t: float) -> tuple[np.ndarray, View]:
         """The frame at scenario time t (s) from a drone pose: (HxWx3 uint8 RGB, the View of the target).
 
-        `stage_ms` then holds each stage's time for this frame (scene, light, blur, shutter, expose, truth,
-        out: the RGB copy handed to the stream).
+        `stage_ms` then holds each stage's time for this frame (scene, light, blur, shutter, lens, expose,
+        truth, out: the RGB copy handed to the stream).
         """
         clock = _StageClock()
         pose = self.camera.pose(drone)
@@ -187,7 +195,10 @@ class SensorCamera:
         light = self.lighting.image(self.camera, pose, t)
         gain_map = self._vignette if light is None else cv2.multiply(self._vignette, light)
         dt = t - self._prev[0] if self._prev is not None else 0.0
-        self.exposure = self.ae.update(self._metered(img, gain_map), dt)
+        m = 0 if self.lens is None else self.lens.margin_px  # meter the camera's frame of the canvas
+        self.exposure = self.ae.update(
+            self._metered(img[m : img.shape[0] - m, m : img.shape[1] - m], gain_map), dt
+        )
         clock.lap("light", None)
         if self._prev is not None and dt > 0.0:
             before = self._prev[1]
@@ -195,9 +206,11 @@ class SensorCamera:
                 img = self.blur.apply(img, pose, before, dt, self.exposure.time_s, self._moving(t))
             clock.lap("blur", None)
             img = clock.lap("shutter", self.shutter.apply(img, pose, before, dt))
+        if self.lens is not None:
+            img = clock.lap("lens", self.lens.apply(img))
         self._prev = (t, pose)
         img = clock.lap("expose", self._expose(img, gain_map))
-        view = clock.lap("truth", self.renderer.observe(drone, t))
+        view = clock.lap("truth", self.observe(drone, t))
         out = clock.lap("out", cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img.copy())
         self.stage_ms = clock.ms
         return out, view
@@ -212,8 +225,8 @@ class SensorCamera:
         return self.noise.apply(self._signal, self.exposure.gain)
 
     def observe(self, drone: DronePose, t: float) -> View:
-        """The View of the target at time t (s) without rendering an image."""
-        return self.renderer.observe(drone, t)
+        """The View of the target at time t (s) without rendering an image (boxes through the lens)."""
+        return view_of(self.world, self.camera, self.camera.pose(drone), t, self.lens)
 
     def _metered(self, img: np.ndarray, gain_map: np.ndarray) -> float:
         """Centre-weighted mean of the scene (0..1) at exposure level 1, from a coarse grid."""

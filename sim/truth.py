@@ -11,8 +11,9 @@ Record fields (frames: local NED metres; pixels XYXY in the camera image, OpenCV
     frame: frame index, from 0.
     drone: {n, e, d, yaw_deg, roll_deg, pitch_deg} of the vehicle.
     target: {n, e, d, yaw_deg} of the target's centre.
-    target_box: [x0, y0, x1, y1] of the target's projected corners clipped to the image, or null when no
-        part of it is in the image (given while an occluder covers it: see `visible`).
+    target_box: [x0, y0, x1, y1] of the target's projected corners (through the sensor camera's lens)
+        clipped to the image, or null when no part of it is in the image (given while an occluder covers
+        it: see `visible`).
     visible: the target's visible_fraction >= the scenario camera's visible_min_fraction (default 0.5).
     visible_fraction: share of the target's projected area inside the image and not covered, [0, 1].
     distractors: one {id, n, e, box} per distractor of the scenario (id: its index in the scenario's
@@ -32,6 +33,7 @@ from typing import IO, Any
 import numpy as np
 
 from sim.camera import DronePose, PinholeCamera, View, projected_box
+from sim.lens import Lens
 from sim.world import World
 
 DEFAULT_TRUTH_UDP = ("127.0.0.1", 14600)
@@ -59,14 +61,18 @@ def _r(x: float, nd: int = 4) -> float:
     return round(float(x), nd)
 
 
-def distractor_boxes(world: World, camera: PinholeCamera, drone: DronePose, t: float) -> list[dict[str, Any]]:
+def distractor_boxes(
+    world: World, camera: PinholeCamera, drone: DronePose, t: float, lens: Lens | None = None
+) -> list[dict[str, Any]]:
     """Every distractor's id, centre and projected box at time t (s) seen from a drone pose (see the module
-    docstring's `distractors`)."""
+    docstring's `distractors`); with a lens, where the distorted image shows it."""
     pose = camera.pose(drone)
     out = []
     for i, quad in enumerate(world.distractor_quads(t)):
         uv, z = camera.project(pose, quad.corners_ned)
-        box = None if np.any(z <= 0.01) else projected_box(uv, camera.width, camera.height)
+        box = None
+        if not np.any(z <= 0.01):
+            box = projected_box(uv, camera.width, camera.height) if lens is None else lens.box(uv)
         n, e = quad.corners_ned[:, :2].mean(axis=0)
         out.append({"id": i, "n": _r(n), "e": _r(e), "box": None if box is None else [_r(v, 2) for v in box]})
     return out

@@ -18,7 +18,10 @@ from sim.sensor import AutoExposure, SensorCamera
 from sim.world import World
 
 # Every effect off: what remains is the exposure scaling of the plain render.
-QUIET = {"full_well_e": 1e6, "read_noise_e": 0.0, "vignetting": 0.0, "readout_s": 0.0, "motion_blur": False}
+QUIET = {
+    "full_well_e": 1e6, "read_noise_e": 0.0, "vignetting": 0.0, "readout_s": 0.0, "motion_blur": False,
+    "distortion_k1": 0.0,
+}  # fmt: skip
 
 
 def _scenario(name: str = "apriltag_sine", **camera: object) -> Scenario:
