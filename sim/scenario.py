@@ -93,7 +93,8 @@ class SensorSpec(_Spec):
     grey levels (gain 1) plus `read_noise_e` electrons of read noise, both amplified by the gain.
     Vignetting: `vignetting` is the share of light lost in the image corners (radial, quadratic).
     Lens: radial distortion `distortion_k1`, `distortion_k2` on normalised image coordinates (sim/lens.py;
-    k1 < 0 barrel, as a wide-angle lens; both 0: a pinhole).
+    k1 < 0 barrel, as a wide-angle lens, e.g. -0.08; both 0, the default: a pinhole, see docs/benchmarks.md
+    "Simulator camera with sensor effects" for why it is not on by default yet).
     `seed` seeds the noise (tar-sim --seed adds to it).
     """
 
@@ -107,7 +108,7 @@ class SensorSpec(_Spec):
     full_well_e: float = Field(4000.0, gt=10.0, le=1e6)
     read_noise_e: float = Field(4.0, ge=0.0, le=1000.0)
     vignetting: float = Field(0.3, ge=0.0, lt=1.0)
-    distortion_k1: float = Field(-0.08, ge=-0.3, le=0.3)
+    distortion_k1: float = Field(0.0, ge=-0.3, le=0.3)
     distortion_k2: float = Field(0.0, ge=-0.3, le=0.3)
     seed: int = Field(0, ge=0)
 

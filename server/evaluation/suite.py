@@ -327,8 +327,8 @@ def machine_line() -> str:
 
 CAMERA_NOTE = {
     "sensor": "tar-sim's default camera, with a real camera's effects (sim/sensor.py: lighting, auto-exposure"
-    " with a 0.4 s lag, motion blur, rolling shutter 25 ms, barrel lens distortion k1 -0.08, vignetting 30 %,"
-    " shot and read noise; H.264 CBR 2048 kbit/s)",
+    " with a 0.4 s lag, motion blur, rolling shutter 25 ms, vignetting 30 %, shot and read noise; H.264 CBR"
+    " 2048 kbit/s)",
     "clean": "tar-sim's clean camera (`--camera clean`: the plain render with 2 grey levels of noise;"
     " H.264 CBR 2048 kbit/s)",
 }

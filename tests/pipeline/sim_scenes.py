@@ -103,6 +103,7 @@ def sim_sequence(
     sway: float = 1.0,
     seed: int = 0,
     sensor: bool = False,
+    distortion_k1: float | None = None,
     tilt_steps: tuple[tuple[float, float], ...] = (),
     tilt_tau_s: float = 1.0 / 6.5,
 ) -> Iterator[tuple[np.ndarray, Box | None]]:
@@ -116,6 +117,7 @@ def sim_sequence(
         alt_m, lag_s, sway: the follower (see `follow_poses`).
         seed: the renderer's noise seed.
         sensor: render through tar-sim's SensorCamera (blur, exposure, noise...) instead of the clean render.
+        distortion_k1: the sensor camera's lens (SensorSpec.distortion_k1; None: the scenario's).
         tilt_steps: (scenario time s, pitch change deg) pairs: the drone pitches by that much from then on,
             as after a velocity step (a braking or a start); the tilt follows with `tilt_tau_s`, the
             simulator's attitude loop (sim.dynamics.Limits.attitude_tau_s; 0: at once).
@@ -126,8 +128,11 @@ def sim_sequence(
     sc = load_scenario(scenario)
     world = World(sc, grayscale=sc.camera.grayscale)
     pinhole = PinholeCamera(sc.camera)
+    spec = sc.camera.sensor
+    if distortion_k1 is not None:
+        spec = spec.model_copy(update={"distortion_k1": distortion_k1})
     renderer: Renderer | SensorCamera = (
-        SensorCamera(world, pinhole, sc.camera.sensor, sc.lighting, seed=seed)
+        SensorCamera(world, pinhole, spec, sc.lighting, seed=seed)
         if sensor
         else Renderer(world, pinhole, seed=seed)
     )

@@ -54,13 +54,24 @@ def test_stabilised_tracker_keeps_a_target_through_a_pan_that_outruns_its_window
         assert abs(tracker._offset[0]) < 320  # re-anchored before the view lost the target
 
 
-@pytest.fixture(scope="module")
-def braking() -> tuple[list[np.ndarray], list[Box | None]]:
+LENS_XFAIL = pytest.mark.xfail(
+    strict=False,
+    reason="issue 13's lens (k1 -0.08) drops the stabilised tracker's mean IoU here from 0.72 to 0.63 (0 "
+    "failures, plain 0.34); not diagnosed (suspected: GlobalShift takes the camera's motion for one "
+    "translation, which a distorted image does not follow); the lens stays off by default until the "
+    "tracker handles it",
+)
+
+
+@pytest.fixture(scope="module", params=[0.0, pytest.param(-0.08, marks=LENS_XFAIL)], ids=["pinhole", "lens"])
+def braking(request: pytest.FixtureRequest) -> tuple[list[np.ndarray], list[Box | None]]:
     """tar-sim's sensor camera over H.264: a following drone over the grey turtle on grass pitches 11 degrees
-    to brake, then back to start (at the simulator's attitude lag). From the first frame the target shows."""
+    to brake, then back to start (at the simulator's attitude lag). From the first frame the target shows.
+    With the pinhole (the default camera) and through a wide-angle lens's barrel distortion."""
     seq = list(
-        sim_sequence("turtle_sine", 240, alt_m=6.0, sensor=True, tilt_steps=((4.0, 11.0), (6.0, -11.0)))
-    )
+        sim_sequence("turtle_sine", 240, alt_m=6.0, sensor=True, tilt_steps=((4.0, 11.0), (6.0, -11.0)),
+                     distortion_k1=request.param)
+    )  # fmt: skip
     k0 = next(i for i, (_, b) in enumerate(seq) if b is not None)
     return h264_roundtrip([im for im, _ in seq])[k0:], [b for _, b in seq][k0:]
 

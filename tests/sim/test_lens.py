@@ -13,7 +13,7 @@ from sim.sensor import SensorCamera
 from sim.world import World
 from tests.sim.test_sensor import QUIET, _scenario, _sensor
 
-K1 = -0.08  # the default: a wide-angle lens's mild barrel distortion
+K1 = -0.08  # a wide-angle lens's mild barrel distortion (SensorSpec.distortion_k1)
 
 
 @pytest.fixture(scope="module")
@@ -77,4 +77,5 @@ def test_the_truth_box_is_where_the_distorted_image_shows_the_target(camera: Pin
 def test_no_distortion_means_no_lens(camera: PinholeCamera) -> None:
     sc = _scenario("turtle_sine")
     assert _sensor(sc, distortion_k1=0.0, distortion_k2=0.0).lens is None
-    assert _sensor(sc).lens is not None  # on by default
+    assert _sensor(sc).lens is None  # off by default (docs/benchmarks.md says why)
+    assert _sensor(sc, distortion_k1=K1).lens is not None
