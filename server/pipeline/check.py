@@ -115,8 +115,9 @@ def run_check(
     that itself scores 0.85-0.93) pulled a tracker that was on the target away from it.
 
     With the anchor appearance (`job.appearance`) the grey look decides as well: a box that no longer
-    correlates with it moves to where quickfind places it (`_appearance_drift`), and a DINO detection
-    elsewhere is taken only when it correlates with the anchor better than the tracked box does.
+    correlates with it moves to where quickfind places it (`_appearance_drift`); where the map peaks
+    elsewhere, the anchor is placed at those peaks before any detection (`_quick_elsewhere`, no SAM); and a
+    DINO detection elsewhere is taken only when it correlates with the anchor better than the tracked box.
     """
     assert job.box is not None
     desc = detector.describe_box(job.frame, job.box)
