@@ -161,7 +161,8 @@ class SensorCamera:
         self.ae = AutoExposure(sensor)
         self.noise = SensorNoise(sensor, shape, sensor.seed + seed)
         self.blur = MotionBlur(canvas)
-        self.shutter = RollingShutter(canvas, sensor.readout_s)
+        # readout_s reads the sensor's rows; the canvas's extra rows (margin_px each side) take longer
+        self.shutter = RollingShutter(canvas, sensor.readout_s * canvas.height / camera.height)
         self.lighting = Lighting(lighting, seed)
         self._vignette = vignetting_map(camera, sensor.vignetting)
         self._meter_w = self._meter_weights()

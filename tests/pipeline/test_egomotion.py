@@ -54,16 +54,7 @@ def test_stabilised_tracker_keeps_a_target_through_a_pan_that_outruns_its_window
         assert abs(tracker._offset[0]) < 320  # re-anchored before the view lost the target
 
 
-LENS_XFAIL = pytest.mark.xfail(
-    strict=False,
-    reason="issue 13's lens (k1 -0.08) drops the stabilised tracker's mean IoU here from 0.72 to 0.63 (0 "
-    "failures, plain 0.34); not diagnosed (suspected: GlobalShift takes the camera's motion for one "
-    "translation, which a distorted image does not follow); the lens stays off by default until the "
-    "tracker handles it",
-)
-
-
-@pytest.fixture(scope="module", params=[0.0, pytest.param(-0.08, marks=LENS_XFAIL)], ids=["pinhole", "lens"])
+@pytest.fixture(scope="module", params=[0.0, -0.08], ids=["pinhole", "lens"])
 def braking(request: pytest.FixtureRequest) -> tuple[list[np.ndarray], list[Box | None]]:
     """tar-sim's sensor camera over H.264: a following drone over the grey turtle on grass pitches 11 degrees
     to brake, then back to start (at the simulator's attitude lag). From the first frame the target shows.
