@@ -15,8 +15,13 @@ from server.settings import Settings
 
 
 def build_track_session(settings: Settings, detector: object | None = None) -> TrackSession:
-    """A TrackSession on the real models (loaded here unless a detector is given). Raises ModelError."""
-    if detector is None:
+    """A TrackSession on the real models: `detector` when given, else loaded in their own process
+    (`models.process`) or here. Raises ModelError."""
+    if detector is None and settings.models.process:
+        from server.pipeline.model_process import ModelProcess
+
+        detector = ModelProcess(settings)
+    elif detector is None:
         from server.pipeline.detect import build_detector
 
         detector = build_detector(settings)

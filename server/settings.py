@@ -29,6 +29,9 @@ class ModelSettings(Section):
     dino_short_side_px: DINO input short side (multiple of 14; 336 -> 448x336 for 640x480, 32x24 patches).
     precision: "int8" (default) runs the installed int8 copies of the DINO and SAM image encoders, "fp32"
         the float32 originals; user files (the *_path settings) run as they are.
+    process: a tracking session (the GCS's, `tar-gcs track`'s) runs the models in a process of their own
+        (server/pipeline/model_process.py), so that a model job never holds the interpreter lock the fast
+        path needs; False runs them on the session's worker thread, in one process.
     """
 
     cache_dir: Path | None = None
@@ -42,6 +45,7 @@ class ModelSettings(Section):
     nice: int = Field(0, ge=0, le=19)
     dino_short_side_px: int = Field(336, ge=112, le=1008, multiple_of=14)
     precision: Literal["int8", "fp32"] = "int8"
+    process: bool = True
 
 
 class VisionSettings(Section):

@@ -98,7 +98,6 @@ def _queries(args: argparse.Namespace, max_pixels: int) -> list[tuple[str, Any]]
 
 def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
     from server.factory import build_track_session
-    from server.pipeline.detect import build_detector
     from server.pipeline.errors import SourceError
     from server.pipeline.source import open_source
     from server.pipeline.types import Box, Click
@@ -109,8 +108,8 @@ def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
     settings = load_settings(args.config, **overrides)
     queries = _queries(args, int(settings.server.template_max_mpx * 1e6))
     source = open_source(args.source, paced=not args.fast)
-    with source:
-        detector = build_detector(settings)
+    # the models first: a missing file is said before any work
+    with source, build_track_session(settings) as session:
         first = source.read(timeout_s=10.0)
         if first is None:
             raise SourceError(f"no frame came from {args.source}")
@@ -119,11 +118,9 @@ def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
                 q.validate(first.width, first.height)
         rate = float(getattr(source, "frame_rate", 30.0) or 30.0)
         outputs.open(first.width, first.height, rate)
-        session = build_track_session(settings, detector)
-        with session:
-            session.set_queries(queries)
-            stats = _loop(session, source, first, outputs, args.max_frames, rate, args.fast)
-            error = session.error
+        session.set_queries(queries)
+        stats = _loop(session, source, first, outputs, args.max_frames, rate, args.fast)
+        error = session.error
         stats["dropped"] = source.stats().dropped
     stats["wall_s"] = time.monotonic() - started
     return _summary(stats, error)

@@ -1,5 +1,5 @@
 """The check job (run on the worker thread): verify the tracked box with one DINO pass and, when the tracker
-drifted off the target, re-centre it where the target is, with a tracker caught up to the present.
+drifted off the target, re-centre it where the target is (the result asks for a tracker there: Result.follow).
 
 A drifted box is found two ways, cheapest first: its grey appearance no longer correlates with the target's
 anchor (its first verified view), or the DINO similarity map peaks away from it. Either way the anchor is
@@ -14,15 +14,14 @@ Pixels: XYXY, x right, y down, on the job's frame.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from typing import Any
 
 from server.pipeline.candidates import acceptable, negatives
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
-from server.pipeline.track import BoxTracker, iou
+from server.pipeline.track import iou
 from server.pipeline.types import Box, Mask
-from server.pipeline.worker import FrameBuffer, Job, Result, catch_up, checkpoint
+from server.pipeline.worker import Job, Result, checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -77,33 +76,15 @@ def _quick_elsewhere(
     return None
 
 
-def _recentre(
-    result: Result,
-    box: Box,
-    mask: Mask | None,
-    score: float,
-    job: Job,
-    frames: FrameBuffer,
-    new_tracker: Callable[[], BoxTracker],
-    steps: int,
-) -> Result:
-    """A check's result moved to `box` on the job's frame, with a tracker caught up from there (the tracked
-    box's own similarity stays in `box_score`: the check is judged on it if the move cannot be adopted)."""
+def _recentre(result: Result, box: Box, mask: Mask | None, score: float) -> Result:
+    """A check's result moved to `box` on the job's frame, to be tracked from there (the tracked box's own
+    similarity stays in `box_score`: the check is judged on it if the move cannot be adopted)."""
     result.box_score = result.score
-    result.box, result.mask, result.score = box, mask, score
-    result.tracker, result.tracked_to = catch_up(new_tracker(), job.frame, box, frames, steps, job.cancelled)
-    result.gap = result.tracker is None
+    result.box, result.mask, result.score, result.follow = box, mask, score, True
     return result
 
 
-def run_check(
-    job: Job,
-    detector: Any,
-    frames: FrameBuffer,
-    new_tracker: Callable[[], BoxTracker],
-    steps: int,
-    policy: TrackPolicy,
-) -> Result:
+def run_check(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     """DINO-describe the tracked box (no SAM); look for the object elsewhere when the similarity map says so.
 
     The check costs one DINO pass. With `job.drift` (auto level), when the similarity map to it peaks
@@ -133,12 +114,12 @@ def run_check(
     own = ncc_at(job.frame.image, job.box, anchor) if anchor is not None else -1.0
     hit = _appearance_drift(job, detector, own, policy) if anchor is not None else None
     if hit is not None:
-        return _recentre(result, hit.box, None, hit.score, job, frames, new_tracker, steps)
+        return _recentre(result, hit.box, None, hit.score)
     if not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
         return result
     quick = _quick_elsewhere(job, detector, own, result.score, policy) if anchor is not None else None
     if quick is not None:
-        return _recentre(result, quick.box, None, quick.score, job, frames, new_tracker, steps)
+        return _recentre(result, quick.box, None, quick.score)
     checkpoint(job)
     found = [d for d in detector.detect(job.frame, job.query_vec[None, :]) if d.score >= job.accept]
     if found and iou(found[0].box, job.box) < 0.5 and found[0].score >= result.score + policy.drift_margin:
@@ -152,5 +133,5 @@ def run_check(
         if not acceptable(job, detector, best.box, best.score, tried):  # what a search would refuse
             log.debug("check of frame %d: no re-centring: %s", job.frame.index, "; ".join(tried))
             return result
-        return _recentre(result, best.box, best.mask, best.score, job, frames, new_tracker, steps)
+        return _recentre(result, best.box, best.mask, best.score)
     return result

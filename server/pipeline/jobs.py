@@ -2,7 +2,9 @@
 tracked box, re-centre a drifted tracker: server.pipeline.check) and search (re-detection: quickfind first,
 then the detector).
 
-Every found object comes with a tracker caught up through the session's frame buffer (worker.catch_up).
+Every found object's result asks for a tracker (Result.follow): the session's worker starts it on the job's
+frame and catches it up through its frame buffer (worker.caught_up), so that these jobs need only the
+models and can run in a process of their own (server.pipeline.model_process).
 Every box is scored the same way, Detector.match_in_box against the target's (mask-pooled) memory: the
 target at acquisition and at checks, the negatives around and away from it on the same frames
 (server.pipeline.calibration), and a search's candidates, so the session's calibration compares like
@@ -13,7 +15,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -25,58 +26,38 @@ from server.pipeline.geometry import GeoMatch
 from server.pipeline.memory import unit_mean
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import quick_find
-from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Mask, Template
-from server.pipeline.worker import FrameBuffer, Job, JobCancelledError, Result, catch_up, checkpoint
+from server.pipeline.worker import Job, JobCancelledError, Result, checkpoint
 
 log = logging.getLogger(__name__)
 
 
-def run_job(
-    job: Job,
-    detector: Any,
-    frames: FrameBuffer,
-    new_tracker: Callable[[], BoxTracker],
-    steps: int,
-    policy: TrackPolicy | None = None,
-) -> Result:
-    """Run one job with the detector; trackers for found objects are caught up through `frames`.
+def run_job(job: Job, detector: Any, policy: TrackPolicy | None = None) -> Result:
+    """Run one job with the detector (no tracker: a found box comes back with Result.follow set).
 
     Args:
         job: the job.
         detector: a server.pipeline.detect.Detector (encode, detect, describe_region, describe_box,
             peak_elsewhere).
-        frames: the fast path's frame buffer.
-        new_tracker: makes an uninitialised BoxTracker.
-        steps: catch-up steps per round (see catch_up).
         policy: the session's thresholds (TrackPolicy() when None).
     """
     try:
-        return _run(job, detector, frames, new_tracker, steps, policy or TrackPolicy())
+        return _run(job, detector, policy or TrackPolicy())
     except JobCancelledError:
         log.info("%s job of frame %d cancelled (a new query or a clear)", job.kind, job.frame.index)
         return Result(job.kind, job.generation, job.frame.index, 0.0)
 
 
-def _run(
-    job: Job,
-    detector: Any,
-    frames: FrameBuffer,
-    new_tracker: Callable[[], BoxTracker],
-    steps: int,
-    policy: TrackPolicy,
-) -> Result:
+def _run(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     checkpoint(job)
     if job.kind == "check":
-        return run_check(job, detector, frames, new_tracker, steps, policy)
+        return run_check(job, detector, policy)
     if job.kind == "acquire":
-        return _acquire(job, detector, frames, new_tracker, steps)
-    return _search(job, detector, frames, new_tracker, steps)
+        return _acquire(job, detector)
+    return _search(job, detector)
 
 
-def _search(
-    job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
-) -> Result:
+def _search(job: Job, detector: Any) -> Result:
     """Re-detection: quickfind with the anchor first (no SAM), then, on a full pass, the detector.
 
     A candidate is taken when its size is plausible (size_consistent), its similarity reaches `job.accept`
@@ -90,7 +71,7 @@ def _search(
         where = [round(v) for v in geo.box.as_list()]
         log.debug("search of frame %d: a template's keypoints place it at %s (%d inliers, confidence %.3f)",
                   job.frame.index, where, geo.inliers, geo.confidence)  # fmt: skip
-        found = _found("search", job, geo.box, None, geo.confidence, frames, new_tracker, steps)
+        found = _found("search", job, geo.box, None, geo.confidence)
         found.evidence = "geometry"
         return found
     if job.appearance is not None:
@@ -100,7 +81,7 @@ def _search(
                 "search of frame %d: quick hit %.2f (ncc %.2f) at %s in %.0f ms", job.frame.index, hit.score,
                 hit.ncc, [round(v) for v in hit.box.as_list()], (time.perf_counter() - t0) * 1e3,
             )  # fmt: skip
-            return _found("search", job, hit.box, None, hit.score, frames, new_tracker, steps)
+            return _found("search", job, hit.box, None, hit.score)
         if not job.full:
             ms, why = (time.perf_counter() - t0) * 1e3, "; ".join(tried) or "no DINO peak"
             log.debug("search of frame %d: no quick hit in %.0f ms (accept %.2f: %s)", job.frame.index, ms,
@@ -114,7 +95,7 @@ def _search(
         if score >= job.accept and acceptable(job, detector, d.box, score, tried):
             log.debug("search of frame %d: found %.2f at %s in %.0f ms", job.frame.index, score,
                       [round(v) for v in d.box.as_list()], (time.perf_counter() - t0) * 1e3)  # fmt: skip
-            return _found("search", job, d.box, d.mask, score, frames, new_tracker, steps)
+            return _found("search", job, d.box, d.mask, score)
         tried.append(f"region {[round(v) for v in d.box.as_list()]} {score:.2f}")
     log.debug("search of frame %d: nothing in %.0f ms (accept %.2f: %s)", job.frame.index,
               (time.perf_counter() - t0) * 1e3, job.accept, "; ".join(tried) or "no region")  # fmt: skip
@@ -132,22 +113,9 @@ def _geometric(job: Job, templates: tuple[Any, ...] | None = None) -> GeoMatch |
     return None
 
 
-def _found(
-    kind: str,
-    job: Job,
-    box: Box,
-    mask: Mask | None,
-    score: float,
-    frames: FrameBuffer,
-    new_tracker: Callable[[], BoxTracker],
-    steps: int,
-) -> Result:
-    """A result for an object found at `box` on the job's frame, with a tracker caught up from there."""
-    tracker, done = catch_up(new_tracker(), job.frame, box, frames, steps, job.cancelled)
-    return Result(
-        kind, job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score, tracker=tracker,
-        tracked_to=done, gap=tracker is None,
-    )  # fmt: skip
+def _found(kind: str, job: Job, box: Box, mask: Mask | None, score: float) -> Result:
+    """A result for an object found at `box` on the job's frame, to be tracked from there (follow)."""
+    return Result(kind, job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score, follow=True)
 
 
 def _template_features(job: Job, encodings: list[Any]) -> tuple[Any, ...]:
@@ -161,9 +129,7 @@ def _template_features(job: Job, encodings: list[Any]) -> tuple[Any, ...]:
     )
 
 
-def _acquire(
-    job: Job, detector: Any, frames: FrameBuffer, new_tracker: Callable[[], BoxTracker], steps: int
-) -> Result:
+def _acquire(job: Job, detector: Any) -> Result:
     """Encode the queries on the job's frame; the first click/box gives the region, else detection.
 
     Besides the descriptors, the result carries the calibration's first samples on this frame: the found
@@ -212,14 +178,9 @@ def _acquire(
     query = unit_mean([d for d in (original, *extras, learnt) if d is not None])
     own = float(detector.match_in_box(job.frame, query, box))
     negs, hard = negatives(detector, job.frame, box, query, own - 2 * SIGMA_FLOOR)
-    tracker, done = (
-        catch_up(new_tracker(), job.frame, box, frames, steps, job.cancelled)
-        if job.catch_up
-        else (None, job.frame.index)
-    )
     return Result(
         "acquire", job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score,
-        descriptor=region, box_descriptor=box_desc, original=original, extras=extras, tracker=tracker,
-        tracked_to=done, gap=tracker is None and job.catch_up, negatives=negs, hard=hard,
-        box_score=own, evidence=evidence, templates=templates,
+        descriptor=region, box_descriptor=box_desc, original=original, extras=extras, follow=job.catch_up,
+        tracked_to=job.frame.index, negatives=negs, hard=hard, box_score=own, evidence=evidence,
+        templates=templates,
     )  # fmt: skip

@@ -37,6 +37,7 @@ from server.pipeline.calibration import Calibration, ScoreModel
 from server.pipeline.geometry import GeometryMatcher
 from server.pipeline.jobs import run_job
 from server.pipeline.memory import DescriptorMemory
+from server.pipeline.model_process import ModelProcess
 from server.pipeline.policy import SEARCHES, TRACKED, Phase, TrackPolicy, allowed, public
 from server.pipeline.quickfind import refind_near
 from server.pipeline.session_queries import QueriesMixin
@@ -44,7 +45,7 @@ from server.pipeline.session_results import ResultsMixin
 from server.pipeline.session_settings import apply_vision, live_settings
 from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Frame, Query, RedetectLevel, TrackState, TrackStatus
-from server.pipeline.worker import FrameBuffer, Job, Result, Worker
+from server.pipeline.worker import FrameBuffer, Job, Result, Worker, caught_up
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +74,9 @@ class TrackSession(QueriesMixin, ResultsMixin):
     ) -> None:
         """Args:
         detector: a server.pipeline.detect.Detector (encode, detect, describe_region, describe_box,
-            match_in_box, peaks, peak_elsewhere).
+            match_in_box, peaks, peak_elsewhere), run on the worker thread; or a
+            server.pipeline.model_process.ModelProcess, which runs the jobs in its own process (the session
+            then owns it and closes it).
         redetect: re-detection level (tracker, operator, auto).
         tracker: BoxTracker kind.
         policy: the thresholds (TrackPolicy() when None); `policy_fields` (e.g. tau_frames=5) override it.
@@ -185,7 +188,10 @@ class TrackSession(QueriesMixin, ResultsMixin):
             self._lost_reason = str(reason)
 
     def close(self) -> None:
-        """Stop the worker thread (waits up to 30 s for a running model call to end)."""
+        """Stop the worker thread (waits up to 30 s for a running model call to end) and a model process."""
+        self._worker.cancel()
+        if isinstance(self.detector, ModelProcess):
+            self.detector.close()
         self._worker.stop()
 
     def wait_worker(self, timeout_s: float = 60.0) -> bool:
@@ -366,4 +372,9 @@ class TrackSession(QueriesMixin, ResultsMixin):
         return BoxTracker(self.tracker_kind, max_side_px=self.max_side_px, stabilise=self.stabilise)
 
     def _run_job(self, job: Job) -> Result:
-        return run_job(job, self.detector, self._frames, self._new_tracker, self.catchup_steps, self.policy)
+        """The job on the models (here or in their process), then the tracker its box wants, here."""
+        if isinstance(self.detector, ModelProcess):
+            result = self.detector.run_job(job, self.policy)
+        else:
+            result = run_job(job, self.detector, self.policy)
+        return caught_up(result, job, self._frames, self._new_tracker, self.catchup_steps)

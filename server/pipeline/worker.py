@@ -125,6 +125,9 @@ class Result:
         box_descriptor: acquire: the acquired box's (384,) box-pooled descriptor (the checks' reference).
         original: acquire: the chosen query's (384,) descriptor.
         extras: acquire: the other queries' descriptors.
+        follow: the box wants a tracker started on the job's frame and caught up to the present (set by the
+            job, done by `caught_up` on the session's side of a model process: trackers and the frame buffer
+            live there).
         tracker: a tracker caught up to frame `tracked_to`, None when it could not be (see `gap`).
         tracked_to: index of the last frame the tracker saw.
         gap: the catch-up could not bridge from the job's frame to the present (frames left the buffer,
@@ -153,6 +156,7 @@ class Result:
     box_descriptor: np.ndarray | None = None
     original: np.ndarray | None = None
     extras: list[np.ndarray] = field(default_factory=list)
+    follow: bool = False
     tracker: BoxTracker | None = None
     tracked_to: int = -1
     gap: bool = False
@@ -338,4 +342,18 @@ def catch_up(
     return tracker, done
 
 
-# ---- the jobs (run on the worker thread) ---------------------------------------------------------------
+def caught_up(
+    result: Result,
+    job: Job,
+    frames: FrameBuffer,
+    new_tracker: Callable[[], BoxTracker],
+    steps: int,
+) -> Result:
+    """`result` with the tracker its box wants (Result.follow): started on the job's frame at `result.box`
+    and caught up through `frames` (catch_up); `gap` when it could not be. Others come back as they are."""
+    if result.follow and result.box is not None:
+        result.tracker, result.tracked_to = catch_up(
+            new_tracker(), job.frame, result.box, frames, steps, job.cancelled
+        )
+        result.gap = result.tracker is None
+    return result

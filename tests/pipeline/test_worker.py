@@ -14,8 +14,14 @@ from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import appearance_crop
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Frame
-from server.pipeline.worker import FrameBuffer, Job, catch_up
+from server.pipeline.worker import FrameBuffer, Job, Result, catch_up, caught_up
 from tests.pipeline import scenes
+
+
+def _run(job: Job, detector: object, buf: FrameBuffer, policy: TrackPolicy | None = None) -> Result:
+    """A job as the session's worker runs it: the models, then the tracker its box wants."""
+    return caught_up(run_job(job, detector, policy), job, buf, lambda: BoxTracker("csrt"), 6)
+
 
 MOTION = scenes.linear_motion((200, 240), (400, 240), (1.0, 1.0))
 
@@ -113,7 +119,7 @@ def test_a_check_job_is_dino_only_unless_the_map_peaks_elsewhere(segmenter, desc
     frames, truth, buf = _buffered(12)
     query = Detector(None, describer).describe_box(frames[0], truth[0])
     on = Job("check", 0, frames[10], box=truth[10], query_vec=query, accept=0.6, drift=True)
-    result = run_job(on, Detector(None, describer), buf, lambda: BoxTracker("csrt"), 6)  # no SAM at all
+    result = _run(on, Detector(None, describer), buf)  # no SAM at all
     assert result.descriptor is not None
     assert result.tracker is None
     assert float(result.descriptor @ query) > 0.8
@@ -122,7 +128,7 @@ def test_a_check_job_is_dino_only_unless_the_map_peaks_elsewhere(segmenter, desc
     t = truth[10]
     ground = Box(t.x0, t.y1 + 60, t.x1, t.y1 + 60 + (t.y1 - t.y0))  # the tracker slid onto the ground
     off = Job("check", 0, frames[10], box=ground, query_vec=query, accept=0.6, drift=True)
-    result = run_job(off, Detector(segmenter, describer), buf, lambda: BoxTracker("csrt"), 6)
+    result = _run(off, Detector(segmenter, describer), buf)
     assert result.descriptor is not None
     assert float(result.descriptor @ query) < 0.5  # ground, not the object
     assert result.tracker is not None  # re-centred on the object:
@@ -158,7 +164,7 @@ def test_a_drift_check_recentres_only_on_a_clearly_better_match(tracked: float, 
     frames, _, buf = _buffered(4)
     job = Job("check", 0, frames[1], box=Box(100, 100, 130, 130), query_vec=np.ones(4, np.float32) / 2.0,
               accept=0.8, drift=True)  # fmt: skip
-    result = run_job(job, _DriftDetector(tracked, 0.92), buf, lambda: BoxTracker("csrt"), 6)
+    result = _run(job, _DriftDetector(tracked, 0.92), buf)
     assert (result.box is not None) == recentred  # a 0.92 look-alike is no reason to leave a 0.85 match
     assert result.score == pytest.approx(0.92 if recentred else tracked)
 
@@ -202,7 +208,7 @@ def test_a_drift_check_recentres_on_the_anchor_at_a_peak_without_sam(
               drift=True, appearance=appearance_crop(frames[0].image, truth[0]))  # fmt: skip
     # drift_own_ncc -1: the slid box's own correlation never sends it to _appearance_drift, so only the
     # peak-elsewhere path can move it
-    result = run_job(job, det, buf, lambda: BoxTracker("csrt"), 6, TrackPolicy(drift_own_ncc=-1.0))
+    result = _run(job, det, buf, TrackPolicy(drift_own_ncc=-1.0))
     assert (result.tracker is not None) is quick
     assert det.detections == (0 if quick else 1)
     if quick:
@@ -220,7 +226,7 @@ def test_a_search_with_a_known_appearance_finds_the_target_without_sam(describer
     appearance = appearance_crop(frames[0].image, truth[0])
     job = Job("search", 0, frames[20], query_vec=query, accept=0.6, appearance=appearance, full=False,
               size_refs=((truth[0].x1 - truth[0].x0, truth[0].y1 - truth[0].y0),))  # fmt: skip
-    result = run_job(job, det, buf, lambda: BoxTracker("csrt"), 6)
+    result = _run(job, det, buf)
     assert result.box is not None
     assert iou(result.box, truth[20]) > 0.6
     assert result.tracker is not None
@@ -242,7 +248,7 @@ def test_a_quick_only_search_pass_never_runs_the_detector() -> None:
     buf = FrameBuffer(90)
     job = Job("search", 0, frames[1], query_vec=np.ones(4, np.float32) / 2.0, accept=0.8, full=False,
               appearance=np.full((30, 30), 128, np.uint8))  # fmt: skip
-    result = run_job(job, _NoDetect(), buf, lambda: BoxTracker("csrt"), 6)
+    result = _run(job, _NoDetect(), buf)
     assert result.box is None
 
 
@@ -266,7 +272,7 @@ def test_a_quick_hit_is_held_to_the_searchs_threshold(accept: float, found: bool
     appearance = appearance_crop(frames[0].image, truth[0])
     job = Job("search", 0, frames[8], query_vec=np.ones(4, np.float32) / 2.0, accept=accept, full=False,
               appearance=appearance)  # fmt: skip
-    result = run_job(job, _PeakAt(truth[8], 0.70), buf, lambda: BoxTracker("csrt"), 6)
+    result = _run(job, _PeakAt(truth[8], 0.70), buf)
     assert (result.box is not None) is found
     if found:
         assert iou(result.box, truth[8]) > 0.5
@@ -302,9 +308,9 @@ def test_with_an_anchor_a_look_alike_elsewhere_does_not_pull_the_tracker_away() 
     frames, truth, buf = _buffered(4)
     anchor = appearance_crop(frames[0].image, truth[0])
     det = _AnchorDetector(0.4, 0.92, peaks=[])  # DINO prefers the grass at (300, 200)
-    kept = run_job(_check_job(frames[1], truth[1], anchor), det, buf, lambda: BoxTracker("csrt"), 6)
+    kept = _run(_check_job(frames[1], truth[1], anchor), det, buf)
     assert kept.tracker is None  # the tracked box looks like the anchor; the look-alike does not
-    moved = run_job(_check_job(frames[1], truth[1], None), det, buf, lambda: BoxTracker("csrt"), 6)
+    moved = _run(_check_job(frames[1], truth[1], None), det, buf)
     assert moved.tracker is not None  # without an anchor DINO alone decides (as before)
 
 
@@ -315,6 +321,6 @@ def test_a_box_that_lost_the_anchors_look_moves_to_where_quickfind_places_it() -
     centre = ((t.x0 + t.x1) / 2, (t.y0 + t.y1) / 2)
     ground = Box(t.x0, t.y1 + 80, t.x1, t.y1 + 80 + (t.y1 - t.y0))  # the tracker slid onto the ground
     det = _AnchorDetector(0.85, 0.5, peaks=[centre])
-    result = run_job(_check_job(frames[1], ground, anchor), det, buf, lambda: BoxTracker("csrt"), 6)
+    result = _run(_check_job(frames[1], ground, anchor), det, buf)
     assert result.tracker is not None
     assert iou(result.box, t) > 0.6
