@@ -140,7 +140,7 @@ class ResultsMixin:
             return False
         if r.tracker is not None and self._adopt(r, frame):
             return True
-        if r.tracker is not None and r.box_score is not None:  # the move could not be adopted: judge the
+        if r.box_score is not None:  # a move not adopted (or whose catch-up failed: no tracker): judge the
             r.score = r.box_score  # box the tracker is on, not the detection elsewhere
         cal = self.scores.snapshot()
         conf = cal.confidence(r.score)

@@ -725,10 +725,14 @@ def test_a_box_drawn_on_an_older_frame_is_tracked_at_once_not_after_the_models(m
     assert iou(out[-1][0].box, truth[frames[-1].index]) > 0.5
 
 
-def test_a_re_centring_that_cannot_be_adopted_is_judged_on_the_tracked_boxs_own_score(moving) -> None:
+@pytest.mark.parametrize("caught_up", [True, False], ids=["not-adoptable", "catch-up-failed"])
+def test_a_re_centring_that_cannot_be_adopted_is_judged_on_the_tracked_boxs_own_score(
+    moving, caught_up: bool
+) -> None:
     """A check found the target elsewhere (0.95) while the tracked box scored 0.10, and the move could not
-    be carried to now (the stream broke since): the check is the tracked box's, and it fails; it passed on
-    the detection elsewhere before (a grass box at 0.18 kept a turtle template run's lock on 0.82)."""
+    be carried to now (the stream broke since, or the catch-up itself failed: no tracker): the check is the
+    tracked box's, and it fails; it passed on the detection elsewhere before (a grass box at 0.18 kept a
+    turtle template run's lock on 0.82)."""
     from server.pipeline.worker import Result
 
     frames, truth = moving
@@ -744,7 +748,8 @@ def test_a_re_centring_that_cannot_be_adopted_is_judged_on_the_tracked_boxs_own_
         helper.init(frames[35].image, elsewhere)
         session._frames.mark_break(38)  # frames after 35 no longer continue it: the move cannot be adopted
         check = Result("check", session._generation, 35, 0.0, box=elsewhere, score=0.95, box_score=0.10)
-        check.descriptor, check.tracker, check.tracked_to = OTHER, helper, 35
+        check.descriptor, check.tracker, check.tracked_to = OTHER, helper if caught_up else None, 35
+        check.gap = not caught_up
         session._worker.results.append(check)
         state = session.update(frames[42])
     assert state.phase != "tracking" or session._fails >= 1, state
