@@ -26,16 +26,22 @@ def build_track_session(settings: Settings, detector: object | None = None) -> T
 
         detector = build_detector(settings)
     v = settings.vision
-    return TrackSession(
-        detector,
-        redetect=v.redetect,
-        tracker=v.tracker,
-        policy=TrackPolicy.from_settings(v),
-        memory_size=v.memory_size,
-        max_side_px=v.tracker_max_side_px,
-        stabilise=v.tracker_stabilise,
-        worker_nice=settings.models.nice,
-    )
+    try:
+        return TrackSession(
+            detector,
+            redetect=v.redetect,
+            tracker=v.tracker,
+            policy=TrackPolicy.from_settings(v),
+            memory_size=v.memory_size,
+            max_side_px=v.tracker_max_side_px,
+            stabilise=v.tracker_stabilise,
+            worker_nice=settings.models.nice,
+        )
+    except BaseException:
+        close = getattr(detector, "close", None)
+        if callable(close):  # a model process built here would outlive the refused session
+            close()
+        raise
 
 
 def build_source(settings: Settings) -> FrameSource:

@@ -1,5 +1,6 @@
-"""The check job (run on the worker thread): verify the tracked box with one DINO pass and, when the tracker
-drifted off the target, re-centre it where the target is (the result asks for a tracker there: Result.follow).
+"""The check job (run where the jobs run: server.pipeline.jobs): verify the tracked box with one DINO pass
+and, when the tracker drifted off the target, re-centre it where the target is (the result asks for a
+tracker there: Result.follow).
 
 A drifted box is found two ways, cheapest first: its grey appearance no longer correlates with the target's
 anchor (its first verified view), or the DINO similarity map peaks away from it. Either way the anchor is

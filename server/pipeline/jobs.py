@@ -1,6 +1,6 @@
-"""The slow path's jobs, run on the worker thread: acquire (encode the operator's queries), check (verify the
-tracked box, re-centre a drifted tracker: server.pipeline.check) and search (re-detection: quickfind first,
-then the detector).
+"""The slow path's jobs, run in the model process (or on the worker thread): acquire (encode the operator's
+queries), check (verify the tracked box, re-centre a drifted tracker: server.pipeline.check) and search
+(re-detection: quickfind first, then the detector).
 
 Every found object's result asks for a tracker (Result.follow): the session's worker starts it on the job's
 frame and catches it up through its frame buffer (worker.caught_up), so that these jobs need only the

@@ -12,7 +12,8 @@ spawn, which would import the caller's main script again) joined to this one by 
 What crosses the boundary, one job at a time (the session's single worker thread is the only caller):
 - parent -> child: ("job", seq, the job without its frame's pixels, the frame's place in the shared slot,
   the policy, the detector's live settings), or ("stop",);
-- parent -> child, first: (settings, log level, the cancel flag's shared-memory name);
+- parent -> child, first: (settings, log level, the cancel flag's shared-memory name, the nice value to
+  run at: the creating thread's plus `models.nice`, so a restart from a lowered thread lowers no further);
 - child -> parent: ("ready", the detector's settings) or ("load_error", line) once at start; then per job
   any number of ("log", logger name, level, message, time) and one ("result", seq, Result) or
   ("failed", seq, line).
@@ -39,12 +40,13 @@ from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from server.pipeline.errors import ModelError, PipelineError
 from server.pipeline.policy import TrackPolicy
+from server.pipeline.priority import thread_nice
 from server.pipeline.types import Frame
 from server.pipeline.worker import Job, Result, one_line
 
@@ -54,6 +56,7 @@ LIVE_ATTRS = ("proposals", "threshold", "margin")
 """Detector attributes a running session may change (server.pipeline.session_settings.DETECTOR_FIELDS)."""
 
 _POLL_S = 0.05  # how often a waiting run_job looks at its job's cancel event
+_ALL = np.iinfo(np.int64).max  # the cancel flag's value that cancels every job, sent or not
 _ROOT = Path(__file__).resolve().parents[2]  # the directory that holds the `server` package
 
 
@@ -71,6 +74,7 @@ class ModelProcess:
     def __init__(self, settings: Any, *, start_timeout_s: float = 180.0) -> None:
         self._settings = settings
         self._timeout_s = float(start_timeout_s)
+        self._nice = min(19, (thread_nice() or 0) + int(settings.models.nice))
         self._flag = SharedMemory(create=True, size=8)
         self._cancel = np.ndarray((1,), np.int64, buffer=self._flag.buf)  # seq of the newest cancelled job
         self._cancel[0] = -1
@@ -84,10 +88,12 @@ class ModelProcess:
         self._conn: Connection | None = None
         self._closed = False
         try:
-            self._start()
+            ready = self._start()
         except BaseException:
             self._free()
             raise
+        for a, v in ready.items():  # the detector's own values; a restart keeps the live ones
+            setattr(self, a, v)
 
     @property
     def pid(self) -> int | None:
@@ -100,8 +106,8 @@ class ModelProcess:
         child died, a new one is started first.
 
         Raises:
-            ModelError: the job raised in the child (its line), or the child died during it (it is started
-                again for the next job).
+            ModelError: the job raised in the child (its line), the child died before or during it (it is
+                started again for the next job), a restart failed, or the process was closed.
         """
         with self._lock:
             if self._closed:
@@ -117,7 +123,10 @@ class ModelProcess:
                 job, frame=None, cancelled=None, geometry=True if job.geometry is not None else None
             )
             live = {a: getattr(self, a) for a in LIVE_ATTRS}
-            self._conn.send(("job", seq, wire, where, policy, live))
+            try:
+                self._conn.send(("job", seq, wire, where, policy, live))
+            except OSError:
+                self._ended(job)
             while True:
                 if job.cancelled.is_set():
                     self._cancel[0] = seq
@@ -126,11 +135,7 @@ class ModelProcess:
                 try:
                     msg = self._conn.recv()
                 except (EOFError, OSError):
-                    code = self._reap()
-                    raise ModelError(
-                        f"the model process ended during the {job.kind} job of frame {job.frame.index} "
-                        f"(exit code {code}); it starts again with the next job"
-                    ) from None
+                    self._ended(job)
                 if msg[0] == "log":
                     _emit(*msg[1:])
                 elif msg[0] == "result" and msg[1] == seq:
@@ -139,10 +144,13 @@ class ModelProcess:
                     raise ModelError(f"{job.kind} job failed in the model process: {msg[2]}")
 
     def close(self, timeout_s: float = 10.0) -> None:
-        """Stop the child and free the shared memory. A running job is cancelled; when it has not stopped
-        within `timeout_s` (one long model call), the child is terminated and that job fails in its caller."""
+        """Stop the child and free the shared memory (once; later calls do nothing). A running job is
+        cancelled; when it has not stopped within `timeout_s` (one long model call), the child is
+        terminated and that job fails in its caller."""
+        if self._closed:
+            return
         self._closed = True
-        self._cancel[0] = self._seq
+        self._cancel[0] = _ALL  # also a job that takes its seq after this line
         if not self._lock.acquire(timeout=timeout_s):
             proc = self._proc
             if proc is not None:
@@ -160,7 +168,16 @@ class ModelProcess:
 
     # ---- parent side --------------------------------------------------------------------------------
 
-    def _start(self) -> None:
+    def _ended(self, job: Job) -> NoReturn:
+        """Raise the error of a child that ended before answering `job` (after reaping it)."""
+        code = self._reap()
+        raise ModelError(
+            f"the model process ended during the {job.kind} job of frame {job.frame.index} "
+            f"(exit code {code}); it starts again with the next job"
+        ) from None
+
+    def _start(self) -> dict[str, Any]:
+        """Start a child and wait for its models; returns the detector's LIVE_ATTRS values."""
         ours, theirs = socket.socketpair()
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH", "")) if p)
@@ -168,6 +185,7 @@ class ModelProcess:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "server.pipeline.model_process", str(theirs.fileno())],
                 pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
+                process_group=0,  # a Ctrl-C in the terminal is the parent's to handle, never the child's
             )  # fmt: skip
         except OSError as exc:
             ours.close()
@@ -176,7 +194,7 @@ class ModelProcess:
             theirs.close()
         self._conn = Connection(ours.detach())
         level = logging.getLogger("server").getEffectiveLevel()
-        self._conn.send((self._settings, level, self._flag.name))
+        self._conn.send((self._settings, level, self._flag.name, self._nice))
         deadline = time.monotonic() + self._timeout_s
         while True:
             left = deadline - time.monotonic()
@@ -197,10 +215,8 @@ class ModelProcess:
                 self._reap()
                 raise ModelError(msg[1])
             elif msg[0] == "ready":
-                for a, v in msg[1].items():
-                    setattr(self, a, v)
                 log.info("models loaded in process %d", self._proc.pid)
-                return
+                return dict(msg[1])
 
     def _put_frame(self, frame: Frame) -> tuple[str, tuple[int, ...], str, int, float, float]:
         """Copy the frame's pixels into the shared slot (grown when too small); where the child finds them."""
@@ -229,6 +245,7 @@ class ModelProcess:
         return proc.poll()
 
     def _free(self) -> None:
+        """Unlink the frame slot and the cancel flag (nothing may touch `_cancel` after this)."""
         for shm in (self._shm, self._flag):
             if shm is not None:
                 with contextlib.suppress(FileNotFoundError):
@@ -237,11 +254,15 @@ class ModelProcess:
         self._shm = None
 
 
-def _emit(name: str, level: int, message: str, created: float) -> None:
-    """A log record of the child, handled by the parent's logger of the same name (to its handlers)."""
+def _emit(name: str, level: int, message: str, created: float, pid: int) -> None:
+    """A log record of the child, handled by the parent's logger of the same name where that logger is
+    enabled for its level (to its handlers)."""
+    logger = logging.getLogger(name)
+    if not logger.isEnabledFor(level):
+        return
     record = logging.LogRecord(name, level, "model process", 0, message, None, None)
-    record.created, record.processName = created, "tar-models"
-    logging.getLogger(name).handle(record)
+    record.created, record.processName, record.process = created, "tar-models", pid
+    logger.handle(record)
 
 
 # ---- child side ---------------------------------------------------------------------------------------
@@ -257,7 +278,9 @@ class _PipeLog(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         with contextlib.suppress(OSError, ValueError):  # the parent is gone: nobody to tell
-            self._conn.send(("log", record.name, record.levelno, self.format(record), record.created))
+            self._conn.send(
+                ("log", record.name, record.levelno, self.format(record), record.created, record.process)
+            )
 
 
 class _Cancelled:
@@ -283,15 +306,15 @@ def _serve(conn: Connection) -> None:
     from server.pipeline.detect import build_detector
     from server.pipeline.geometry import GeometryMatcher
     from server.pipeline.jobs import run_job
-    from server.pipeline.priority import lower_this_thread, name_this_thread
+    from server.pipeline.priority import name_this_thread, set_this_thread_nice
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when this process ends
-    settings, level, flag_name = conn.recv()
+    settings, level, flag_name, nice = conn.recv()
     root = logging.getLogger()
     root.handlers = [_PipeLog(conn)]
     root.setLevel(level)
     name_this_thread("tar-models")
-    lower_this_thread(settings.models.nice)  # this thread, and the model threads it creates after this
+    set_this_thread_nice(nice)  # this thread, and the model threads it creates after this
     models = settings.models.model_copy(update={"nice": 0})  # lowered once, here
     flag = _attach(flag_name)
     cancel = np.ndarray((1,), np.int64, buffer=flag.buf)
@@ -314,17 +337,17 @@ def _serve(conn: Connection) -> None:
         if msg[0] != "job":
             return
         _, seq, job, (name, shape, dtype, index, t, received), policy, live = msg
-        if shm is None or shm.name != name:
-            if shm is not None:
-                shm.close()
-            shm = _attach(name)
-        image = np.ndarray(shape, np.dtype(dtype), buffer=shm.buf).copy()
-        job.frame = Frame(image, index, t, received)
-        job.cancelled = _Cancelled(cancel, seq)
-        job.geometry = geometry if job.geometry else None
-        for a, v in live.items():
-            setattr(detector, a, v)
         try:
+            if shm is None or shm.name != name:
+                if shm is not None:
+                    shm.close()
+                shm = _attach(name)
+            image = np.ndarray(shape, np.dtype(dtype), buffer=shm.buf).copy()
+            job.frame = Frame(image, index, t, received)
+            job.cancelled = _Cancelled(cancel, seq)
+            job.geometry = geometry if job.geometry else None
+            for a, v in live.items():
+                setattr(detector, a, v)
             answer: tuple[Any, ...] = ("result", seq, run_job(job, detector, policy))
         except Exception as exc:  # one job's failure must not end the process
             logging.getLogger(__name__).exception("a %s job failed in the model process", job.kind)

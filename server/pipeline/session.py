@@ -2,8 +2,9 @@
 
 Fast path: `update(frame)` runs the box tracker on every frame, applies whatever the worker has finished
 (server.pipeline.session_results) and returns a TrackState; it never waits for the worker. Slow path:
-ONE worker thread with a single-slot job queue (server.pipeline.worker) runs the models
-(server.pipeline.jobs): acquisition, checks of the tracked box, searches.
+ONE worker thread with a single-slot job queue (server.pipeline.worker) runs the models' jobs
+(server.pipeline.jobs: acquisition, checks of the tracked box, searches), in their own process
+(server.pipeline.model_process) or on that thread, and starts the trackers their boxes want.
 
 The states, their transitions and every threshold are in server.pipeline.policy; this class changes phase
 only through `_transition(to, reason)`, which logs the reason. Scores are calibrated per target
@@ -125,7 +126,8 @@ class TrackSession(QueriesMixin, ResultsMixin):
         self._since = 0.0  # frame time the current phase began, s
         self._worker_ms = 0.0
         self._error: str | None = None
-        self._geometry = GeometryMatcher()  # template keypoints and homographies (worker thread only)
+        # template keypoints and homographies (where the jobs run; a model process has its own)
+        self._geometry = GeometryMatcher()
         self._templates: tuple[Any, ...] = ()  # the template queries' keypoints, for the searches
         self._worker = Worker(self._run_job, nice=worker_nice)
 
@@ -188,7 +190,8 @@ class TrackSession(QueriesMixin, ResultsMixin):
             self._lost_reason = str(reason)
 
     def close(self) -> None:
-        """Stop the worker thread (waits up to 30 s for a running model call to end) and a model process."""
+        """Stop a model process (a running job is cancelled; terminated after 10 s) and the worker thread
+        (up to 30 s more for a running model call or catch-up to end)."""
         self._worker.cancel()
         if isinstance(self.detector, ModelProcess):
             self.detector.close()

@@ -66,7 +66,8 @@ class Job:
             descriptor comes back in Result.hard for the distractor memory.
         cancelled: set by Worker.cancel (a new query or a clear): the job stops at its next stage and
             returns an empty result, so the worker is free at once (a large picture's acquisition).
-        geometry: acquire/search: a server.pipeline.geometry.GeometryMatcher (used on the worker thread only).
+        geometry: acquire/search: a server.pipeline.geometry.GeometryMatcher, used where the jobs run (a
+            model process replaces it by its own).
         templates: search: the template queries' keypoints (geometry.TemplateFeatures); a placement the
             matcher accepts is the target, whatever DINO says (its confidence is a probability).
         size_ratio_max: search/check: see size_refs (TrackPolicy.size_ratio_max).

@@ -9,7 +9,6 @@ from __future__ import annotations
 import logging
 import os
 import signal
-import threading
 import time
 from collections.abc import Iterator
 from multiprocessing.shared_memory import SharedMemory
@@ -72,7 +71,6 @@ def test_a_job_in_the_model_process_answers_as_on_the_worker_thread(models, sett
     assert there.box_score > 0.8
     np.testing.assert_allclose(there.box_descriptor, here.box_descriptor, atol=1e-5)
     np.testing.assert_allclose(there.negatives, here.negatives, atol=1e-5)
-    assert there.tracker is None  # trackers never cross: the session starts one on its own frames
 
 
 def test_the_model_processs_log_lines_reach_the_parents_loggers(models, seq, caplog) -> None:
@@ -101,13 +99,22 @@ def test_a_job_cancelled_before_it_runs_comes_back_empty(models, seq) -> None:
     assert (result.box, result.error, result.follow) == (None, None, False)
 
 
-def test_a_model_process_that_dies_fails_its_job_and_starts_again(settings, seq) -> None:
+def test_a_model_process_that_dies_fails_its_job_and_starts_again_with_the_live_settings(
+    settings, seq
+) -> None:
     proc = ModelProcess(settings)
     try:
         first = proc.pid
         assert first is not None
+        proc.threshold = 0.77  # as PUT /api/settings sets it on a running session
+        send = proc._conn.send
+
+        def send_then_die(msg: object) -> None:  # the job is sent, then the child is killed
+            send(msg)
+            os.kill(first, signal.SIGKILL)
+
+        proc._conn.send = send_then_die
         _, _, job = _acquire(seq, 2)
-        threading.Timer(0.05, os.kill, (first, signal.SIGKILL)).start()  # during the job's DINO pass
         with pytest.raises(ModelError, match="ended during the acquire job of frame 2"):
             proc.run_job(job, TrackPolicy())
         _, _, again = _acquire(seq, 4)
@@ -115,6 +122,20 @@ def test_a_model_process_that_dies_fails_its_job_and_starts_again(settings, seq)
         assert proc.pid not in (None, first)
         assert result.box is not None
         assert result.error is None
+        assert proc.threshold == 0.77  # the operator's setting outlives the restart
+    finally:
+        proc.close()
+
+
+def test_a_job_sent_to_a_child_that_already_died_is_the_same_clear_error(settings, seq) -> None:
+    proc = ModelProcess(settings)
+    try:
+        proc._proc.kill()
+        proc._proc.wait(10)
+        proc._proc.poll = lambda: None  # as if it died between the liveness look and the send
+        _, _, job = _acquire(seq, 1)
+        with pytest.raises(ModelError, match="ended during the acquire job of frame 1"):
+            proc.run_job(job, TrackPolicy())
     finally:
         proc.close()
 
@@ -140,6 +161,7 @@ def test_close_ends_the_child_and_frees_its_shared_memory(settings, seq) -> None
             SharedMemory(name=name)
     with pytest.raises(ModelError, match="closed"):
         proc.run_job(job, TrackPolicy())
+    proc.close()  # a second close (the vision loop's stop, then the session's exit) does nothing
 
 
 def test_the_gcss_session_tracks_a_box_with_its_models_in_their_own_process(settings, seq) -> None:
