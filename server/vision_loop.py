@@ -16,6 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from server import gc_watch
 from server.pipeline.errors import PipelineError
 from server.pipeline.priority import name_this_thread, raise_fast_path
 from server.pipeline.source import FrameSource, SourceStats
@@ -111,6 +112,7 @@ class VisionLoop:
         self._slow_logged = -float("inf")
 
     def start(self) -> None:
+        gc_watch.install()  # a long garbage collection stops this loop too: it is said in the log
         self._thread.start()
         threading.Thread(target=self._load_session, name="vision-models", daemon=True).start()
 
