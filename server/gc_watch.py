@@ -4,6 +4,11 @@ lock, so every thread of the GCS (frame reader, tracker, setpoint stream) waits 
 `install()` registers a `gc.callbacks` hook that times each collection; one that lasts at least
 `warn_ms` is logged at WARNING (at most one line per `every_s`, with how many such pauses were not logged
 since), so a slow output of the vision loop or an offboard watchdog zero can be matched with it.
+
+`freeze_startup()` moves every object alive at that moment (modules, classes, the app's long-lived parts:
+some 10^5 in the GCS) out of the collector's sight (`gc.freeze`): a full collection then walks only what
+was made since, where it walked them all (gen-2 collections that held every thread 107-144 ms on a busy
+2-core machine, docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -57,13 +62,22 @@ _lock = threading.Lock()
 _installed: _Watch | None = None
 
 
-def install(warn_ms: float = WARN_MS, every_s: float = 5.0) -> None:
+def install(warn_ms: float = WARN_MS, every_s: float = 1.0) -> None:
     """Start timing collections (once per process; a second call changes nothing)."""
     global _installed
     with _lock:
         if _installed is None:
             _installed = _Watch(warn_ms, every_s)
             gc.callbacks.append(_installed)
+
+
+def freeze_startup() -> int:
+    """Collect once, then freeze every surviving object (see the module docstring); how many were frozen."""
+    gc.collect()
+    gc.freeze()
+    frozen = gc.get_freeze_count()
+    log.debug("froze %d start-up objects out of the garbage collector's passes", frozen)
+    return frozen
 
 
 def uninstall() -> None:

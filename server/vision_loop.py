@@ -146,6 +146,7 @@ class VisionLoop:
         except Exception as exc:  # a missing model must not stop the video or the flight side
             self.model_error = f"vision unavailable: {exc}"
             log.error("%s", self.model_error)
+        gc_watch.freeze_startup()  # start-up is over: later full collections walk only newer objects
         self.models_ready.set()
 
     def _open_source(self) -> FrameSource | None:

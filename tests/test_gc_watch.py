@@ -38,3 +38,13 @@ def test_a_short_collection_is_not_logged_and_uninstall_stops_the_watch(watch, c
         gc.collect()
     assert not [r for r in caplog.records if r.name == "server.gc_watch"]
     assert not [c for c in gc.callbacks if isinstance(c, gc_watch._Watch)]
+
+
+def test_freezing_the_start_up_objects_takes_them_out_of_a_full_collections_walk() -> None:
+    before = len(gc.get_objects())
+    try:
+        frozen = gc_watch.freeze_startup()
+        assert frozen >= 0.5 * before  # what was alive is frozen
+        assert len(gc.get_objects()) < 0.5 * before  # and a collection no longer walks it
+    finally:
+        gc.unfreeze()
