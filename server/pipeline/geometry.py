@@ -17,6 +17,7 @@ Pixels: x right, y down. Images are HxWx3 uint8 RGB. Homographies map template p
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -26,6 +27,8 @@ import numpy as np
 
 from server.pipeline import acontrario
 from server.pipeline.types import Box
+
+log = logging.getLogger(__name__)
 
 METHODS = ("auto", "sift", "orb")
 # RANSAC flavour: MAGSAC++ (OpenCV >= 4.5) is more accurate at a given threshold than plain RANSAC.
@@ -243,7 +246,10 @@ class GeometryMatcher:
         t1 = time.perf_counter()
         scale = min(1.0, self.max_side_px / float(max(crop.shape[:2])))
         frame_keys = self._keys(method, crop, None, self.max_side_px)
-        if self.method == "auto" and (time.perf_counter() - t1) * 1e3 > self.frame_budget_ms:
+        took_ms = (time.perf_counter() - t1) * 1e3
+        if self.method == "auto" and method == "sift" and took_ms > self.frame_budget_ms:
+            log.debug("SIFT took %.0f ms on a frame (budget %.0f ms): ORB from now on", took_ms,
+                      self.frame_budget_ms)  # fmt: skip
             self._current = "orb"
         # Work in the downscaled crop's pixels (where reproj_px is measured), report in frame pixels.
         pts_f = frame_keys.points_xy * scale

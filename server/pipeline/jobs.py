@@ -67,7 +67,10 @@ def _search(job: Job, detector: Any) -> Result:
     t0 = time.perf_counter()
     tried: list[str] = []
     geo = _geometric(job)
-    if geo is not None and size_consistent(geo.box, job.size_refs, job.size_ratio_max):
+    if geo is not None and not size_consistent(geo.box, job.size_refs, job.size_ratio_max):
+        log.debug("search of frame %d: a template's keypoints place it at %s, refused: its size against %s",
+                  job.frame.index, [round(v) for v in geo.box.as_list()], job.size_refs)  # fmt: skip
+    elif geo is not None:
         where = [round(v) for v in geo.box.as_list()]
         log.debug("search of frame %d: a template's keypoints place it at %s (%d inliers, confidence %.3f)",
                   job.frame.index, where, geo.inliers, geo.confidence)  # fmt: skip
@@ -150,6 +153,8 @@ def _acquire(job: Job, detector: Any) -> Result:
         box, mask, score, original, region = enc.box, enc.mask, 1.0, enc.descriptor, None
     elif geo is not None:  # a template's keypoints placed it: a probability, whatever DINO says
         chosen, box, mask, score, evidence = 0, geo.box, None, geo.confidence, "geometry"
+        log.debug("acquisition of frame %d: a template's keypoints place it at %s (%d inliers, %s)",
+                  job.frame.index, [round(v) for v in box.as_list()], geo.inliers, geo.method)  # fmt: skip
         original, region = encodings[0].descriptor, detector.describe_region(job.frame, geo.box).descriptor
     else:
         # every query row (a template has one per scale) with the encoding it came from
