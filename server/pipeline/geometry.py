@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from server.pipeline import acontrario
+from server.pipeline.outline import outline_corners
 from server.pipeline.types import Box
 
 log = logging.getLogger(__name__)
@@ -61,8 +62,8 @@ class TemplateFeatures:
 
     Attributes:
         size_wh: (width, height) of the template picture, pixels.
-        corners_xy: (4, 2) float32 corners TL, TR, BR, BL of the object's box in template pixels (the whole
-            picture unless an object mask was given).
+        corners_xy: (4, 2) float32 corners TL, TR, BR, BL, template pixels: the whole picture's, or with an
+            object mask its least-area outline rectangle's (server.pipeline.outline).
         sets: method -> KeySet ("sift" and/or "orb").
         ms: time spent extracting, milliseconds.
     """
@@ -117,8 +118,8 @@ class GeometryMatcher:
     """Finds a template's picture in frames by local features and a homography.
 
     Not thread-safe (OpenCV detectors are kept on the instance). In "auto" mode it matches with SIFT and
-    switches to ORB for later frames once a SIFT frame extraction took longer than `frame_budget_ms`
-    (`reset()` goes back to SIFT).
+    switches to ORB once two SIFT frame extractions in a row took over `frame_budget_ms` (one alone may
+    be the first call's set-up, or a moment's load; `reset()` goes back to SIFT).
     """
 
     def __init__(
@@ -147,7 +148,7 @@ class GeometryMatcher:
             of its frame point, in the downscaled frame (keypoint localisation error plus a little
             non-planarity).
         max_keypoints: most keypoints kept per picture (the strongest).
-        frame_budget_ms: "auto": a SIFT frame extraction slower than this switches to ORB.
+        frame_budget_ms: "auto": two SIFT frame extractions in a row slower than this switch to ORB.
         max_anisotropy: largest ratio of the homography's local stretch in two directions at the object's
             centre (a planar face seen 75 deg off-axis is foreshortened by cos 75 = 0.26, about 1/4).
         max_depth_ratio: largest ratio of the homography's local scale between two of the object's corners
@@ -182,6 +183,7 @@ class GeometryMatcher:
         if method in ("auto", "orb") or not has_sift:
             self._detectors["orb"] = cv2.ORB_create(nfeatures=self.max_keypoints)
         self._current = "sift" if "sift" in self._detectors else "orb"
+        self._slow_sift = 0  # SIFT frame extractions in a row over frame_budget_ms
 
     @property
     def current_method(self) -> str:
@@ -197,8 +199,7 @@ class GeometryMatcher:
 
         Args:
             image: HxWx3 uint8 RGB template picture.
-            mask: optional HxW bool, the object in the picture: keypoints only on it, and the object's corners
-                are its box's.
+            mask: optional HxW bool, the object in the picture: keypoints only on it, its outline the corners.
 
         Raises:
             ValueError: not an HxWx3 uint8 image, or a mask of another size.
@@ -213,9 +214,7 @@ class GeometryMatcher:
                 raise ValueError(f"template mask is {mask.shape}, the picture {h}x{w}")
             ys, xs = np.nonzero(mask)
             if xs.size:
-                x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
-                corners = np.float32([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-                m8 = mask.astype(np.uint8) * 255
+                corners, m8 = outline_corners(xs, ys), mask.astype(np.uint8) * 255
         sets = {name: self._keys(name, image, m8, self.template_max_side_px) for name in self._detectors}
         return TemplateFeatures((w, h), corners, sets, (time.perf_counter() - t0) * 1e3)
 
@@ -247,10 +246,11 @@ class GeometryMatcher:
         scale = min(1.0, self.max_side_px / float(max(crop.shape[:2])))
         frame_keys = self._keys(method, crop, None, self.max_side_px)
         took_ms = (time.perf_counter() - t1) * 1e3
-        if self.method == "auto" and method == "sift" and took_ms > self.frame_budget_ms:
-            log.debug("SIFT took %.0f ms on a frame (budget %.0f ms): ORB from now on", took_ms,
-                      self.frame_budget_ms)  # fmt: skip
-            self._current = "orb"
+        if self.method == "auto" and method == "sift":
+            self._slow_sift = self._slow_sift + 1 if took_ms > self.frame_budget_ms else 0
+            if self._slow_sift >= 2:
+                log.debug("SIFT took %.0f ms on a frame, twice over budget: ORB from now on", took_ms)
+                self._current = "orb"
         # Work in the downscaled crop's pixels (where reproj_px is measured), report in frame pixels.
         pts_f = frame_keys.points_xy * scale
         area = crop.shape[0] * crop.shape[1] * scale * scale

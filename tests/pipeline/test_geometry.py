@@ -117,15 +117,28 @@ def test_object_mask_limits_keypoints_and_corners() -> None:
     assert np.all((pts[:, 0] >= 55) & (pts[:, 0] <= 265) & (pts[:, 1] >= 35) & (pts[:, 1] <= 205))
 
 
-def test_auto_switches_to_orb_when_sift_is_over_budget_and_reset_returns() -> None:
+def test_auto_switches_to_orb_when_sift_is_over_budget_twice_in_a_row_and_reset_returns() -> None:
     matcher = GeometryMatcher(method="auto", frame_budget_ms=0.0)
     feats = matcher.features(_textured())
     assert feats.keypoints("sift") > 0
     assert feats.keypoints("orb") > 0
     assert matcher.current_method == "sift"
     matcher.match(feats, _clutter())
+    assert matcher.current_method == "sift"  # one slow extraction may be the first call's set-up
+    matcher.match(feats, _clutter())
     assert matcher.current_method == "orb"
     matcher.reset()
+    assert matcher.current_method == "sift"
+
+
+def test_one_slow_sift_extraction_between_fast_ones_keeps_sift() -> None:
+    matcher = GeometryMatcher(method="auto", frame_budget_ms=0.0)
+    feats = matcher.features(_textured())
+    matcher.match(feats, _clutter())  # over the 0 ms budget
+    matcher.frame_budget_ms = 1e9
+    matcher.match(feats, _clutter())  # within it: the count starts again
+    matcher.frame_budget_ms = 0.0
+    matcher.match(feats, _clutter())
     assert matcher.current_method == "sift"
 
 
