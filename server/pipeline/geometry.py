@@ -191,8 +191,8 @@ class GeometryMatcher:
         return self._current
 
     def reset(self) -> None:
-        """Go back to the first method ("auto": SIFT again)."""
-        self._current = "sift" if "sift" in self._detectors else "orb"
+        """Go back to the first method ("auto": SIFT again, its slow extractions forgotten)."""
+        self._current, self._slow_sift = ("sift" if "sift" in self._detectors else "orb"), 0
 
     def features(self, image: np.ndarray, mask: np.ndarray | None = None) -> TemplateFeatures:
         """The template's keypoints for every method this matcher may use (the expensive, once-only step).

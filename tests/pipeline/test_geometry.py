@@ -129,6 +129,8 @@ def test_auto_switches_to_orb_when_sift_is_over_budget_twice_in_a_row_and_reset_
     assert matcher.current_method == "orb"
     matcher.reset()
     assert matcher.current_method == "sift"
+    matcher.match(feats, _clutter())  # the count starts again after a reset
+    assert matcher.current_method == "sift"
 
 
 def test_one_slow_sift_extraction_between_fast_ones_keeps_sift() -> None:
