@@ -17,6 +17,7 @@ from server.settings import Settings
 def build_track_session(settings: Settings, detector: object | None = None) -> TrackSession:
     """A TrackSession on the real models: `detector` when given, else loaded in their own process
     (`models.process`) or here. Raises ModelError."""
+    built = detector is None  # a model process built here is the session's to close
     if detector is None and settings.models.process:
         from server.pipeline.model_process import ModelProcess
 
@@ -39,7 +40,7 @@ def build_track_session(settings: Settings, detector: object | None = None) -> T
         )
     except BaseException:
         close = getattr(detector, "close", None)
-        if callable(close):  # a model process built here would outlive the refused session
+        if built and callable(close):  # a model process built here would outlive the refused session
             close()
         raise
 

@@ -179,3 +179,29 @@ def test_the_gcss_session_tracks_a_box_with_its_models_in_their_own_process(sett
     assert states[-1].score > 0.9
     with pytest.raises(ProcessLookupError):  # the session owns its model process
         os.kill(pid, 0)
+
+
+def test_the_factory_closes_a_model_process_it_built_for_a_refused_session(monkeypatch) -> None:
+    import server.factory as factory
+    import server.pipeline.model_process as model_process
+
+    closed: list[str] = []
+
+    class Fake:
+        def __init__(self, settings: object, name: str = "built") -> None:
+            self.name = name
+
+        def close(self) -> None:
+            closed.append(self.name)
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise ValueError("refused")
+
+    monkeypatch.setattr(model_process, "ModelProcess", Fake)
+    monkeypatch.setattr(factory, "TrackSession", refuse)
+    with pytest.raises(ValueError, match="refused"):
+        factory.build_track_session(load_settings())
+    assert closed == ["built"]
+    with pytest.raises(ValueError, match="refused"):
+        factory.build_track_session(load_settings(), Fake(None, "given"))
+    assert closed == ["built"]  # the caller's own detector is the caller's to close
