@@ -52,8 +52,8 @@ class _Watch:
             else ""
         )
         log.warning(
-            "garbage collection of generation %s held every thread for %.0f ms (%s objects collected, "
-            "%d tracked)%s", info.get("generation"), ms, info.get("collected"), len(gc.get_objects()), more,
+            "garbage collection of generation %s held every thread for %.0f ms (%s objects collected)%s",
+            info.get("generation"), ms, info.get("collected"), more,
         )  # fmt: skip
         self._logged, self._unsaid = now, 0
 
