@@ -6,12 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
+from server.pipeline.geometry import _signed_area  # the matcher's own orientation test
 from server.pipeline.outline import outline_corners
-
-
-def _signed_area(q: np.ndarray) -> float:
-    x, y = q[:, 0].astype(np.float64), q[:, 1].astype(np.float64)
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 @pytest.mark.parametrize("angle", [0.0, 20.0, 45.0, -30.0])
