@@ -202,9 +202,10 @@ class RtspServer:
         with self._lock:
             appsrcs, self._appsrcs, self._encoders = self._appsrcs, [], []
         for appsrc in appsrcs:
+            # the media can be unprepared meanwhile, which unparents it: ask each element for its parent once
             pipeline = appsrc
-            while pipeline.get_parent() is not None:
-                pipeline = pipeline.get_parent()
+            while (parent := pipeline.get_parent()) is not None:
+                pipeline = parent
             pipeline.set_state(Gst.State.NULL)
 
     def _on_media_configure(self, _factory: Any, media: Any) -> None:
@@ -217,8 +218,9 @@ class RtspServer:
                 self._encoding.clear()
                 self._last_pts = None
             appsrc.get_static_pad("src").add_probe(Gst.PadProbeType.BUFFER, self._on_encoder_input)
-            kinds = Gst.PadProbeType.BUFFER | Gst.PadProbeType.BUFFER_LIST
-            element.get_by_name("pay0").get_static_pad("src").add_probe(kinds, self._on_packet)
+            # the encoder's output, not the payloader's: a Python probe on each RTP packet would make every
+            # packet of a frame wait for tar-sim's GIL on the streaming thread, behind the renderer
+            enc.get_static_pad("src").add_probe(Gst.PadProbeType.BUFFER, self._on_encoded)
         with self._lock:
             self._appsrcs.append(appsrc)
             self._encoders.append(enc)
@@ -288,12 +290,13 @@ class RtspServer:
                 self._encoding.append(int(buf.offset))
         return Gst.PadProbeReturn.OK
 
-    def _on_packet(self, _pad: Any, info: Any) -> Any:
-        """The payloader's output: the first packet of each new frame (its PTS changes) reports the frame
-        the encoder took next sent (x264 in zerolatency mode keeps their order and drops none)."""
+    def _on_encoded(self, _pad: Any, info: Any) -> Any:
+        """The encoder's output (one access unit per frame): the first buffer of each new frame (its PTS
+        changes) reports the frame the encoder took next sent (x264 in zerolatency mode keeps their order
+        and drops none); the payloader and the RTSP server's writes that follow run without Python."""
         from gi.repository import Gst
 
-        buf = info.get_buffer() if info.type & Gst.PadProbeType.BUFFER else info.get_buffer_list().get(0)
+        buf = info.get_buffer()
         frame = None
         with self._lock:
             if buf.pts != self._last_pts:
