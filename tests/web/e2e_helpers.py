@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -112,16 +113,19 @@ def watchdog_age(msg: str) -> float | None:
         return None
 
 
-def watchdog_causes(events: list[tuple[float, str]], sent: TruthLog) -> tuple[list[str], list[str]]:
+def watchdog_causes(
+    events: list[tuple[float, str]], sent: TruthLog, no_bytes: Callable[[float, float], bool] | None = None
+) -> tuple[list[str], list[str]]:
     """Split offboard watchdog events into (the camera's, the GCS's).
 
     `sent`: tar-sim's --frames-log (when each frame left its encoder). An event at GCS wall time T on
-    target data A s old ("target data A s old: ...") is the camera's when tar-sim sent no frame in
-    (T - A, T - SOURCE_TO_SETPOINT_S]: nothing newer than the data's frame could have reached the setpoint
-    stream by T (the simulated drone's camera stalled: on this shared machine tar-sim renders and encodes
-    beside the GCS and the browser, where a drone's camera has its own hardware). Otherwise the GCS had a
-    newer frame in time and did not turn it into target data: the GCS's reader, vision or flight loop
-    was late.
+    target data A s old ("target data A s old: ...") is the camera's when nothing newer than the data's
+    frame could have reached the setpoint stream by T: tar-sim sent no frame in W = (T - A, T -
+    SOURCE_TO_SETPOINT_S], or `no_bytes(*W)` says no newer frame reached the GCS's reader in W (what
+    left the encoder still had tar-sim's RTSP server to pass; SchedWatch.frame_reader_idle). On this
+    shared machine tar-sim renders, encodes and serves beside the GCS and the browser, where a drone's
+    camera has its own hardware. Otherwise the GCS had a newer frame in time and did not turn it into
+    target data: the GCS's reader, vision or flight loop was late.
     """
     camera, gcs = [], []
     for at, msg in events:
@@ -129,7 +133,8 @@ def watchdog_causes(events: list[tuple[float, str]], sent: TruthLog) -> tuple[li
         if age is None:
             gcs.append(msg)  # not a stale-data event: never excused
             continue
-        late = sent.count_between(at - age, at - SOURCE_TO_SETPOINT_S) == 0
+        t0, t1 = at - age, at - SOURCE_TO_SETPOINT_S
+        late = sent.count_between(t0, t1) == 0 or (no_bytes is not None and no_bytes(t0, t1))
         (camera if late else gcs).append(msg)
     return camera, gcs
 

@@ -77,6 +77,21 @@ class SchedWatch:
             acc[1] += (rows[j][2] - rows[i][2]) / 1e6
         return {k: (v[0], v[1]) for k, v in out.items()}
 
+    def frame_reader_idle(self, t0: float, t1: float, reader: str, frame_ms: float) -> bool:
+        """True when, within wall times [t0, t1], `reader` (a label, e.g. "gcs:rtsp-source") did no frame's
+        work and nothing of its process kept it from one: the reader's threads ran and queued for less than
+        a quarter of `frame_ms` (its mean CPU per frame, ms), so they slept on their socket (no bytes came),
+        and no other thread of the process ran or queued for half the window (long enough to keep the
+        reader off the GIL). False without samples inside the window (no evidence). The edges are the
+        nearest samples inside: up to one interval_s of each end goes unseen."""
+        use = self.between(t0, t1)
+        ran, waited = use.get(reader, (0.0, 0.0))
+        if not use or ran + waited >= frame_ms / 4.0:
+            return False
+        process, half_ms = reader.split(":")[0] + ":", (t1 - t0) * 1e3 / 2.0
+        others = [r + w for k, (r, w) in use.items() if k.startswith(process) and k != reader]
+        return all(busy < half_ms for busy in others)
+
     def table(self, windows: list[tuple[float, float, str]], top: int = 6) -> str:
         """A Markdown table: one row per (t0, t1, what) window, its `top` threads by waiting time."""
         lines = ["| window | what | threads: waited / ran ms (most waiting first) |", "|---|---|---|"]

@@ -12,10 +12,10 @@ The scenario is `make run`'s: apriltag_sine with its 12 m path. The module runs 
 1400x900) and `cpu-hog` (one busy-loop process per core beside everything, same priority, from before the
 GCS starts; page at 1920x1080). Within a run the two tests share one simulator, one GCS and one page, in
 file order. While following, a watchdog event on data the GCS could not have had newer (tar-sim, which
-renders and encodes on this machine beside the GCS and the browser, sent nothing newer in time) is the
-camera's and is reported; one on data the GCS had newer frames for fails the test. Screenshots:
-artifacts/web/e2e-<run>-<step>.png; the /api/status timeline: artifacts/web/e2e-<run>-timeline.jsonl; the
-GCS's output: artifacts/web/e2e-<run>-gcs.log.
+renders, encodes and serves on this machine beside the GCS and the browser, sent nothing newer in time, or
+the GCS's frame reader slept on its socket meanwhile) is the camera's and is reported; one on data the GCS
+had newer frames for fails the test. Screenshots: artifacts/web/e2e-<run>-<step>.png; the /api/status
+timeline: artifacts/web/e2e-<run>-timeline.jsonl; the GCS's output: artifacts/web/e2e-<run>-gcs.log.
 """
 
 from __future__ import annotations
@@ -49,6 +49,8 @@ from tests.web.e2e_helpers import (
     watchdog_causes,
 )
 from tests.web.sched_watch import SchedWatch
+
+READER = "gcs:rtsp-source"  # the GCS's frame reader and its decoder's threads (SchedWatch's label)
 
 pytestmark = [pytest.mark.slow, pytest.mark.browser, pytest.mark.models]
 
@@ -261,24 +263,31 @@ def test_box_on_live_video_tracks_follows_and_stops(
     take_off(page, sampler)
     select_target(page, sampler, sim.truth_file)
     t_follow = sampler.now()
-    # TAR_E2E_SCHED=1: which threads of the GCS and tar-sim ran or queued for a core around each watchdog
-    # event (artifacts/web/e2e-<run>-sched.md); off by default, its sampling costs a few % of a core
-    pids = {"gcs": gcs.proc.pid, "sim": sim.proc.pid}  # type: ignore[union-attr]
-    watch = SchedWatch(pids, 0.05).start() if os.environ.get("TAR_E2E_SCHED") else None
+    # the GCS's threads, sampled: did a newer frame reach its reader before a watchdog event? With
+    # TAR_E2E_SCHED=1 tar-sim's too, and which threads ran or queued for a core around each watchdog event
+    # (artifacts/web/e2e-<run>-sched.md)
+    pids = {"gcs": gcs.proc.pid}  # type: ignore[union-attr]
+    if os.environ.get("TAR_E2E_SCHED"):
+        pids["sim"] = sim.proc.pid  # type: ignore[union-attr]
+    watch = SchedWatch(pids, 0.025).start()
     wall0 = time.time()
     rows = follow(page, sampler)
     wall1 = time.time()
     events = sampler.timed_events_since(t_follow, "watchdog")
     sent = TruthLog(sim.frames_log, "sent")  # type: ignore[arg-type]
-    camera, watchdog = watchdog_causes(events, sent)
+    reader_ms, _ = watch.between(wall0, wall1).get(READER, (0.0, 0.0))
+    frame_ms = reader_ms / max(1, sent.count_between(wall0, wall1))  # the reader's mean CPU per frame
+    camera, watchdog = watchdog_causes(
+        events, sent, lambda t0, t1: watch.frame_reader_idle(t0, t1, READER, frame_ms)
+    )
+    watch.stop()
     # the GCS can keep at most the camera's rate: tar-sim renders beside the GCS and the page on this machine
     rendered = TruthLog(sim.truth_file).count_between(wall0, wall1) / (wall1 - wall0)  # type: ignore[arg-type]
     print(
         f"[{RUN['load']}] tar-sim rendered {rendered:.1f} fps and sent "
         f"{sent.count_between(wall0, wall1) / (wall1 - wall0):.1f} fps while following"
     )
-    if watch is not None:
-        watch.stop()
+    if "sim" in pids:
         cause = {msg: "camera: " if msg in camera else "GCS: " for _, msg in events}
         ages = {msg: watchdog_age(msg) for _, msg in events}  # a message naming no age: its last 0.5 s
         windows = [(at - (ages[msg] or 0.5), at, cause[msg] + msg) for at, msg in events]
@@ -286,7 +295,8 @@ def test_box_on_live_video_tracks_follows_and_stops(
     check_follow(rows, "\n".join(r.brief() for r in rows[::5]))
     print(
         f"[{RUN['load']}] watchdog while following: {len(watchdog)} the GCS's, {len(camera)} the camera's "
-        f"(tar-sim sent nothing newer in time): {camera}"
+        f"(tar-sim sent nothing newer in time, or nothing newer reached the GCS's frame reader; it took "
+        f"{frame_ms:.1f} ms CPU per frame): {camera}"
     )
     assert watchdog == [], f"the offboard watchdog acted on the GCS's late target data: {watchdog}"
     t_stop = time.monotonic()
