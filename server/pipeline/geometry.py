@@ -20,16 +20,18 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from server.pipeline import acontrario
+from server.pipeline.geometry_types import GeoMatch, KeySet, TemplateFeatures
 from server.pipeline.outline import outline_corners
 from server.pipeline.types import Box
 
 log = logging.getLogger(__name__)
+
+__all__ = ["METHODS", "GeoMatch", "GeometryMatcher", "KeySet", "TemplateFeatures"]
 
 METHODS = ("auto", "sift", "orb")
 # RANSAC flavour: MAGSAC++ (OpenCV >= 4.5) is more accurate at a given threshold than plain RANSAC.
@@ -38,88 +40,14 @@ _RANSAC = getattr(cv2, "USAC_MAGSAC", cv2.RANSAC)
 _NORMS = {"sift": cv2.NORM_L2, "orb": cv2.NORM_HAMMING}
 
 
-@dataclass(frozen=True)
-class KeySet:
-    """Keypoints of one picture by one method.
-
-    Attributes:
-        method: "sift" or "orb".
-        points_xy: (N, 2) float32 keypoint positions, pixels of the ORIGINAL picture.
-        descriptors: (N, 128) float32 (SIFT) or (N, 32) uint8 (ORB); None when N == 0.
-    """
-
-    method: str
-    points_xy: np.ndarray = field(repr=False)
-    descriptors: np.ndarray | None = field(repr=False)
-
-    def __len__(self) -> int:
-        return int(self.points_xy.shape[0])
-
-
-@dataclass(frozen=True)
-class TemplateFeatures:
-    """The template's expensive part, computed once by `GeometryMatcher.features`.
-
-    Attributes:
-        size_wh: (width, height) of the template picture, pixels.
-        corners_xy: (4, 2) float32 corners TL, TR, BR, BL, template pixels: the whole picture's, or with an
-            object mask its least-area outline rectangle's (server.pipeline.outline).
-        sets: method -> KeySet ("sift" and/or "orb").
-        ms: time spent extracting, milliseconds.
-    """
-
-    size_wh: tuple[int, int]
-    corners_xy: np.ndarray = field(repr=False)
-    sets: dict[str, KeySet] = field(repr=False)
-    ms: float = 0.0
-
-    def keypoints(self, method: str) -> int:
-        """How many keypoints the template has for `method` (0 if not extracted)."""
-        ks = self.sets.get(method)
-        return len(ks) if ks is not None else 0
-
-
-@dataclass(frozen=True)
-class GeoMatch:
-    """A geometrically consistent placement of the template in a frame.
-
-    Attributes:
-        quad: (4, 2) float32 frame pixels, corners TL, TR, BR, BL projected (see `extent`).
-        box: the quad's bounding box clipped to the frame, XYXY pixels.
-        homography: (3, 3) float64, template pixels -> frame pixels.
-        inliers: matches within `reproj_px` of the homography's prediction.
-        tentative: matches that passed the ratio test (one per frame keypoint).
-        inlier_ratio: inliers / tentative.
-        nfa: number of false alarms (module docstring), >= 0.
-        confidence: max(0, 1 - nfa), 0..1.
-        method: "sift" or "orb".
-        ms: time of this match (frame keypoints + matching + RANSAC), milliseconds.
-        part_box: the box of the inliers' frame points (the part of the object seen matching), XYXY px.
-        extent: "object": `quad` is the whole template object projected; "matched part": that quad was no
-            plausible view (a non-planar object: the homography holds on the matched face only), so `quad`
-            is the box of the inliers' template points projected.
-    """
-
-    quad: np.ndarray = field(repr=False)
-    box: Box
-    homography: np.ndarray = field(repr=False)
-    inliers: int
-    tentative: int
-    inlier_ratio: float
-    nfa: float
-    confidence: float
-    method: str
-    ms: float
-    part_box: Box | None = None
-    extent: str = "object"
-
-
 class GeometryMatcher:
     """Finds a template's picture in frames by local features and a homography.
 
     Not thread-safe (OpenCV detectors are kept on the instance). In "auto" mode it matches with SIFT and
-    switches to ORB once two SIFT frame extractions in a row took over `frame_budget_ms` (one alone may
-    be the first call's set-up, or a moment's load; `reset()` goes back to SIFT).
+    switches to ORB once two SIFT frame extractions in a row took over their budget (one alone may be the
+    first call's set-up, or a moment's load; `reset()` goes back to SIFT). The budget is `budget_ratio`
+    times the model pass the caller last reported with `pace()` (both wall times on the same machine under
+    the same load, so a busy machine slows both alike), or a fixed `frame_budget_ms`.
     """
 
     def __init__(
@@ -131,7 +59,8 @@ class GeometryMatcher:
         ratio: float = 0.75,
         reproj_px: float = 4.0,
         max_keypoints: int = 3000,
-        frame_budget_ms: float = 150.0,
+        frame_budget_ms: float | None = None,
+        budget_ratio: float = 1.0,
         max_anisotropy: float = 4.0,
         max_depth_ratio: float = 2.0,
         min_side_px: float = 12.0,
@@ -148,7 +77,10 @@ class GeometryMatcher:
             of its frame point, in the downscaled frame (keypoint localisation error plus a little
             non-planarity).
         max_keypoints: most keypoints kept per picture (the strongest).
-        frame_budget_ms: "auto": two SIFT frame extractions in a row slower than this switch to ORB.
+        frame_budget_ms: "auto": two SIFT frame extractions in a row slower than this (ms) switch to ORB;
+            None: the budget follows the caller's model passes (`pace`), and no pass reported yet, no budget.
+        budget_ratio: without frame_budget_ms, SIFT's budget on a frame in units of the last model pass
+            (1.0: the keypoints may at most double the cost of a search that also runs the model).
         max_anisotropy: largest ratio of the homography's local stretch in two directions at the object's
             centre (a planar face seen 75 deg off-axis is foreshortened by cos 75 = 0.26, about 1/4).
         max_depth_ratio: largest ratio of the homography's local scale between two of the object's corners
@@ -172,7 +104,9 @@ class GeometryMatcher:
         self.ratio = float(ratio)
         self.reproj_px = float(reproj_px)
         self.max_keypoints = int(max_keypoints)
-        self.frame_budget_ms = float(frame_budget_ms)
+        self.frame_budget_ms = None if frame_budget_ms is None else float(frame_budget_ms)
+        self.budget_ratio = float(budget_ratio)
+        self._model_ms: float | None = None  # the caller's last model pass on a frame (pace), wall ms
         self.max_anisotropy = float(max_anisotropy)
         self.max_depth_ratio = float(max_depth_ratio)
         self.min_side_px = float(min_side_px)
@@ -183,12 +117,25 @@ class GeometryMatcher:
         if method in ("auto", "orb") or not has_sift:
             self._detectors["orb"] = cv2.ORB_create(nfeatures=self.max_keypoints)
         self._current = "sift" if "sift" in self._detectors else "orb"
-        self._slow_sift = 0  # SIFT frame extractions in a row over frame_budget_ms
+        self._slow_sift = 0  # SIFT frame extractions in a row over their budget
 
     @property
     def current_method(self) -> str:
         """The method the next `match` uses."""
         return self._current
+
+    @property
+    def budget_ms(self) -> float | None:
+        """SIFT's budget on a frame now (ms, wall), None while there is none."""
+        if self.frame_budget_ms is not None:
+            return self.frame_budget_ms
+        return None if self._model_ms is None else self.budget_ratio * self._model_ms
+
+    def pace(self, model_ms: float) -> None:
+        """The caller's model pass on a frame (e.g. DINO's features) took `model_ms` (wall ms): SIFT's
+        budget is measured against it from now on (unless frame_budget_ms is set)."""
+        if math.isfinite(model_ms) and model_ms > 0.0:
+            self._model_ms = float(model_ms)
 
     def reset(self) -> None:
         """Go back to the first method ("auto": SIFT again, its slow extractions forgotten)."""
@@ -247,9 +194,11 @@ class GeometryMatcher:
         frame_keys = self._keys(method, crop, None, self.max_side_px)
         took_ms = (time.perf_counter() - t1) * 1e3
         if self.method == "auto" and method == "sift":
-            self._slow_sift = self._slow_sift + 1 if took_ms > self.frame_budget_ms else 0
+            budget = self.budget_ms
+            self._slow_sift = self._slow_sift + 1 if budget is not None and took_ms > budget else 0
             if self._slow_sift >= 2:
-                log.debug("SIFT took %.0f ms on a frame, twice over budget: ORB from now on", took_ms)
+                log.debug("SIFT took %.0f ms on a frame, twice over its %.0f ms budget: ORB from now on",
+                          took_ms, budget)  # fmt: skip
                 self._current = "orb"
         # Work in the downscaled crop's pixels (where reproj_px is measured), report in frame pixels.
         pts_f = frame_keys.points_xy * scale

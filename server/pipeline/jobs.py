@@ -52,9 +52,17 @@ def _run(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     checkpoint(job)
     if job.kind == "check":
         return run_check(job, detector, policy)
-    if job.kind == "acquire":
-        return _acquire(job, detector)
-    return _search(job, detector)
+    result = _acquire(job, detector) if job.kind == "acquire" else _search(job, detector)
+    _pace_geometry(job, detector)
+    return result
+
+
+def _pace_geometry(job: Job, detector: Any) -> None:
+    """Tell the job's keypoint matcher what DINO's pass on a frame costs now: its SIFT budget follows it
+    (GeometryMatcher.pace), so a busy machine, which slows both, does not turn SIFT off."""
+    ms = getattr(detector, "last_timings_ms", {}).get("features")
+    if job.geometry is not None and ms is not None:
+        job.geometry.pace(ms)
 
 
 def _search(job: Job, detector: Any) -> Result:

@@ -144,6 +144,30 @@ def test_one_slow_sift_extraction_between_fast_ones_keeps_sift() -> None:
     assert matcher.current_method == "sift"
 
 
+def test_sift_budget_follows_the_reported_model_pass_and_there_is_none_before_one() -> None:
+    matcher = GeometryMatcher(method="auto")
+    feats = matcher.features(_textured())
+    assert matcher.budget_ms is None
+    for _ in range(3):  # no model pass reported: nothing to weigh SIFT against, it stays
+        matcher.match(feats, _clutter())
+    assert matcher.current_method == "sift"
+    matcher.pace(1e6)  # the model's pass is slow: SIFT is well within a pass of it
+    assert matcher.budget_ms == 1e6
+    for _ in range(3):
+        matcher.match(feats, _clutter())
+    assert matcher.current_method == "sift"
+    matcher.pace(float("nan"))  # not a measurement: ignored
+    matcher.pace(1e-3)  # a model pass of a microsecond: SIFT costs more, twice in a row -> ORB
+    assert matcher.budget_ms == 1e-3
+    matcher.match(feats, _clutter())
+    matcher.match(feats, _clutter())
+    assert matcher.current_method == "orb"
+    half = GeometryMatcher(method="auto", budget_ratio=0.5)
+    half.pace(10.0)
+    assert half.budget_ms == 5.0
+    assert GeometryMatcher(method="auto", frame_budget_ms=7.0).budget_ms == 7.0  # a fixed budget wins
+
+
 def test_large_frames_are_downscaled_and_boxes_stay_in_frame_pixels() -> None:
     frame, truth = _warp_into(_clutter(), _textured(), H_TRUE)
     big = cv2.resize(frame, None, fx=2.5, fy=2.5, interpolation=cv2.INTER_LINEAR)

@@ -9,6 +9,7 @@ import pytest
 
 from server.pipeline.candidates import size_consistent
 from server.pipeline.detect import Detector
+from server.pipeline.geometry import GeometryMatcher
 from server.pipeline.jobs import run_job
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import appearance_crop
@@ -224,13 +225,18 @@ def test_a_search_with_a_known_appearance_finds_the_target_without_sam(describer
     det = Detector(None, describer)
     query = det.describe_box(frames[0], truth[0])
     appearance = appearance_crop(frames[0].image, truth[0])
+    geometry = GeometryMatcher()
+    size = (truth[0].x1 - truth[0].x0, truth[0].y1 - truth[0].y0)
     job = Job("search", 0, frames[20], query_vec=query, accept=0.6, appearance=appearance, full=False,
-              size_refs=((truth[0].x1 - truth[0].x0, truth[0].y1 - truth[0].y0),))  # fmt: skip
+              size_refs=(size,), geometry=geometry)  # fmt: skip
     result = _run(job, det, buf)
     assert result.box is not None
     assert iou(result.box, truth[20]) > 0.6
     assert result.tracker is not None
     assert result.mask is None
+    # the job told its keypoint matcher what DINO's pass on the frame cost: SIFT's budget follows it
+    assert det.last_timings_ms["features"] > 0.0
+    assert geometry.budget_ms == det.last_timings_ms["features"]
 
 
 class _NoDetect:
