@@ -1,81 +1,101 @@
-"""How the e2e test tells the camera's watchdog events from the GCS's: SchedWatch on real threads of this
-process (real /proc schedstat), and watchdog_causes on a real frames log."""
+"""How the e2e test tells the camera's watchdog events from the GCS's: SchedWatch on real threads of a
+child process (real /proc schedstat), and watchdog_causes on a real frames log."""
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import socket
-import threading
+import subprocess
+import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
-from server.pipeline.priority import name_this_thread
 from tests.web.e2e_helpers import TruthLog, watchdog_causes
 from tests.web.sched_watch import SchedWatch
 
-READER = "me:rd"
+ROOT = Path(__file__).resolve().parents[2]
+READER = "child:rd"
 
-
-def _in_thread(name: str, body: Callable[[], None]) -> threading.Thread:
-    def run() -> None:
-        name_this_thread(name)
-        body()
-
-    t = threading.Thread(target=run, daemon=True)
+# A process of its own, as the GCS is to the e2e test (a watch in the same process would compete with the
+# watched threads for its GIL): threads named by argv ("rd:recv", "rd:spin", "rd:sleep", "hog:hold"), each
+# running its body for 0.5 s once a line comes on stdin. hold: sum(range(2e6)) is one C call that keeps the
+# GIL ~10-40 ms a time (as a long collection or a big copy would); spin gives it up every few microseconds.
+CHILD = """
+import socket, sys, threading, time
+from server.pipeline.priority import name_this_thread
+a, b = socket.socketpair()
+a.settimeout(0.5)
+bodies = {
+    "recv": lambda: _recv(),
+    "spin": lambda: _busy(1000),
+    "hold": lambda: _busy(2_000_000),
+    "sleep": lambda: time.sleep(0.5),
+}
+def _recv():
+    try:
+        a.recv(1)
+    except TimeoutError:
+        pass
+def _busy(chunk):
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        sum(range(chunk))
+go, named = threading.Event(), []
+def run(name, body):
+    name_this_thread(name)
+    named.append(name)
+    go.wait()
+    bodies[body]()
+threads = [threading.Thread(target=run, args=arg.split(":")) for arg in sys.argv[1:]]
+for t in threads:
     t.start()
-    return t
+while len(named) < len(threads):
+    time.sleep(0.01)
+print("named", flush=True)
+sys.stdin.readline()
+go.set()
+for t in threads:
+    t.join()
+"""
 
 
-def _spin(seconds: float) -> Callable[[], None]:
-    def body() -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            sum(range(1000))  # Python bytecode: holds the GIL but for its switch interval
-
-    return body
-
-
-def _watched(
-    *bodies: tuple[str, Callable[[], None]], seconds: float = 0.5
-) -> tuple[SchedWatch, float, float]:
-    """Run the named thread bodies under a SchedWatch of this process; the wall window they ran in."""
-    watch = SchedWatch({"me": os.getpid()}, 0.01).start()
-    time.sleep(0.05)
-    t0 = time.time()
-    threads = [_in_thread(name, body) for name, body in bodies]
-    time.sleep(seconds)
-    t1 = time.time()
-    for t in threads:
-        t.join(2.0)
-    watch.stop()
-    return watch, t0 + 0.05, t1 - 0.05  # the threads are named and running inside this
+def _watched(*threads: str) -> tuple[SchedWatch, float, float]:
+    """Run CHILD with these threads under a SchedWatch; the wall window their bodies ran in."""
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, *threads], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True, cwd=ROOT)  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        assert proc.stdin is not None
+        assert proc.stdout.readline().strip() == "named"  # the watch labels a thread by its first name
+        watch = SchedWatch({"child": proc.pid}, 0.01).start()
+        time.sleep(0.05)
+        t0 = time.time()
+        proc.stdin.write("go\n")
+        proc.stdin.flush()
+        time.sleep(0.5)
+        t1 = time.time()
+        proc.wait(10.0)
+        watch.stop()
+    finally:
+        proc.kill()
+    return watch, t0 + 0.05, t1 - 0.05  # the bodies run inside this
 
 
 def test_a_reader_asleep_on_its_socket_got_no_frame() -> None:
-    a, b = socket.socketpair()
-    a.settimeout(0.5)
-
-    def wait_for_bytes() -> None:
-        with contextlib.suppress(TimeoutError):
-            a.recv(1)
-
-    watch, t0, t1 = _watched(("rd", wait_for_bytes))
-    a.close()
-    b.close()
+    watch, t0, t1 = _watched("rd:recv")
+    assert READER in watch.between(t0, t1)  # the reader was seen, asleep
     assert watch.frame_reader_idle(t0, t1, READER, frame_ms=4.0)
 
 
 def test_a_reader_at_work_or_a_thread_that_can_hold_the_gil_is_not_idle() -> None:
-    watch, t0, t1 = _watched(("rd", _spin(0.5)))
-    ran, _ = watch.between(t0, t1)[READER]
-    assert ran > 100.0, watch.between(t0, t1)
+    watch, t0, t1 = _watched("rd:spin")
+    ran, waited = watch.between(t0, t1)[READER]
+    assert ran + waited > 100.0, watch.between(t0, t1)
     assert not watch.frame_reader_idle(t0, t1, READER, frame_ms=4.0)
-    # the reader sleeps, but another thread of its process ran most of the window: it may have been kept
-    # off the GIL, so this is no evidence that no bytes came
-    watch, t0, t1 = _watched(("rd", lambda: time.sleep(0.5)), ("hog", _spin(0.5)))
+    # the reader sleeps, but another thread of its process held the GIL most of the window (running or
+    # queued for a core meanwhile): the reader may have been kept from its bytes, so this is no evidence
+    watch, t0, t1 = _watched("rd:sleep", "hog:hold")
+    ran, waited = watch.between(t0, t1)["child:hog"]
+    assert ran + waited > 0.5 * (t1 - t0) * 1e3, watch.between(t0, t1)
     assert not watch.frame_reader_idle(t0, t1, READER, frame_ms=4.0)
     # no samples inside the window: no evidence either
     assert not watch.frame_reader_idle(t1 + 10.0, t1 + 11.0, READER, frame_ms=4.0)
