@@ -82,11 +82,13 @@ class SchedWatch:
         work and nothing of its process kept it from one: the reader's threads ran and queued for less than
         a quarter of `frame_ms` (its mean CPU per frame, ms), so they slept on their socket (no bytes came),
         and no other thread of the process ran or queued for half the window (long enough to keep the
-        reader off the GIL). False without samples inside the window (no evidence). The edges are the
-        nearest samples inside: up to one interval_s of each end goes unseen."""
+        reader off the GIL). False without the reader's samples inside the window (no evidence). The
+        edges are the nearest samples inside: up to one interval_s of each end goes unseen."""
         use = self.between(t0, t1)
-        ran, waited = use.get(reader, (0.0, 0.0))
-        if not use or ran + waited >= frame_ms / 4.0:
+        if reader not in use:
+            return False
+        ran, waited = use[reader]
+        if ran + waited >= frame_ms / 4.0:
             return False
         process, half_ms = reader.split(":")[0] + ":", (t1 - t0) * 1e3 / 2.0
         others = [r + w for k, (r, w) in use.items() if k.startswith(process) and k != reader]
