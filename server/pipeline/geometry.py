@@ -47,7 +47,7 @@ class GeometryMatcher:
     switches to ORB once two SIFT frame extractions in a row took over their budget (one alone may be the
     first call's set-up, or a moment's load; `reset()` goes back to SIFT). The budget is `budget_ratio`
     times the model pass the caller last reported with `pace()` (both wall times on the same machine under
-    the same load, so a busy machine slows both alike), or a fixed `frame_budget_ms`.
+    the same load, so a busy machine slows both alike); before a first report there is none.
     """
 
     def __init__(
@@ -59,7 +59,6 @@ class GeometryMatcher:
         ratio: float = 0.75,
         reproj_px: float = 4.0,
         max_keypoints: int = 3000,
-        frame_budget_ms: float | None = None,
         budget_ratio: float = 1.0,
         max_anisotropy: float = 4.0,
         max_depth_ratio: float = 2.0,
@@ -77,10 +76,9 @@ class GeometryMatcher:
             of its frame point, in the downscaled frame (keypoint localisation error plus a little
             non-planarity).
         max_keypoints: most keypoints kept per picture (the strongest).
-        frame_budget_ms: "auto": two SIFT frame extractions in a row slower than this (ms) switch to ORB;
-            None: the budget follows the caller's model passes (`pace`), and no pass reported yet, no budget.
-        budget_ratio: without frame_budget_ms, SIFT's budget on a frame in units of the last model pass
-            (1.0: the keypoints may at most double the cost of a search that also runs the model).
+        budget_ratio: "auto": SIFT's budget on a frame in units of the last model pass (`pace`); two
+            extractions in a row over it switch to ORB (1.0: the keypoints may at most double the cost of a
+            search that also runs the model).
         max_anisotropy: largest ratio of the homography's local stretch in two directions at the object's
             centre (a planar face seen 75 deg off-axis is foreshortened by cos 75 = 0.26, about 1/4).
         max_depth_ratio: largest ratio of the homography's local scale between two of the object's corners
@@ -104,7 +102,6 @@ class GeometryMatcher:
         self.ratio = float(ratio)
         self.reproj_px = float(reproj_px)
         self.max_keypoints = int(max_keypoints)
-        self.frame_budget_ms = None if frame_budget_ms is None else float(frame_budget_ms)
         self.budget_ratio = float(budget_ratio)
         self._model_ms: float | None = None  # the caller's last model pass on a frame (pace), wall ms
         self.max_anisotropy = float(max_anisotropy)
@@ -126,14 +123,12 @@ class GeometryMatcher:
 
     @property
     def budget_ms(self) -> float | None:
-        """SIFT's budget on a frame now (ms, wall), None while there is none."""
-        if self.frame_budget_ms is not None:
-            return self.frame_budget_ms
+        """SIFT's budget on a frame now (ms, wall), None before a first `pace`."""
         return None if self._model_ms is None else self.budget_ratio * self._model_ms
 
     def pace(self, model_ms: float) -> None:
         """The caller's model pass on a frame (e.g. DINO's features) took `model_ms` (wall ms): SIFT's
-        budget is measured against it from now on (unless frame_budget_ms is set)."""
+        budget is measured against it from now on."""
         if math.isfinite(model_ms) and model_ms > 0.0:
             self._model_ms = float(model_ms)
 

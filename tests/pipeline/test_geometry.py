@@ -118,7 +118,8 @@ def test_object_mask_limits_keypoints_and_corners() -> None:
 
 
 def test_auto_switches_to_orb_when_sift_is_over_budget_twice_in_a_row_and_reset_returns() -> None:
-    matcher = GeometryMatcher(method="auto", frame_budget_ms=0.0)
+    matcher = GeometryMatcher(method="auto")
+    matcher.pace(1e-6)  # a budget no extraction keeps
     feats = matcher.features(_textured())
     assert feats.keypoints("sift") > 0
     assert feats.keypoints("orb") > 0
@@ -134,12 +135,13 @@ def test_auto_switches_to_orb_when_sift_is_over_budget_twice_in_a_row_and_reset_
 
 
 def test_one_slow_sift_extraction_between_fast_ones_keeps_sift() -> None:
-    matcher = GeometryMatcher(method="auto", frame_budget_ms=0.0)
+    matcher = GeometryMatcher(method="auto")
+    matcher.pace(1e-6)
     feats = matcher.features(_textured())
-    matcher.match(feats, _clutter())  # over the 0 ms budget
-    matcher.frame_budget_ms = 1e9
+    matcher.match(feats, _clutter())  # over the 1 ns budget
+    matcher.pace(1e9)
     matcher.match(feats, _clutter())  # within it: the count starts again
-    matcher.frame_budget_ms = 0.0
+    matcher.pace(1e-6)
     matcher.match(feats, _clutter())
     assert matcher.current_method == "sift"
 
@@ -165,7 +167,6 @@ def test_sift_budget_follows_the_reported_model_pass_and_there_is_none_before_on
     half = GeometryMatcher(method="auto", budget_ratio=0.5)
     half.pace(10.0)
     assert half.budget_ms == 5.0
-    assert GeometryMatcher(method="auto", frame_budget_ms=7.0).budget_ms == 7.0  # a fixed budget wins
 
 
 def test_large_frames_are_downscaled_and_boxes_stay_in_frame_pixels() -> None:

@@ -24,12 +24,6 @@ import socket, sys, threading, time
 from server.pipeline.priority import name_this_thread
 a, b = socket.socketpair()
 a.settimeout(0.5)
-bodies = {
-    "recv": lambda: _recv(),
-    "spin": lambda: _busy(1000),
-    "hold": lambda: _busy(2_000_000),
-    "sleep": lambda: time.sleep(0.5),
-}
 def _recv():
     try:
         a.recv(1)
@@ -39,6 +33,12 @@ def _busy(chunk):
     end = time.monotonic() + 0.5
     while time.monotonic() < end:
         sum(range(chunk))
+bodies = {
+    "recv": _recv,
+    "spin": lambda: _busy(1000),
+    "hold": lambda: _busy(2_000_000),
+    "sleep": lambda: time.sleep(0.5),
+}
 go, named = threading.Event(), []
 def run(name, body):
     name_this_thread(name)
