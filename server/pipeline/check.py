@@ -3,9 +3,11 @@ and, when the tracker drifted off the target, re-centre it where the target is (
 tracker there: Result.follow).
 
 A drifted box is found two ways, cheapest first: its grey appearance no longer correlates with the target's
-anchor (its first verified view), or the DINO similarity map peaks away from it. Either way the anchor is
-placed at the map's peaks first (server.pipeline.quickfind, no SAM); only when that finds nothing does the
-detector (SAM) look. A move is taken only as a search would take the candidate
+anchor (its first verified view), or the DINO similarity map peaks away from it while the box itself fails
+the check (a box that the target's calibrated model still holds to be the target stays where it is: a peak
+elsewhere is then a look-alike, which outscores the target whenever the target turns). Either way the
+anchor is placed at the map's peaks first (server.pipeline.quickfind, no SAM); only when that finds nothing
+does the detector (SAM) look. A move is taken only as a search would take the candidate
 (server.pipeline.candidates.acceptable) and only when it matches clearly better than the tracked box
 (TrackPolicy.drift_margin).
 
@@ -16,6 +18,8 @@ from __future__ import annotations
 
 import logging
 from typing import Any
+
+import numpy as np
 
 from server.pipeline.candidates import acceptable, negatives
 from server.pipeline.policy import TrackPolicy
@@ -77,6 +81,21 @@ def _quick_elsewhere(
     return None
 
 
+def _box_holds(job: Job, result: Result, policy: TrackPolicy) -> bool:
+    """Whether the tracked box passes this check by the target's calibrated model (TrackPolicy.check_passes,
+    as the session will judge it): then a peak elsewhere is a look-alike, not a sign of drift, and the
+    tracker stays. Without a calibration (a job built outside a session) the box is not judged: False."""
+    if job.calibration is None or result.score is None:
+        return False
+    negs = result.negatives if result.negatives is not None else np.zeros(0)
+    conf = policy.check_confidence(job.calibration, result.score, negs)
+    if not policy.check_passes(conf, result.score):
+        return False
+    log.debug("check of frame %d: the map peaks elsewhere, but the box holds the target (similarity %.2f, "
+              "confidence %.2f): kept", job.frame.index, result.score, conf)  # fmt: skip
+    return True
+
+
 def _recentre(result: Result, box: Box, mask: Mask | None, score: float) -> Result:
     """A check's result moved to `box` on the job's frame, to be tracked from there (the tracked box's own
     similarity stays in `box_score`: the check is judged on it if the move cannot be adopted)."""
@@ -96,6 +115,7 @@ def run_check(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     re-centres it there. Without the margin a look-alike patch of ground (0.90-0.93 against a 40 px cup
     that itself scores 0.85-0.93) pulled a tracker that was on the target away from it.
 
+    A map that peaks elsewhere moves nothing while the tracked box passes the check (`_box_holds`).
     With the anchor appearance (`job.appearance`) the grey look decides as well: a box that no longer
     correlates with it moves to where quickfind places it (`_appearance_drift`); where the map peaks
     elsewhere, the anchor is placed at those peaks before any detection (`_quick_elsewhere`, no SAM); and a
@@ -117,6 +137,8 @@ def run_check(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     if hit is not None:
         return _recentre(result, hit.box, None, hit.score)
     if not detector.peak_elsewhere(job.frame, job.query_vec, job.box):
+        return result
+    if _box_holds(job, result, policy):
         return result
     quick = _quick_elsewhere(job, detector, own, result.score, policy) if anchor is not None else None
     if quick is not None:

@@ -162,6 +162,20 @@ class TrackPolicy:
             return base
         return max(base, 0.5 * (seed + cal.mu_neg))
 
+    def check_confidence(self, cal: Calibration, similarity: float, negatives: Any) -> float:
+        """Probability that a checked box of this `similarity` holds the target: the calibrated model's
+        once the target has verified views; before any, 0.99 when the box stands out of its own frame's
+        `negatives` ((N,) similarities, calibration.stands_out) at loss_confidence, else 0.01."""
+        from server.pipeline.calibration import stands_out
+
+        if cal.n_pos:
+            return cal.confidence(similarity)
+        return 0.99 if stands_out(similarity, negatives, self.loss_confidence) else 0.01
+
+    def check_passes(self, confidence: float, similarity: float) -> bool:
+        """Whether a check with this confidence (check_confidence) and similarity keeps the target."""
+        return confidence >= self.loss_confidence and similarity >= self.floor_similarity
+
     @classmethod
     def from_settings(cls, vision: Any) -> TrackPolicy:
         """The policy of a `server.settings.VisionSettings` (fields it lacks keep their defaults)."""

@@ -143,14 +143,12 @@ class ResultsMixin:
         if r.box_score is not None:  # a move not adopted (or whose catch-up failed: no tracker): judge the
             r.score = r.box_score  # box the tracker is on, not the detection elsewhere
         cal = self.scores.snapshot()
-        conf = cal.confidence(r.score)
         negs = r.negatives if r.negatives is not None else np.zeros(0)
-        if cal.n_pos == 0:  # the first check: the box must beat every negative of its own frame
-            conf = 0.99 if stands_out(r.score, negs, self.policy.loss_confidence) else 0.01
+        conf = self.policy.check_confidence(cal, r.score, negs)  # a first check: it must stand out
         self.scores.add_negatives(negs)
         log.debug("check of frame %d: similarity %.3f, confidence %.2f (target %.2f, negatives %.2f +- %.2f)",
                   r.frame_index, r.score, conf, cal.mu_pos, cal.mu_neg, cal.sigma)  # fmt: skip
-        if conf >= self.policy.loss_confidence and r.score >= self.policy.floor_similarity:
+        if self.policy.check_passes(conf, r.score):
             self._pass_check(r, conf, frame)
             return False
         self._confidence = conf

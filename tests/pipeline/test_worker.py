@@ -7,6 +7,7 @@ import threading
 import numpy as np
 import pytest
 
+from server.pipeline.calibration import Calibration
 from server.pipeline.candidates import size_consistent
 from server.pipeline.detect import Detector
 from server.pipeline.geometry import GeometryMatcher
@@ -215,6 +216,29 @@ def test_a_drift_check_recentres_on_the_anchor_at_a_peak_without_sam(
     if quick:
         assert iou(result.box, t) > 0.5
         assert result.box_score == pytest.approx(tracked_match)  # the slid box's own match stays known
+
+
+@pytest.mark.parametrize(("target_mean", "moved"), [(0.55, False), (0.9, True)])
+def test_a_check_moves_the_tracker_off_a_box_only_when_that_box_fails_its_check(
+    target_mean: float, moved: bool
+) -> None:
+    """Real footage (vtest_exit): the man stood still and turned, and a walking look-alike matched the query
+    better (0.85-0.90 against his 0.64-0.67, which his calibrated model still held to be him) and correlated
+    with his anchor better; the check re-centred the tracker on the look-alike. A box that passes its check
+    (the target's model, TrackPolicy.check_passes) stays, whatever peaks elsewhere; one that fails moves."""
+    frames, truth, buf = _buffered(12)
+    t = truth[8]
+    tracked = Box(t.x1 + 20, t.y0, t.x1 + 20 + (t.x1 - t.x0), t.y1)
+    det = _PeaksOnTarget(t, 0.5)  # the tracked box matches 0.5, the peak elsewhere 0.9
+    cal = Calibration(target_mean, 0.2, 0.1, 0.3, 5, 20, np.zeros((0, 4), np.float32))
+    job = Job("check", 0, frames[8], box=tracked, query_vec=np.ones(4, np.float32) / 2.0, accept=0.6,
+              drift=True, appearance=appearance_crop(frames[0].image, truth[0]), calibration=cal)  # fmt: skip
+    result = _run(job, det, buf, TrackPolicy(drift_own_ncc=-1.0))
+    assert (result.tracker is not None) is moved
+    if not moved:
+        assert result.box is None
+        assert result.score == pytest.approx(0.5)
+        assert det.detections == 0  # nor did SAM look elsewhere
 
 
 @pytest.mark.slow
