@@ -69,6 +69,9 @@ class VisionSettings(Section):
     accept_confidence: float = Field(0.9, gt=0.0, lt=1.0)
     floor_similarity: float = Field(0.3, ge=-1.0, le=1.0)
     loss_checks: int = Field(2, ge=1, le=100)
+    # A passed check refits the tracked box to SAM's mask of its object (TrackPolicy.refit_box). Off until
+    # the paper suite has run with it: it adds a SAM embedding to every check.
+    refit_box: bool = False
 
 
 class FlightSettings(Section):

@@ -30,6 +30,8 @@ from server.pipeline.worker import Job, Result, checkpoint
 
 log = logging.getLogger(__name__)
 
+REFIT_IOU = 0.5  # a refit's box overlapping the tracked box this much is the same object (the usual match)
+
 
 def _appearance_drift(job: Job, detector: Any, own: float, policy: TrackPolicy) -> QuickHit | None:
     """Where quickfind places the anchor clearly away from the tracked box, when that box (anchor
@@ -81,19 +83,55 @@ def _quick_elsewhere(
     return None
 
 
-def _box_holds(job: Job, result: Result, policy: TrackPolicy) -> bool:
-    """Whether the tracked box passes this check by the target's calibrated model (TrackPolicy.check_passes,
-    as the session will judge it): then a peak elsewhere is a look-alike, not a sign of drift, and the
-    tracker stays. Without a calibration (a job built outside a session) the box is not judged: False."""
+def _passes(job: Job, result: Result, policy: TrackPolicy) -> float | None:
+    """The check's confidence (TrackPolicy.check_confidence) when the tracked box passes it by the target's
+    calibrated model, as the session will judge it (TrackPolicy.check_passes); None when it fails, and
+    without a calibration (a job built outside a session: the box is not judged)."""
     if job.calibration is None or result.score is None:
-        return False
+        return None
     negs = result.negatives if result.negatives is not None else np.zeros(0)
     conf = policy.check_confidence(job.calibration, result.score, negs)
-    if not policy.check_passes(conf, result.score):
+    return conf if policy.check_passes(conf, result.score) else None
+
+
+def _box_holds(job: Job, result: Result, policy: TrackPolicy) -> bool:
+    """Whether the tracked box passes this check (`_passes`): then a peak elsewhere is a look-alike, not a
+    sign of drift, and the tracker stays."""
+    conf = _passes(job, result, policy)
+    if conf is None:
         return False
     log.debug("check of frame %d: the map peaks elsewhere, but the box holds the target (similarity %.2f, "
               "confidence %.2f): kept", job.frame.index, result.score, conf)  # fmt: skip
     return True
+
+
+def _refit(job: Job, detector: Any, result: Result, policy: TrackPolicy) -> Result:
+    """`result` with the tracked box refitted to SAM's mask of the object in it (TrackPolicy.refit_box) when
+    that mask's box is the same object (IoU >= REFIT_IOU with the tracked box) and holds the target as
+    surely as a re-detection must (its check confidence >= policy.accept_confidence); else `result` as it
+    is. The tracker's scale drifts between checks; the mask's box is the object's extent on the job's
+    frame. (Not "matches at least as well as the tracked box": a box's match pools its inset interior, so
+    a tighter box scores a little higher, and every refit that grew a shrunk box was refused by 0.00-0.01.)
+    """
+    assert job.box is not None
+    assert job.query_vec is not None
+    assert result.score is not None
+    checkpoint(job)
+    mask = detector.segment_box(job.frame, job.box)
+    fit = mask.box() if mask is not None else None
+    if fit is None or iou(fit, job.box) < REFIT_IOU:
+        return result
+    assert job.calibration is not None  # _passes judged the box with it
+    score = float(detector.match_in_box(job.frame, job.query_vec, fit))
+    negs = result.negatives if result.negatives is not None else np.zeros(0)
+    conf = policy.check_confidence(job.calibration, score, negs)
+    if conf < policy.accept_confidence:
+        log.debug("check of frame %d: refit %s matches %.2f (confidence %.2f): kept", job.frame.index,
+                  [round(v) for v in fit.as_list()], score, conf)  # fmt: skip
+        return result
+    result = _recentre(result, fit, mask, score)
+    result.refit = True
+    return result
 
 
 def _recentre(result: Result, box: Box, mask: Mask | None, score: float) -> Result:
@@ -105,6 +143,15 @@ def _recentre(result: Result, box: Box, mask: Mask | None, score: float) -> Resu
 
 
 def run_check(job: Job, detector: Any, policy: TrackPolicy) -> Result:
+    """The check (`_check`); then, with policy.refit_box, a box that passes it and was not moved is refitted
+    to its object's mask (`_refit`)."""
+    result = _check(job, detector, policy)
+    if policy.refit_box and not result.follow and _passes(job, result, policy) is not None:
+        return _refit(job, detector, result, policy)
+    return result
+
+
+def _check(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     """DINO-describe the tracked box (no SAM); look for the object elsewhere when the similarity map says so.
 
     The check costs one DINO pass. With `job.drift` (auto level), when the similarity map to it peaks

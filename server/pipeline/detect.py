@@ -222,6 +222,16 @@ class Detector:
         region = Mask(m, score)
         return QueryEncoding(self._features(frame).pool(m), region, region.box(), score)
 
+    def segment_box(self, frame: Frame, box: Box) -> Mask | None:
+        """SAM's mask (HxW bool, score = its predicted IoU) of the object in an XYXY pixel box on `frame`
+        (the frame's embedding is cached); None without a segmenter or for a box off the frame."""
+        if self.segmenter is None:
+            return None
+        clipped = box.clipped(frame.width, frame.height)
+        if clipped.x1 - clipped.x0 < 1 or clipped.y1 - clipped.y0 < 1:
+            return None
+        return self.segmenter.box(self._embedding(frame), clipped)
+
     def describe_box(self, frame: Frame, box: Box, inset: float = BOX_INSET) -> np.ndarray:
         """DINO-only descriptor of a box (no SAM): the patches inside the box shrunk by `inset` pooled.
 

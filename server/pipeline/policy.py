@@ -132,6 +132,11 @@ class TrackPolicy:
     """After a tracker failure, the anchor correlating this well beside the last box restarts it there."""
     reinit_frames: int = 30
     """Tracker level: lost frames before the tracker is re-initialised from its last good box."""
+    refit_box: bool = False
+    """A check that passes also refits the tracked box to SAM's mask of the object in it (one SAM embedding
+    per check): taken when the mask's box overlaps the tracked box by at least half (IoU >= 0.5, the same
+    object) and holds the target with accept_confidence, as a re-detection must; the tracker restarts
+    there (server.pipeline.check)."""
 
     def __post_init__(self) -> None:
         for name in ("loss_confidence", "hard_loss_confidence", "accept_confidence"):

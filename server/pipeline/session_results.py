@@ -124,7 +124,8 @@ class ResultsMixin:
             self._lock_evidence = r.evidence
         self._tracker_at = frame.index
         if r.kind == "check":
-            self._transition(self._phase, "check re-centred the tracker", frame)
+            what = "refitted the box to its object's mask" if r.refit else "re-centred the tracker"
+            self._transition(self._phase, f"check {what}", frame)
         elif r.kind == "acquire" or self._phase == Phase.ACQUIRE_SEARCH:
             self._transition(Phase.CONFIRMING, f"{r.kind} result carried to now", frame)
         else:
@@ -138,8 +139,8 @@ class ResultsMixin:
         """Apply a check. Returns True when it re-centred the tracker on a detection."""
         if self._phase not in TRACKED or r.descriptor is None or r.score is None:
             return False
-        if r.tracker is not None and self._adopt(r, frame):
-            return True
+        if r.tracker is not None and self._adopt(r, frame) and not r.refit:
+            return True  # moved off a failing box: judged by the next check (a refit is judged now)
         if r.box_score is not None:  # a move not adopted (or whose catch-up failed: no tracker): judge the
             r.score = r.box_score  # box the tracker is on, not the detection elsewhere
         cal = self.scores.snapshot()

@@ -141,6 +141,8 @@ class Result:
         templates: acquire: the template queries' keypoints, for the searches (Job.templates).
         box_score: check: the tracked box's own similarity when `score` is a detection elsewhere;
             acquire: the acquired box's own similarity, scored like a check (a first positive).
+        refit: check: `box` is the tracked box refitted to SAM's mask of its object (TrackPolicy.refit_box):
+            the same target, the check judged on `box_score` as usual.
         crop: check: (h, w) uint8 grey crop of the checked box (the session keeps the last one that passed
             as the search's `appearance`).
         error: one line when the job raised.
@@ -158,6 +160,7 @@ class Result:
     original: np.ndarray | None = None
     extras: list[np.ndarray] = field(default_factory=list)
     follow: bool = False
+    refit: bool = False
     tracker: BoxTracker | None = None
     tracked_to: int = -1
     gap: bool = False

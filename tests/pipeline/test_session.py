@@ -854,3 +854,33 @@ def test_before_any_verified_view_a_search_never_adopts_ground_far_less_like_the
     assert all(s.box is None or iou(s.box, _GrassFake.grass_box) < 0.5 for s in hidden)
     assert out[-1][0].state == TrackStatus.TRACKING
     assert iou(out[-1][0].box, truth[89]) > 0.5
+
+
+def test_a_refit_check_restarts_the_tracker_at_its_box_and_counts_as_passed(moving) -> None:
+    """A check that refitted the tracked box to its object's mask (TrackPolicy.refit_box): the session
+    takes the caught-up tracker at the refitted box and judges the check on the tracked box's own score, so
+    a refit is a passed check (a positive, no failure), not a move to be verified by the next check."""
+    from server.pipeline.worker import Result
+
+    frames, truth = moving
+    det = FakeDetector(truth)
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([truth[0]])
+        feed(session, frames[:40], every=1)
+        assert session.update(frames[40]).phase == "tracking"
+        assert session.wait_worker(30.0)
+        session.update(frames[41])  # any finished check applied
+        positives = session.scores.n_positives
+        fit = truth[41]
+        helper = BoxTracker("csrt")
+        helper.init(frames[41].image, fit)
+        check = Result("check", session._generation, 41, 0.0, box=fit, score=0.97, box_score=0.97)
+        check.descriptor, check.tracker, check.tracked_to, check.refit = TARGET, helper, 41, True
+        session._worker.results.append(check)
+        state = session.update(frames[42])
+        assert session._tracker is helper
+    assert state.phase == "tracking"
+    assert session._fails == 0
+    assert session.scores.n_positives >= positives + 1
+    assert state.box is not None
+    assert iou(state.box, truth[42]) > 0.7
