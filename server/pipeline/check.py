@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from server.pipeline.calibration import stands_out
 from server.pipeline.candidates import acceptable, negatives
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
@@ -108,7 +109,7 @@ def _box_holds(job: Job, result: Result, policy: TrackPolicy) -> bool:
 def _refit(job: Job, detector: Any, result: Result, policy: TrackPolicy) -> Result:
     """`result` with the tracked box refitted to SAM's mask of the object in it (TrackPolicy.refit_box) when
     that mask's box is the same object (IoU >= REFIT_IOU with the tracked box) and holds the target as
-    surely as a re-detection must (its check confidence >= policy.accept_confidence); else `result` as it
+    surely as a re-detection must (confidence >= policy.accept_confidence); else `result` as it
     is. The tracker's scale drifts between checks; the mask's box is the object's extent on the job's
     frame. (Not "matches at least as well as the tracked box": a box's match pools its inset interior, so
     a tighter box scores a little higher, and every refit that grew a shrunk box was refused by 0.00-0.01.)
@@ -121,13 +122,17 @@ def _refit(job: Job, detector: Any, result: Result, policy: TrackPolicy) -> Resu
     fit = mask.box() if mask is not None else None
     if fit is None or iou(fit, job.box) < REFIT_IOU:
         return result
-    assert job.calibration is not None  # _passes judged the box with it
+    cal = job.calibration
+    assert cal is not None  # _passes judged the box with it
     score = float(detector.match_in_box(job.frame, job.query_vec, fit))
     negs = result.negatives if result.negatives is not None else np.zeros(0)
-    conf = policy.check_confidence(job.calibration, score, negs)
-    if conf < policy.accept_confidence:
-        log.debug("check of frame %d: refit %s matches %.2f (confidence %.2f): kept", job.frame.index,
-                  [round(v) for v in fit.as_list()], score, conf)  # fmt: skip
+    # before any verified view, as a re-detection then must: standing out of its frame at accept_confidence
+    sure = cal.confidence(score) >= policy.accept_confidence if cal.n_pos else stands_out(
+        score, negs, policy.accept_confidence
+    )  # fmt: skip
+    if not sure:
+        log.debug("check of frame %d: refit %s matches %.2f, not as surely the target as a re-detection: "
+                  "kept", job.frame.index, [round(v) for v in fit.as_list()], score)  # fmt: skip
         return result
     result = _recentre(result, fit, mask, score)
     result.refit = True

@@ -22,7 +22,8 @@ HOLDS = Calibration(0.55, 0.2, 0.1, 0.3, 5, 20, np.zeros((0, 4), np.float32))  #
 
 
 class _MaskAt:
-    """DINO matches a box on `truth` (IoU > 0.7) at `fit`, any other at `tracked`; SAM masks `mask_box`."""
+    """DINO matches a box on `truth` (IoU > 0.7) at `fit`, one overlapping it at `tracked`, the ground (no
+    overlap: the negatives) at 0.2; SAM's mask is `mask_box`."""
 
     def __init__(self, truth: Box, mask_box: Box, tracked: float = 0.5, fit: float = 0.7) -> None:
         self.truth, self.mask_box, self.tracked, self.fit, self.segmented = truth, mask_box, tracked, fit, 0
@@ -31,7 +32,8 @@ class _MaskAt:
         return np.ones(4, np.float32) / 2.0
 
     def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box) -> float:
-        return self.fit if iou(box, self.truth) > 0.7 else self.tracked
+        overlap = iou(box, self.truth)
+        return self.fit if overlap > 0.7 else self.tracked if overlap > 0.0 else 0.2
 
     def peak_elsewhere(self, frame: Frame, descriptor: np.ndarray, box: Box) -> bool:
         return False
@@ -41,14 +43,14 @@ class _MaskAt:
         return Mask(self.mask_box.mask(frame.width, frame.height), 0.95)
 
 
-def _check(det: _MaskAt, box: Box, refit: bool) -> tuple[Result, list[Box]]:
+def _check(det: _MaskAt, box: Box, refit: bool, cal: Calibration = HOLDS) -> tuple[Result, list[Box]]:
     seq = list(scenes.sequence(12, distractors=(), motion=MOTION))
     frames = [Frame(image, i, i / 30.0, i / 30.0) for i, (image, _) in enumerate(seq)]
     buf = FrameBuffer(90)
     for f in frames:
         buf.append(f)
     job = Job("check", 0, frames[8], box=box, query_vec=np.ones(4, np.float32) / 2.0, accept=0.6,
-              drift=True, calibration=HOLDS)  # fmt: skip
+              drift=True, calibration=cal)  # fmt: skip
     result = run_job(job, det, TrackPolicy(refit_box=refit))
     return caught_up(result, job, buf, lambda: BoxTracker("csrt"), 6), [t for _, t in seq]
 
@@ -102,3 +104,17 @@ def test_no_refit(why: str, mask_off: float, tracked: float, fit: float) -> None
     assert result.box is None
     if why in ("off", "the check fails"):
         assert det.segmented == 0  # no SAM embedding spent
+
+
+@pytest.mark.parametrize(("fit", "refit"), [(0.9, True), (0.24, False)])
+def test_before_any_verified_view_a_refit_must_stand_out_of_its_frame_as_a_re_detection(
+    fit: float, refit: bool
+) -> None:
+    """No positives yet (a first check): the tracked box passes by standing out of its frame's negatives
+    (0.2) at loss_confidence; its refit must stand out as a re-detection's region must, at
+    accept_confidence: 0.24 beats every negative but not by the margin that 0.9 asks."""
+    t = _truth()
+    det = _MaskAt(t, t, tracked=0.5, fit=fit)
+    first = Calibration(0.0, 0.0, 0.1, -1.0, 0, 0, np.zeros((0, 4), np.float32))
+    result, _ = _check(det, _shrunk(t), refit=True, cal=first)
+    assert result.refit is refit
