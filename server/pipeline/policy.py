@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
+from server.pipeline.calibration import stands_out
 from server.pipeline.types import TrackStatus
 
 if TYPE_CHECKING:
@@ -171,8 +172,6 @@ class TrackPolicy:
         """Probability that a checked box of this `similarity` holds the target: the calibrated model's
         once the target has verified views; before any, 0.99 when the box stands out of its own frame's
         `negatives` ((N,) similarities, calibration.stands_out) at loss_confidence, else 0.01."""
-        from server.pipeline.calibration import stands_out
-
         if cal.n_pos:
             return cal.confidence(similarity)
         return 0.99 if stands_out(similarity, negatives, self.loss_confidence) else 0.01
