@@ -725,6 +725,22 @@ def test_a_box_drawn_on_an_older_frame_is_tracked_at_once_not_after_the_models(m
     assert iou(out[-1][0].box, truth[frames[-1].index]) > 0.5
 
 
+def _tracked_to_41(session: TrackSession, frames: list[Frame], truth: dict[int, Box | None]) -> None:
+    """A box query on frame 0 of `moving`, tracking at frame 40, every finished check applied by frame 41."""
+    session.set_queries([truth[0]])
+    feed(session, frames[:40], every=1)
+    assert session.update(frames[40]).phase == "tracking"
+    assert session.wait_worker(30.0)
+    session.update(frames[41])  # any finished check applied
+
+
+def _tracker_on(frame: Frame, box: Box) -> BoxTracker:
+    """A CSRT tracker started at `box` on `frame`: a job's caught-up tracker, as a test hands it over."""
+    tracker = BoxTracker("csrt")
+    tracker.init(frame.image, box)
+    return tracker
+
+
 @pytest.mark.parametrize("caught_up", [True, False], ids=["not-adoptable", "catch-up-failed"])
 def test_a_re_centring_that_cannot_be_adopted_is_judged_on_the_tracked_boxs_own_score(
     moving, caught_up: bool
@@ -738,14 +754,9 @@ def test_a_re_centring_that_cannot_be_adopted_is_judged_on_the_tracked_boxs_own_
     frames, truth = moving
     det = FakeDetector(truth)
     with _session(det, RedetectLevel.AUTO) as session:
-        session.set_queries([truth[0]])
-        feed(session, frames[:40], every=1)
-        assert session.update(frames[40]).phase == "tracking"
-        assert session.wait_worker(30.0)
-        session.update(frames[41])  # any finished check applied
+        _tracked_to_41(session, frames, truth)
         elsewhere = truth[35]
-        helper = BoxTracker("csrt")
-        helper.init(frames[35].image, elsewhere)
+        helper = _tracker_on(frames[35], elsewhere)
         session._frames.mark_break(38)  # frames after 35 no longer continue it: the move cannot be adopted
         check = Result("check", session._generation, 35, 0.0, box=elsewhere, score=0.95, box_score=0.10)
         check.descriptor, check.tracker, check.tracked_to = OTHER, helper if caught_up else None, 35
@@ -865,15 +876,10 @@ def test_a_refit_check_restarts_the_tracker_at_its_box_and_counts_as_passed(movi
     frames, truth = moving
     det = FakeDetector(truth)
     with _session(det, RedetectLevel.AUTO) as session:
-        session.set_queries([truth[0]])
-        feed(session, frames[:40], every=1)
-        assert session.update(frames[40]).phase == "tracking"
-        assert session.wait_worker(30.0)
-        session.update(frames[41])  # any finished check applied
+        _tracked_to_41(session, frames, truth)
         positives = session.scores.n_positives
         fit = truth[41]
-        helper = BoxTracker("csrt")
-        helper.init(frames[41].image, fit)
+        helper = _tracker_on(frames[41], fit)
         check = Result("check", session._generation, 41, 0.0, box=fit, score=0.97, box_score=0.97)
         check.descriptor, check.tracker, check.tracked_to, check.refit = TARGET, helper, 41, True
         session._worker.results.append(check)
