@@ -22,8 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink import mavutil
 
+from mavudp.link import free_udp_port
 from sim.dynamics import BodyState, Limits, Target, step
-from sim.link import free_udp_port
 from sim.vehicle import SimVehicle
 
 MAV = mavutil.mavlink

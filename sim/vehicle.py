@@ -16,8 +16,8 @@ from types import TracebackType
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavudp.link import LinkError, UdpLink
 from sim import dynamics
-from sim.link import LinkError, UdpLink
 from sim.messages import Encoder, battery_voltage_v
 from sim.modes import Commander, CommandResult, FlightMode, Setpoint
 from sim.params import ParamError, ParamStore

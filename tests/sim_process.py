@@ -27,9 +27,9 @@ from typing import Any
 
 import yaml
 
+from mavudp.link import free_udp_port
 from server.evaluation.runner import end_process
 from server.settings import Settings
-from sim.link import free_udp_port
 from sim.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]

@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
+from mavudp.link import free_udp_port
 from server.truth import TruthReceiver, parse_udp_url
-from sim.link import free_udp_port
 from sim.truth import TruthPublisher
 
 

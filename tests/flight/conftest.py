@@ -17,9 +17,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavudp.link import free_udp_port
 from server.flight.types import NedVelocityCommand, Telemetry
 from server.flight.vehicle import MavsdkVehicle
-from sim.link import free_udp_port
 from sim.vehicle import SimVehicle
 from tests.sim.conftest import FAST_PARAMS
 

@@ -17,12 +17,12 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
+from mavudp.link import free_udp_port
 from server.flight.geofence import Geofence
 from server.flight.offboard import Limits, OffboardSession, SessionState
 from server.flight.servo import Servo
 from server.flight.types import FlightError, NedVelocityCommand, PositionNed, VelocityCommand
 from server.flight.vehicle import MavsdkVehicle
-from sim.link import free_udp_port
 from tests.flight.conftest import Flight
 from tests.flight.oracle import oracle_follow
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from sim.link import free_udp_port
+from mavudp.link import free_udp_port
 from sim.vehicle import SimVehicle
 
 # Quicker takeoff/landing than PX4's defaults so each flight test takes seconds.

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 import pytest
 
+from mavudp.link import free_udp_port
 from sim.cli import main, run_loop
-from sim.link import free_udp_port
 from sim.scenario import load_scenario
 from sim.truth import TruthPublisher
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import socket
 
-from sim.link import UdpLink, free_udp_port
+from mavudp.link import UdpLink, free_udp_port
 
 
 def test_a_udpout_link_to_this_machine_listens_on_loopback_only() -> None:

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import pytest
 from pymavlink import mavutil
 
-from sim.link import free_udp_port
+from mavudp.link import free_udp_port
 from sim.vehicle import SimVehicle, SimVehicleError
 from tests.sim.conftest import SimLink
 
