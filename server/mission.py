@@ -96,6 +96,7 @@ class Mission:
         self.truth_error: str | None = None
         self._want_viz = viz
         self.viz: Any = None
+        self.camera: Any = None  # server.mavcam's MAVLink camera (settings.qgc.enabled)
         self._tasks: list[asyncio.Task[None]] = []
         self._closing: list[asyncio.Task[Any]] = []  # runs whose whole-run score is being computed
         s = settings.server
@@ -120,6 +121,8 @@ class Mission:
         self._loop = self._flight.loop
         await self._flight.run(self._start_flight())
         self.vision.start()
+        if self.settings.qgc.enabled:
+            self._start_camera(api_loop)
 
     async def _start_flight(self) -> None:
         if self.settings.connection.truth_url:
@@ -142,10 +145,21 @@ class Mission:
         except Exception as exc:  # the 3D view is optional: a busy port must not stop the GCS
             self._event("error", f"3D view unavailable: {exc}")
 
+    def _start_camera(self, api_loop: asyncio.AbstractEventLoop) -> None:
+        from mavudp.link import LinkError
+        from server.mavcam.host import start_camera
+
+        try:
+            self.camera = start_camera(self, api_loop)
+        except LinkError as exc:  # a port in use must not stop the GCS (the message names the setting)
+            self._event("error", f"MAVLink camera unavailable: {exc}")
+
     async def stop(self) -> None:
         """Stop everything; an engaged follow is stopped into Hold first; the run record is closed."""
         if self._loop is not None:
             await self._flight.run(self._stop_flight())
+        if self.camera is not None:
+            await asyncio.to_thread(self.camera.stop)
         await asyncio.to_thread(self.vision.stop)
         await asyncio.to_thread(self._flight.stop)
         if self.viz is not None:

@@ -13,6 +13,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from mavudp.link import LinkError, parse_url
 from server.pipeline.types import RedetectLevel
 
 
@@ -172,6 +173,34 @@ class ConnectionSettings(Section):
     connect_timeout_s: float = Field(10.0, gt=0.0, le=120.0)
 
 
+class QgcSettings(Section):
+    """The station as a MAVLink camera (server/mavcam): QGroundControl's click-to-track drives our tracker.
+
+    enabled: run the camera component (a 1 Hz heartbeat, camera/video information, track point /
+        rectangle / stop commands, tracking status streams).
+    mavlink_url: where a ground station listens (QGC's UDP link: 14550); udpout sends there and answers
+        whoever replies, udpin listens on that address instead.
+    system_id: the vehicle's MAVLink system id (PX4's MAV_SYS_ID, 1 by default): QGC shows a camera as part
+        of the vehicle whose system id it shares. The component id is MAV_COMP_ID_CAMERA (100).
+    video_uri: the stream's address as the ground station must open it (None: connection.video_url, which
+        is right when QGC runs on this machine).
+    """
+
+    enabled: bool = False
+    mavlink_url: str = "udpout:127.0.0.1:14550"
+    system_id: int = Field(1, ge=1, le=255)
+    video_uri: str | None = None
+
+    @field_validator("mavlink_url")
+    @classmethod
+    def _udp_url(cls, v: str) -> str:
+        try:
+            parse_url(v)
+        except LinkError as exc:
+            raise ValueError(str(exc)) from None
+        return v
+
+
 class Settings(BaseSettings):
     """All settings of the GCS."""
 
@@ -182,6 +211,7 @@ class Settings(BaseSettings):
     flight: FlightSettings = Field(default_factory=FlightSettings)
     server: ServerSettings = Field(default_factory=ServerSettings)
     connection: ConnectionSettings = Field(default_factory=ConnectionSettings)
+    qgc: QgcSettings = Field(default_factory=QgcSettings)
 
 
 def load_settings(path: str | Path | None = None, **overrides: Any) -> Settings:
