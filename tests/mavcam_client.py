@@ -4,6 +4,8 @@ listens, discovers the camera by its heartbeat and talks to it with COMMAND_LONG
 from __future__ import annotations
 
 import math
+import queue
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -23,23 +25,43 @@ class GroundStation:
         self.link = UdpLink(f"udpin:127.0.0.1:{self.port}", sysid=GCS_SYSID, compid=GCS_COMPID)
         self.seen: list[tuple[float, Any]] = []  # (time.monotonic(), message) of everything received
         self.camera: tuple[int, int] | None = None
+        self._inbox: queue.Queue[Any] = queue.Queue()
+        self._stop = threading.Event()
+        self._rx = threading.Thread(target=self._receive, daemon=True)  # stamps arrivals while tests wait
+        self._rx.start()
+
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            for msg in self.link.receive():
+                self.seen.append((time.monotonic(), msg))
+                self._inbox.put(msg)
 
     @property
     def url(self) -> str:
         return f"udpout:127.0.0.1:{self.port}"
 
     def close(self) -> None:
+        self._stop.set()
+        self._rx.join(1.0)
         self.link.close()
 
     def pump(self, until: Callable[[Any], bool], timeout_s: float) -> Any | None:
-        """Receive until a message satisfies `until` (returned) or the time is up (None)."""
+        """Take messages received since the last call until one satisfies `until` (returned) or the time
+        is up (None)."""
         end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            for msg in self.link.receive():
-                self.seen.append((time.monotonic(), msg))
-                if until(msg):
-                    return msg
+        while (left := end - time.monotonic()) > 0:
+            try:
+                msg = self._inbox.get(timeout=left)
+            except queue.Empty:
+                return None
+            if until(msg):
+                return msg
         return None
+
+    def drain(self) -> None:
+        """Forget what was received and not yet taken."""
+        while not self._inbox.empty():
+            self._inbox.get_nowait()
 
     def discover(self, timeout_s: float = 5.0) -> tuple[int, int]:
         """(system, component) of the first camera heartbeat."""
@@ -52,6 +74,7 @@ class GroundStation:
         """Send COMMAND_LONG to the camera; its COMMAND_ACK (asserted to come)."""
         assert self.camera is not None, "discover() first"
         p = [*params, *([0.0] * (7 - len(params)))]
+        self.drain()
         self.link.send(mav.MAVLink_command_long_message(*self.camera, cmd, 0, *p))
         ack = self.pump(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout_s)
         assert ack is not None, f"no COMMAND_ACK for command {cmd}"
