@@ -33,6 +33,7 @@ from server.mission_state import RunTracker, snapshot
 from server.pipeline.errors import PipelineError
 from server.pipeline.types import Box, Click, Query, Template, Text, TrackStatus
 from server.settings import Settings
+from server.target_ground import TargetGround
 from server.truth import TruthReceiver
 from server.vision_loop import VisionLoop, VisionOutput
 
@@ -97,6 +98,7 @@ class Mission:
         self._want_viz = viz
         self.viz: Any = None
         self.camera: Any = None  # server.mavcam's MAVLink camera (settings.qgc.enabled)
+        self.ground = TargetGround(settings.flight)  # the target's position on the ground
         self._tasks: list[asyncio.Task[None]] = []
         self._closing: list[asyncio.Task[Any]] = []  # runs whose whole-run score is being computed
         s = settings.server
@@ -213,7 +215,7 @@ class Mission:
             self.servo.reset()
             self.command = VelocityCommand()  # no target: the snapshot must not show a stale command
         if out.track is not None:
-            self.run.record_track(out, self._event)
+            self.run.record_track(out, self._event, self.ground.update(out, self.vehicle.telemetry()))
         if self.video_hub.subscribers:
             self.video_hub.publish_threadsafe(self._video_message(out))
 
@@ -302,8 +304,16 @@ class Mission:
         target = (rec["target"]["n"], rec["target"]["e"], rec["target"]["d"]) if rec else None
         p = tel.position_ned
         tilt = -(90.0 - self.settings.flight.camera_tilt_deg)
+        est = self.ground.current(time.monotonic())
+        estimate = (est.north_m, est.east_m, 0.0) if est is not None else None
         with contextlib.suppress(Exception):
-            self.viz.update((p.north_m, p.east_m, p.down_m), tel.yaw_deg, target, camera_tilt_deg=tilt)
+            self.viz.update(
+                (p.north_m, p.east_m, p.down_m),
+                tel.yaw_deg,
+                target,
+                camera_tilt_deg=tilt,
+                estimate_ned=estimate,
+            )
 
     @property
     def view3d_upstream(self) -> str | None:

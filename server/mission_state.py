@@ -15,9 +15,11 @@ from server.evaluation.records import RunRecorder, distractor_cell
 from server.flight.offboard import FlightEvent, SessionState
 from server.flight.types import Telemetry
 from server.pipeline.types import TrackStatus
+from server.target_ground import track_columns
 from server.trajectory_buffer import TrajectoryBuffer
 
 if TYPE_CHECKING:
+    from server.flight.ground_target import GroundEstimate
     from server.mission import Mission
     from server.vision_loop import VisionOutput
 
@@ -79,8 +81,11 @@ class RunTracker:
         if rec is not None:
             rec.event(kind, message=message)
 
-    def record_track(self, out: VisionOutput, on_event: Callable[[str, str], None]) -> None:
-        """One processed frame: track.csv row, loss / re-detection events, tracked fraction."""
+    def record_track(
+        self, out: VisionOutput, on_event: Callable[[str, str], None], ground: GroundEstimate | None = None
+    ) -> None:
+        """One processed frame: track.csv row (with the target's ground estimate when this frame updated
+        it), loss / re-detection events, tracked fraction."""
         tr = out.track
         if tr is None:
             return
@@ -108,7 +113,8 @@ class RunTracker:
         rec.record(
             "track",
             {"t": out.wall_time, "frame": tr.frame, "state": tr.state.value, "score": tr.score,
-             "x0": b[0], "y0": b[1], "x1": b[2], "y1": b[3], "track_ms": tr.latency_ms.get("track")},
+             "x0": b[0], "y0": b[1], "x1": b[2], "y1": b[3], "track_ms": tr.latency_ms.get("track"),
+             **track_columns(ground)},
         )  # fmt: skip
 
     def record_truth(self, rec: dict[str, Any]) -> None:
@@ -220,6 +226,7 @@ def snapshot(m: Mission) -> dict[str, Any]:
     rec = m.truth.latest
     size = m.vision.frame_size
     c = m.command
+    truth_ne = (rec["target"]["n"], rec["target"]["e"]) if rec else None
     return {
         "t": time.time(),
         "vehicle": {
@@ -261,6 +268,7 @@ def snapshot(m: Mission) -> dict[str, Any]:
             "target": [rec["target"]["n"], rec["target"]["e"], rec["target"]["d"]],
             "visible": rec.get("visible"), "target_box": rec.get("target_box"),
         } if rec else None,
+        "target_ground": m.ground.status(time.monotonic(), truth_ne),
         "dtw": m.run.dtw,
         # a run stays "recording" until its summary.json is written (detach -> finish)
         "run": {"id": m.run.recorder.folder.name if m.run.recorder else m.run.finishing,

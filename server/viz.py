@@ -26,6 +26,7 @@ import viser.transforms as vtf
 
 MAX_TRAIL_POINTS = 2000
 TRAIL_STEP_M = 0.05  # a trail point every 5 cm: finer is invisible at the view's scale
+TRAILS = ("drone", "target", "estimate")  # the true target's trail and the GCS's estimate of it
 
 
 def ned_to_enu(ned: Sequence[float]) -> np.ndarray:
@@ -57,20 +58,25 @@ def _segments(points: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Pose:
-    """What the scene shows of the vehicle and the target: ENU metres, degrees; target None = unknown."""
+    """What the scene shows of the vehicle and the target: ENU metres, degrees; target None = unknown (the
+    truth's target, from the simulator or mocap), estimate None = none (the GCS's own ground estimate)."""
 
     drone_enu: np.ndarray
     yaw_deg: float
     tilt_deg: float
     target_enu: np.ndarray | None
+    estimate_enu: np.ndarray | None = None
 
     def differs(self, other: Pose | None, move_m: float, turn_deg: float) -> bool:
         """True when `other` is None or any part moved more than move_m or turned more than turn_deg."""
-        if other is None or (self.target_enu is None) != (other.target_enu is None):
+        if other is None:
             return True
         moved = float(np.linalg.norm(self.drone_enu - other.drone_enu)) > move_m
-        if self.target_enu is not None and other.target_enu is not None:
-            moved = moved or float(np.linalg.norm(self.target_enu - other.target_enu)) > move_m
+        for a, b in ((self.target_enu, other.target_enu), (self.estimate_enu, other.estimate_enu)):
+            if (a is None) != (b is None):
+                return True
+            if a is not None and b is not None:
+                moved = moved or float(np.linalg.norm(a - b)) > move_m
         turned = abs((self.yaw_deg - other.yaw_deg + 180.0) % 360.0 - 180.0) > turn_deg
         return moved or turned or abs(self.tilt_deg - other.tilt_deg) > turn_deg
 
@@ -114,11 +120,11 @@ class Scene3D:
         self.server.initial_camera.position = (-14.0, -14.0, 12.0)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self._build(fov_deg, aspect)
-        self._trails: dict[str, list[np.ndarray]] = {"drone": [], "target": []}
+        self._trails: dict[str, list[np.ndarray]] = {k: [] for k in TRAILS}
         self._sent: Pose | None = None
         self._sent_at = -math.inf
-        self._appended = {"drone": 0, "target": 0}  # points ever appended (a full trail keeps its length)
-        self._sent_appended = {"drone": 0, "target": 0}
+        self._appended = dict.fromkeys(TRAILS, 0)  # points ever appended (a full trail keeps its length)
+        self._sent_appended = dict.fromkeys(TRAILS, 0)
         self.sends = 0  # batches of messages sent to viser (tests and benchmarks read it)
 
     def _build(self, fov_deg: float, aspect: float) -> None:
@@ -140,6 +146,11 @@ class Scene3D:
         self._target_trail = scene.add_line_segments(
             "/trails/target", _segments(np.zeros((1, 3))), colors=(210, 153, 34), thickness=0.05
         )
+        # the GCS's estimate of where the target is on the ground (server.flight.ground_target)
+        self._estimate = scene.add_icosphere("/estimate", radius=0.2, color=(63, 185, 80), visible=False)
+        self._estimate_trail = scene.add_line_segments(
+            "/trails/estimate", _segments(np.zeros((1, 3))), colors=(63, 185, 80), thickness=0.04
+        )
 
     @property
     def url(self) -> str:
@@ -152,8 +163,10 @@ class Scene3D:
         target_ned: Sequence[float] | None = None,
         *,
         camera_tilt_deg: float = -90.0,
+        estimate_ned: Sequence[float] | None = None,
     ) -> bool:
-        """Move the drone (NED m, yaw deg) and the target (NED m or None = unknown); extend the trails.
+        """Move the drone (NED m, yaw deg), the true target and the GCS's estimate of it (NED m, None =
+        unknown); extend the trails.
 
         The trails take every call; viser gets the scene only when `max_hz` allows and it changed.
 
@@ -165,10 +178,13 @@ class Scene3D:
             float(yaw_deg),
             float(camera_tilt_deg),
             None if target_ned is None else ned_to_enu(target_ned),
+            None if estimate_ned is None else ned_to_enu(estimate_ned),
         )
         self._append("drone", pose.drone_enu)
         if pose.target_enu is not None:
             self._append("target", pose.target_enu)
+        if pose.estimate_enu is not None:
+            self._append("estimate", pose.estimate_enu)
         now = self._clock()
         if now - self._sent_at < self.period_s or not pose.differs(self._sent, self.move_m, self.turn_deg):
             return False
@@ -184,12 +200,16 @@ class Scene3D:
             if pose.target_enu is not None:
                 self._target.position = pose.target_enu
                 self._target.visible = True
+            if pose.estimate_enu is not None:
+                self._estimate.position = pose.estimate_enu
+            self._estimate.visible = pose.estimate_enu is not None
             self._send_trails()
         self.sends += 1
 
     def _send_trails(self) -> None:
         """Send a trail only when it has points viser has not seen."""
-        for which, handle in (("drone", self._drone_trail), ("target", self._target_trail)):
+        handles = {"drone": self._drone_trail, "target": self._target_trail, "estimate": self._estimate_trail}
+        for which, handle in handles.items():
             trail = self._trails[which]
             if trail and self._appended[which] != self._sent_appended[which]:
                 handle.points = _segments(np.asarray(trail))
@@ -197,7 +217,8 @@ class Scene3D:
 
     def replay(self, drone_ned: np.ndarray, target_ned: np.ndarray | None) -> None:
         """Show a recorded run: (N, 3) NED drone and (M, 3) NED target trajectories."""
-        self._trails = {"drone": [ned_to_enu(p) for p in drone_ned[-MAX_TRAIL_POINTS:]], "target": []}
+        self._trails = {k: [] for k in TRAILS}
+        self._trails["drone"] = [ned_to_enu(p) for p in drone_ned[-MAX_TRAIL_POINTS:]]
         if target_ned is not None and len(target_ned):
             self._trails["target"] = [ned_to_enu(p) for p in target_ned[-MAX_TRAIL_POINTS:]]
         self._appended = {k: v + 1 for k, v in self._appended.items()}  # new trails: send both

@@ -18,8 +18,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from server.mavcam import protocol
+from server.mavcam.info import offset_lat_lon
 from server.pipeline.track import iou
 from server.pipeline.types import Box
+from sim.vehicle import DEFAULT_HOME
 from tests.mavcam_client import GroundStation, status_box
 from tests.sim_process import GcsProcess, SimProcess
 from tests.test_server_e2e import SLOW_TARGET, act, status, wait_status
@@ -70,6 +72,7 @@ def test_a_ground_station_discovers_the_camera_and_its_video(
     assert ci is not None
     assert ci.flags & mav.CAMERA_CAP_FLAGS_HAS_TRACKING_RECTANGLE
     assert ci.flags & mav.CAMERA_CAP_FLAGS_HAS_TRACKING_POINT
+    assert ci.flags & mav.CAMERA_CAP_FLAGS_HAS_TRACKING_GEO_STATUS
     assert (ci.resolution_h, ci.resolution_v) == size
     _, vs = station.request(protocol.MSG_VIDEO_STREAM_INFORMATION, 0)
     assert vs is not None
@@ -109,6 +112,28 @@ def test_a_rectangle_on_the_target_is_tracked_and_reported(gcs: GcsProcess, stat
     rate = (len(times) - 1) / (times[-1] - times[0])
     print(f"status stream {rate:.2f} Hz (asked {STATUS_HZ:g})")
     assert rate == pytest.approx(STATUS_HZ, rel=0.1)
+
+
+def test_the_target_is_placed_on_the_ground_in_status_and_geo_status(
+    gcs: GcsProcess, station: GroundStation
+) -> None:
+    s = wait_status(gcs, lambda s: s["target_ground"] is not None, 10, "a ground estimate")
+    assert s["target_ground"]["error_m"] < 0.5  # the eval's figure (mean 0.06 m) is bench's; this: it works
+    interval = station.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, protocol.MSG_GEO_STATUS, 1e6 / 5.0)
+    assert interval.result == mav.MAV_RESULT_ACCEPTED
+    active = mav.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
+    geo = station.pump(
+        lambda m: m.get_type() == "CAMERA_TRACKING_GEO_STATUS" and m.tracking_status == active, 3.0
+    )
+    assert geo is not None, f"no ACTIVE geo status: {status(gcs)['target_ground']}"
+    truth = status(gcs)["truth"]["target"]
+    lat, lon = offset_lat_lon(DEFAULT_HOME[0], DEFAULT_HOME[1], truth[0], truth[1])
+    metres = (
+        (geo.lat * 1e-7 - lat) * 111_320.0,
+        (geo.lon * 1e-7 - lon) * 111_320.0 * math.cos(math.radians(lat)),
+    )
+    assert math.hypot(*metres) < 0.5
+    assert station.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, protocol.MSG_GEO_STATUS, -1).result == 0
 
 
 def test_bad_commands_are_refused_and_the_track_goes_on(gcs: GcsProcess, station: GroundStation) -> None:

@@ -7,7 +7,9 @@ Layout of a run folder:
                      visible, box_x0, box_y0, box_x1, box_y1, distractors   (sim truth stream or imported
                      mocap; distractors: JSON [[id, x0, y0, x1, y1], ...] of the distractors in the image,
                      XYXY pixels, blank when the scenario has none: see distractor_cell)
-    track.csv        t, frame, state, score, x0, y0, x1, y1, track_ms
+    track.csv        t, frame, state, score, x0, y0, x1, y1, track_ms, gn, ge, gvn, gve, g_sigma (the target's
+                     ground estimate, NED m and m/s from home, 1-sigma m; blank where the frame did not
+                     update it: server.target_ground)
     commands.csv     t, forward_m_s, right_m_s, down_m_s, yawspeed_deg_s, reason
     events.jsonl     {"t": ..., "kind": "loss|redetection|stop|engage|...", ...}
     summary.json     written at the end (absent when the run was interrupted)
@@ -67,7 +69,22 @@ STREAMS: dict[str, tuple[str, ...]] = {
         "box_y1",
         "distractors",
     ),
-    "track": ("t", "frame", "state", "score", "x0", "y0", "x1", "y1", "track_ms"),
+    "track": (
+        "t",
+        "frame",
+        "state",
+        "score",
+        "x0",
+        "y0",
+        "x1",
+        "y1",
+        "track_ms",
+        "gn",
+        "ge",
+        "gvn",
+        "gve",
+        "g_sigma",
+    ),
     "commands": ("t", "forward_m_s", "right_m_s", "down_m_s", "yawspeed_deg_s", "reason"),
 }
 RUN_ID_RE = re.compile(r"^[A-Za-z0-9_.-]{1,80}$")

@@ -18,6 +18,8 @@
     identity_switch_frames: tracked frames whose box overlaps a distractor's truth box (truth.csv
         `distractors`, matched to the frame like box_iou_mean) better (IoU) than the target's;
         identity_switches: the episodes of such frames (runs of consecutive tracked frames).
+    ground_error_mean_m, ground_error_p95_m, ground_samples: the GCS's estimate of the target's ground
+        position against the truth's (server.evaluation.ground), metres; None without estimates.
     false_adoptions: acquisitions and re-acquisitions (each tracked frame that follows a frame in another
         state: acquiring, lost, redetecting) whose box does not overlap the target's truth box at all, or
         overlaps a distractor better: the tracker took something else for the target.
@@ -35,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from server.evaluation.dtw import DTWResult, dtw
+from server.evaluation.ground import ground_error
 from server.evaluation.longterm import box_iou
 from server.evaluation.records import Run, load_run, parse_distractor_cell
 from server.evaluation.resample import TrajectoryInputError, align_trajectories
@@ -235,6 +238,7 @@ def summarize_run(folder: str | Path, *, oracle: bool = False, rate_hz: float = 
         "occlusions": occlusions(run),
         "box_iou_mean": None if oracle else _round(mean_box_iou(run)),
         **(identity_scores(run) if not oracle else {}),
+        **(ground_error(run) if not oracle else {}),
         "stop_reason": (run.summary or {}).get("reason"),
     }
 

@@ -19,11 +19,17 @@ from typing import Protocol
 from pymavlink.dialects.v20 import common as mav
 
 from mavudp.link import UdpLink
+from server.flight.ground_target import GroundEstimate
 from server.mavcam import info, protocol
 from server.mavcam.protocol import Refusal, Track
 from server.pipeline.types import Query, TrackState
 
 log = logging.getLogger(__name__)
+
+Vec3 = tuple[float, float, float]
+# (the target's fresh ground estimate or None, home (lat deg, lon deg, alt AMSL m) or None, the vehicle's
+# local NED position, m)
+Ground = tuple[GroundEstimate | None, Vec3 | None, Vec3]
 
 COMPONENT_ID = mav.MAV_COMP_ID_CAMERA
 HEARTBEAT_S = 1.0
@@ -36,6 +42,7 @@ class CameraHost(Protocol):
     def stream_fps(self) -> float: ...  # frames per second the GCS receives
     def track(self) -> TrackState | None: ...  # the latest frame's tracking state
     def take(self, query: Query | None) -> Refusal | None: ...  # a query (None: clear); why not, or None
+    def ground(self) -> Ground: ...  # the target's fresh ground estimate, home, the vehicle's position
 
 
 class MavlinkCamera:
@@ -105,7 +112,9 @@ class MavlinkCamera:
             return info.camera_settings(self._boot_ms())
         if msg_id == protocol.MSG_IMAGE_STATUS:
             return protocol.image_status(self.host.track(), self.mode, size)
-        return None  # GEO_STATUS: not provided yet
+        if msg_id == protocol.MSG_GEO_STATUS and self.describe().geo:
+            return info.geo_status(protocol.tracking_status(self.host.track()), *self.host.ground())
+        return None
 
     def _send_loop(self) -> None:
         next_beat = time.monotonic()

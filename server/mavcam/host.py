@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import time
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mav
 
 from mavudp.link import LinkError
-from server.mavcam.camera import MavlinkCamera
+from server.mavcam.camera import Ground, MavlinkCamera
 from server.mavcam.info import CameraDescription
 from server.mavcam.protocol import Reason, Refusal
 from server.pipeline.errors import PipelineError, QueryError
@@ -55,9 +56,16 @@ class MissionHost:
             return Refusal(mav.MAV_RESULT_FAILED, Reason.NOT_READY, why)
         return None
 
+    def ground(self) -> Ground:
+        tel = self.mission.vehicle.telemetry()
+        p = tel.position_ned
+        return self.mission.ground.current(time.monotonic()), tel.home, (p.north_m, p.east_m, p.down_m)
+
     def describe(self) -> CameraDescription:
         s = self.mission.settings
-        return CameraDescription(s.qgc.video_uri or s.connection.video_url, s.flight.camera_hfov_deg)
+        return CameraDescription(
+            s.qgc.video_uri or s.connection.video_url, s.flight.camera_hfov_deg, geo=True
+        )
 
 
 def start_camera(mission: Mission, loop: asyncio.AbstractEventLoop) -> MavlinkCamera:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
+from server.flight.ground_target import GroundEstimate
 from server.mavcam.protocol import NAN, STREAM_ID
 
 FLAGS = (
@@ -78,3 +79,26 @@ def offset_lat_lon(lat_deg: float, lon_deg: float, north_m: float, east_m: float
     dlat = math.degrees(north_m / EARTH_RADIUS_M)
     dlon = math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(lat_deg))))
     return lat_deg + dlat, lon_deg + dlon
+
+
+def geo_status(
+    status: int, est: GroundEstimate | None, home: tuple[float, float, float] | None,
+    drone_ned: tuple[float, float, float],
+) -> mav.MAVLink_camera_tracking_geo_status_message:  # fmt: skip
+    """CAMERA_TRACKING_GEO_STATUS from the target's ground estimate (local NED from `home`, (lat deg, lon
+    deg, alt AMSL m)); without an estimate or a home the status is `status` with no position (0, NaN).
+    The target stands on flat ground at home's altitude; velocity down 0; dist is from the camera (at
+    `drone_ned`) to the target, m; hdg is the course of the estimated velocity, radians from north (NaN at
+    rest), its accuracy unknown (NaN)."""
+    active = mav.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
+    if est is None or home is None or status != active:  # tracked but not placed on the ground: an error
+        shown = mav.CAMERA_TRACKING_STATUS_FLAGS_ERROR if status == active else status
+        return mav.MAVLink_camera_tracking_geo_status_message(shown, 0, 0, *[NAN] * 10, 0)
+    lat, lon = offset_lat_lon(home[0], home[1], est.north_m, est.east_m)
+    moving = est.vn_mps != 0.0 or est.ve_mps != 0.0
+    hdg = math.atan2(est.ve_mps, est.vn_mps) % (2 * math.pi) if moving else NAN
+    dist = math.dist((est.north_m, est.east_m, 0.0), drone_ned)
+    return mav.MAVLink_camera_tracking_geo_status_message(
+        status, round(lat * 1e7), round(lon * 1e7), home[2], est.sigma_m, NAN, est.vn_mps, est.ve_mps, 0.0,
+        NAN, dist, hdg, NAN, 0,
+    )  # fmt: skip
