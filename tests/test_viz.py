@@ -98,3 +98,18 @@ def test_scene_sends_at_most_max_hz_and_only_changes():
 def test_scene_refuses_a_zero_rate():
     with pytest.raises(ValueError, match="max_hz"):
         Scene3D(port=0, max_hz=0.0)
+
+
+@pytest.mark.slow
+def test_the_ground_estimate_is_drawn_beside_the_true_target():
+    scene = Scene3D(port=0, max_hz=1000.0)
+    try:
+        for i in range(4):
+            scene.update((0.0, 0.0, -5.0), 0.0, (i * 0.5, 0.0, 0.0), estimate_ned=(i * 0.5, 0.2, 0.0))
+        np.testing.assert_allclose(scene._trails["estimate"][-1], ned_to_enu((1.5, 0.2, 0.0)))
+        assert len(scene._trails["estimate"]) == 4
+        assert scene._estimate.visible
+        scene.update((0.0, 0.0, -5.0), 0.0, (2.0, 0.0, 0.0), estimate_ned=None)  # estimate lost: hidden
+        assert not scene._estimate.visible
+    finally:
+        scene.stop()
