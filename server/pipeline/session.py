@@ -115,6 +115,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
         self._last_good: Box | None = None
         self._acquired_box: Box | None = None  # where the target was acquired (a search's size reference)
         self._appearance: np.ndarray | None = None  # anchor: grey crop of the first box a check passed
+        self._click_acquisition: Job | None = None  # a click's acquisition, waiting for its mask
         # What placed the box the tracker holds: "operator" (their box or click), "geometry" (a picture's
         # keypoints) or "appearance" (a DINO region alone: a guess until a check passes, see _on_check).
         self._lock_evidence = "appearance"
@@ -252,6 +253,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
     def _reset_target(self) -> None:
         self._drop_tracker()
         self._last_good = self._acquired_box = self._appearance = self._confidence = None
+        self._click_acquisition = None
         self._templates, self._lock_evidence, self._seed_similarity = (), "appearance", None
         self._lost_frames = self._search_passes = 0
         self.memory.reset()
@@ -376,8 +378,14 @@ class TrackSession(QueriesMixin, ResultsMixin):
 
     def _run_job(self, job: Job) -> Result:
         """The job on the models (here or in their process), then the tracker its box wants, here."""
+        t0 = time.perf_counter()
         if isinstance(self.detector, ModelProcess):
             result = self.detector.run_job(job, self.policy)
         else:
             result = run_job(job, self.detector, self.policy)
-        return caught_up(result, job, self._frames, self._new_tracker, self.catchup_steps)
+        t1 = time.perf_counter()
+        result = caught_up(result, job, self._frames, self._new_tracker, self.catchup_steps)
+        t2 = time.perf_counter()
+        log.debug("%s job of frame %d: models %.0f ms, catch-up %.0f ms (to frame %d)", job.kind,
+                  job.frame.index, (t1 - t0) * 1e3, (t2 - t1) * 1e3, result.tracked_to)  # fmt: skip
+        return result
