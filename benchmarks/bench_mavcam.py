@@ -94,6 +94,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tries", type=int, default=10)
     ap.add_argument("--hog", action="store_true", help="one busy loop per core beside it")
+    ap.add_argument("--log", type=Path, help="write the GCS's output here (TAR_GCS_LOG_LEVEL sets its level)")
     args = ap.parse_args()
     gs = GroundStation()
     with tempfile.TemporaryDirectory() as tmp, SimProcess("apriltag_sine", overrides=SLOW_TARGET) as sim:
@@ -111,6 +112,8 @@ def main() -> int:
             with CpuHog() if args.hog else contextlib.nullcontext():
                 tries = [one_try(gcs, gs, size) for _ in range(args.tries)]
                 rates = {hz: rate(gs, hz) for hz in (5.0, 10.0, 20.0)}
+            if args.log:
+                args.log.write_text("\n".join(gcs.output))
     gs.close()
     beats = [t for t, m in gs.seen if m.get_type() == "HEARTBEAT" and m.type == mav.MAV_TYPE_CAMERA]
     gap = max(b - a for a, b in itertools.pairwise(beats))
