@@ -219,3 +219,25 @@ def test_a_ground_offset_moves_latitude_and_longitude_by_metres() -> None:
     assert lon == 8.0
     lat, lon = offset_lat_lon(60.0, 8.0, 0.0, 100.0)
     assert (lon - 8.0) * 111_319.5 * 0.5 == pytest.approx(100.0, rel=1e-3)
+
+
+def test_a_failing_gcs_never_stops_the_heartbeat_or_the_answers() -> None:
+    def broken() -> TrackState:
+        raise RuntimeError("the GCS broke")
+
+    gs, host = GroundStation(), FakeHost()
+    host.track = broken  # type: ignore[method-assign]
+    host.take = lambda q: broken()  # type: ignore[assignment, method-assign]
+    cam = MavlinkCamera(gs.url, 7, host, lambda: CameraDescription("rtsp://x", 70.0)).start()
+    try:
+        gs.discover()
+        assert gs.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, protocol.MSG_IMAGE_STATUS, 1e5).result == 0
+        ack = gs.command(mav.MAV_CMD_CAMERA_TRACK_POINT, 0.5, 0.5, 0.0)
+        assert (ack.result, ack.result_param2) == (mav.MAV_RESULT_FAILED, int(Reason.INTERNAL))
+        t0 = time.monotonic()
+        gs.pump(lambda m: False, 2.5)
+        assert len([t for t, m in gs.seen if m.get_type() == "HEARTBEAT" and t > t0]) >= 2
+        assert gs.command(mav.MAV_CMD_REQUEST_MESSAGE, protocol.MSG_CAMERA_SETTINGS).result == 0
+    finally:
+        cam.stop()
+        gs.close()

@@ -9,7 +9,6 @@ the fast path; a ground station that is not there costs one datagram a second.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 import time
@@ -74,7 +73,6 @@ class MavlinkCamera:
             threading.Thread(target=self._send_loop, name="mavcam-tx", daemon=True),
         ]
         self._text_id = 0
-        self.sent: dict[str, int] = {}  # message name -> count, for status and tests
 
     def start(self) -> MavlinkCamera:
         for t in self._threads:
@@ -100,7 +98,6 @@ class MavlinkCamera:
 
     def _send(self, msg: mav.MAVLink_message) -> None:
         self.link.send(msg)
-        self.sent[msg.get_type()] = self.sent.get(msg.get_type(), 0) + 1
 
     def _message(self, msg_id: int) -> mav.MAVLink_message | None:
         size = self.host.frame_size()
@@ -125,12 +122,18 @@ class MavlinkCamera:
                 next_beat += HEARTBEAT_S * max(1, int((now - next_beat) / HEARTBEAT_S) + 1)
             with self._lock:
                 due = [m for m, t in self._due.items() if t <= now]
-                for m in due:  # drift-free: the next send is one period after this one was due
-                    period = self._intervals[m]
-                    self._due[m] = max(self._due[m] + period, now - period)
+                # drift-free: the next send is one period after this one was due; one that a stall
+                # made late is skipped, not sent in a burst
+                for m in due:
+                    nxt = self._due[m] + self._intervals[m]
+                    self._due[m] = nxt if nxt > now else now + self._intervals[m]
                 wake = min([next_beat, *self._due.values()])
             for m in due:
-                msg = self._message(m)
+                try:
+                    msg = self._message(m)
+                except Exception:  # a status that cannot be built must not stop the heartbeat
+                    log.exception("MAVLink camera: message %d failed", m)
+                    continue
                 if msg is not None:
                     self._send(msg)
             self._wake.wait(max(0.0, wake - time.monotonic()))
@@ -140,9 +143,13 @@ class MavlinkCamera:
     def _receive_loop(self) -> None:
         while not self._stop.is_set():
             for msg in self.link.receive():
-                if msg.get_type() == "COMMAND_LONG":
-                    with contextlib.suppress(Exception):  # one bad command never stops the camera
-                        self._on_command(msg)
+                if msg.get_type() != "COMMAND_LONG":
+                    continue
+                try:
+                    self._on_command(msg)
+                except Exception:  # one command that breaks something never stops the camera
+                    log.exception("MAVLink camera: command %d failed", msg.command)
+                    self._ack(msg, mav.MAV_RESULT_FAILED, int(protocol.Reason.INTERNAL))
 
     def _for_us(self, msg: mav.MAVLink_command_long_message) -> bool:
         return msg.target_system in (0, self.system_id) and msg.target_component in (0, COMPONENT_ID)

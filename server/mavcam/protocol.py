@@ -38,6 +38,7 @@ class Reason(IntEnum):
     NOT_READY = 4  # the GCS could not take the query now (models loading or failed)
     UNKNOWN_MESSAGE = 5  # a message or stream we do not provide
     UNSUPPORTED = 6  # a command this camera does not implement
+    INTERNAL = 7  # the GCS failed on it (its log says why)
 
 
 @dataclass(frozen=True)
