@@ -193,13 +193,8 @@ class Detector:
             return self.describe_region(frame, query)
         raise QueryError(f"unknown query kind {type(query).__name__}")
 
-    def segment_click(self, frame: Frame, click: Click) -> tuple[Mask, Box]:
-        """A click's object without its descriptor: SAM's mask under the point (server.pipeline.click) and
-        its box (the frame's embedding is cached for the descriptor that follows).
-
-        Raises:
-            QueryError: the click lies outside the frame or hits no object.
-        """
+    def _encode_click(self, frame: Frame, click: Click) -> QueryEncoding:
+        """A click's object: SAM's mask under the point (server.pipeline.click.click_mask) pooled."""
         click.validate(frame.width, frame.height)
         mask = click_mask(
             self.segmenter, self._embedding(frame), float(click.x), float(click.y), frame.width, frame.height
@@ -207,11 +202,6 @@ class Detector:
         box = mask.box()
         if box is None:
             raise QueryError(f"no object found at click ({click.x:g}, {click.y:g})")
-        return mask, box
-
-    def _encode_click(self, frame: Frame, click: Click) -> QueryEncoding:
-        """A click's object: SAM's mask under the point (segment_click) pooled."""
-        mask, box = self.segment_click(frame, click)
         return QueryEncoding(self._features(frame).pool(mask.mask), mask, box, float(mask.score))
 
     def describe_region(self, frame: Frame, box: Box) -> QueryEncoding:

@@ -52,8 +52,6 @@ def _run(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     checkpoint(job)
     if job.kind == "check":
         return run_check(job, detector, policy)
-    if job.kind == "segment":
-        return _segment(job, detector)
     result = _acquire(job, detector) if job.kind == "acquire" else _search(job, detector)
     _pace_geometry(job, detector)
     return result
@@ -124,14 +122,6 @@ def _geometric(job: Job, templates: tuple[Any, ...] | None = None) -> GeoMatch |
         if job.geometry.accepted(hit):
             return hit
     return None
-
-
-def _segment(job: Job, detector: Any) -> Result:
-    """A click's object on the job's frame, SAM alone: its tracker starts (follow) before DINO describes it
-    (the acquire job that follows, on the same frame and its cached embedding)."""
-    mask, box = detector.segment_click(job.frame, job.queries[0])
-    return Result("segment", job.generation, job.frame.index, 0.0, box=box, mask=mask, score=1.0, follow=True,
-                  evidence="operator")  # fmt: skip
 
 
 def _found(kind: str, job: Job, box: Box, mask: Mask | None, score: float) -> Result:

@@ -115,7 +115,6 @@ class TrackSession(QueriesMixin, ResultsMixin):
         self._last_good: Box | None = None
         self._acquired_box: Box | None = None  # where the target was acquired (a search's size reference)
         self._appearance: np.ndarray | None = None  # anchor: grey crop of the first box a check passed
-        self._click_acquisition: Job | None = None  # a click's acquisition, waiting for its mask
         # What placed the box the tracker holds: "operator" (their box or click), "geometry" (a picture's
         # keypoints) or "appearance" (a DINO region alone: a guess until a check passes, see _on_check).
         self._lock_evidence = "appearance"
@@ -253,7 +252,6 @@ class TrackSession(QueriesMixin, ResultsMixin):
     def _reset_target(self) -> None:
         self._drop_tracker()
         self._last_good = self._acquired_box = self._appearance = self._confidence = None
-        self._click_acquisition = None
         self._templates, self._lock_evidence, self._seed_similarity = (), "appearance", None
         self._lost_frames = self._search_passes = 0
         self.memory.reset()

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 from server.pipeline.policy import Phase
 from server.pipeline.quickfind import appearance_crop
 from server.pipeline.track import BoxTracker
-from server.pipeline.types import Box, Click, Frame, RedetectLevel
+from server.pipeline.types import Box, Frame, RedetectLevel
 from server.pipeline.worker import Job, catch_up
 
 if TYPE_CHECKING:
@@ -57,9 +57,6 @@ class QueriesMixin:
                 self._confidence, job.catch_up = 1.0, False
                 done = "tracked forward to now" if lag else "tracking from the frame it was drawn on"
                 self._transition(Phase.CONFIRMING, f"{why}: {done}", frame)
-        elif isinstance(first, Click):  # a click waits only for its mask; its descriptors follow
-            self._click_acquisition, job = job, Job("segment", self._generation, given, queries=[first])
-            self._transition(Phase.ACQUIRING, "click query: its object's mask first", frame)
         else:
             self._transition(Phase.ACQUIRING, f"{type(first).__name__.lower()} query", frame)
         self._worker.submit(job)

@@ -36,7 +36,7 @@ class ResultsMixin:
             if r.error is not None:
                 self._error = r.error
                 log.error("tracking worker: %s", r.error)
-                if r.kind in ("acquire", "segment"):
+                if r.kind == "acquire":
                     self._reset_target()
                     self._transition(Phase.IDLE, f"acquisition failed: {r.error}", frame)
                 continue
@@ -45,8 +45,6 @@ class ResultsMixin:
                 adopted = self._on_check(r, frame)
             elif r.kind == "acquire":
                 adopted = self._on_acquired(r, frame)
-            elif r.kind == "segment":
-                adopted = self._on_segmented(r, frame)
             else:  # a search: adopt what it found, else it searches again
                 adopted = r.box is not None and r.tracker is not None and self._adopt(r, frame)
             mask = r.mask if adopted and r.mask is not None else mask
@@ -100,19 +98,6 @@ class ResultsMixin:
             return False
         return self._adopt(r, frame)
 
-    def _on_segmented(self: TrackSession, r: Result, frame: Frame) -> bool:
-        """A click's mask, its tracker caught up to now: track it at once (confirming, as a box query),
-        then the acquisition on the click's frame describes it. Without a tracker (the catch-up could not
-        bridge) the acquisition carries the box itself, as for a box drawn long ago."""
-        job, self._click_acquisition = self._click_acquisition, None
-        if job is None or r.box is None:
-            return False
-        self._acquired_box, job.box = r.box, r.box
-        adopted = r.tracker is not None and self._adopt(r, frame)
-        job.generation, job.catch_up = self._generation, not adopted  # _adopt began a new track
-        self._worker.submit(job)
-        return adopted
-
     def _learn(self: TrackSession, r: Result) -> None:
         """The hardest negatives of the acquisition's frame as look-alikes. Its own box is no positive: the
         memory was made from it, so it scores itself near 1 (0.99 live), far above any later view."""
@@ -141,7 +126,7 @@ class ResultsMixin:
         if r.kind == "check":
             what = "refitted the box to its object's mask" if r.refit else "re-centred the tracker"
             self._transition(self._phase, f"check {what}", frame)
-        elif r.kind in ("acquire", "segment") or self._phase == Phase.ACQUIRE_SEARCH:
+        elif r.kind == "acquire" or self._phase == Phase.ACQUIRE_SEARCH:
             self._transition(Phase.CONFIRMING, f"{r.kind} result carried to now", frame)
         else:
             self._redetections += 1

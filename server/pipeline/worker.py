@@ -37,13 +37,12 @@ class Job:
     """One unit of slow-path work.
 
     Attributes:
-        kind: "acquire" (encode queries), "segment" (SAM's mask of a click's object, no descriptor: the
-            click is tracked from it while its acquisition follows), "check" (DINO-describe the tracked
-            box), "search" (detect the memory's descriptor: re-detection, or the acquisition's search when
-            its result could not be carried forward).
+        kind: "acquire" (encode queries), "check" (DINO-describe the tracked box), "search" (detect the
+            memory's descriptor: re-detection, or the acquisition's search when its result could not be
+            carried forward).
         generation: the session's target/search generation when submitted (stale results are dropped).
         frame: the frame to work on.
-        queries: acquire: the operator's queries; segment: the click.
+        queries: acquire: the operator's queries.
         box: check: the tracked box on `frame`, XYXY pixels.
         query_vec: search/check: (384,) float32 unit (mask-pooled) descriptor to look for.
         accept: search: least similarity of a detection; check: of a drift detection.
@@ -117,7 +116,7 @@ class Result:
     """What a job produced (applied by the fast path).
 
     Attributes:
-        box: acquire/search/segment: the object's box on the job's frame, XYXY pixels (None: nothing found).
+        box: acquire/search: the object's box on the job's frame, XYXY pixels (None: nothing found).
         mask: the object's mask on the job's frame.
         score: search: similarity of the detection; acquire: 1.0 for a click/box, else the detection's;
             check: Detector.match_in_box of the tracked box to job.query_vec (None without one), or a

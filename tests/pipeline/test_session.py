@@ -49,8 +49,12 @@ class FakeDetector:
         m[int(box.y0) : int(box.y1), int(box.x0) : int(box.x1)] = True
         return Mask(m, 0.95)
 
-    def _query_box(self, frame: Frame, query) -> Box:
+    def encode(self, frame: Frame, query) -> QueryEncoding:
+        self._enter("encode")
+        if self.gate is not None:
+            assert self.gate.wait(30.0)
         truth = self.truth.get(frame.index)
+        self.encoded_on = frame.index
         if isinstance(query, Click):
             query.validate(frame.width, frame.height)
             if truth is None or iou(Box(query.x - 1, query.y - 1, query.x + 1, query.y + 1), truth) == 0:
@@ -59,21 +63,7 @@ class FakeDetector:
         else:
             box = query.clipped(frame.width, frame.height)
         dx, dy = self.offset
-        return Box(box.x0 + dx, box.y0 + dy, box.x1 + dx, box.y1 + dy)
-
-    def segment_click(self, frame: Frame, click: Click) -> tuple[Mask, Box]:
-        self._enter("segment")
-        if self.gate is not None:
-            assert self.gate.wait(30.0)
-        box = self._query_box(frame, click)
-        return self._mask(frame, box), box
-
-    def encode(self, frame: Frame, query) -> QueryEncoding:
-        self._enter("encode")
-        if self.gate is not None:
-            assert self.gate.wait(30.0)
-        self.encoded_on = frame.index
-        box = self._query_box(frame, query)
+        box = Box(box.x0 + dx, box.y0 + dy, box.x1 + dx, box.y1 + dy)
         return QueryEncoding(TARGET, self._mask(frame, box), box, 0.95)
 
     def describe_region(self, frame: Frame, box: Box) -> QueryEncoding:
@@ -399,39 +389,6 @@ def test_a_result_older_than_the_buffer_never_starts_a_tracker_at_its_box(moving
     assert TrackStatus.LOST not in states
 
 
-class _SlowDescriptors(FakeDetector):
-    """SAM's mask of a click comes at once; DINO's descriptors (encode) wait for `described`."""
-
-    def __init__(self, truth: dict) -> None:
-        super().__init__(truth)
-        self.described = threading.Event()
-
-    def encode(self, frame: Frame, query) -> QueryEncoding:
-        assert self.described.wait(30.0)
-        return super().encode(frame, query)
-
-
-def test_a_click_is_tracked_from_its_mask_before_its_descriptors(moving) -> None:
-    frames, truth = moving
-    det = _SlowDescriptors(truth)
-    with _session(det, RedetectLevel.AUTO) as session:
-        session.set_queries([_click(truth[0])])
-        out = []
-        for frame in frames[:20]:
-            out.append(session.update(frame))
-            time.sleep(0.01)  # the mask job (no models here) ends within a frame or two
-        tracked = [s for s in out if s.state == TrackStatus.TRACKING]
-        assert tracked, [s.phase for s in out]  # tracked although no descriptor exists yet
-        assert all(s.phase == "confirming" for s in tracked)  # ...and not yet verified
-        assert all(iou(s.box, truth[s.frame]) > 0.5 for s in tracked)
-        assert det.calls[0] == "segment"
-        det.described.set()
-        assert session.wait_worker(30.0)
-        rest = feed(session, frames[20:])
-    assert rest[-1][0].phase == "tracking"  # the descriptors came and the first check passed
-    assert rest[-1][0].redetections == 0
-
-
 def test_mark_lost_during_acquisition_makes_its_box_stale(moving) -> None:
     frames, truth = moving
     det = FakeDetector(truth, gate=threading.Event())
@@ -458,19 +415,17 @@ def test_a_wrong_lock_is_caught_by_the_first_check_right_after_adoption(moving, 
         session.set_queries([_click(truth[0])])  # a click waits for its acquisition
         out = feed(session, frames[:40], every=1)
     states = [s.state for s, _ in out]
-    first = states.index(TrackStatus.TRACKING)  # the click's mask, tracked at once (confirming)
+    first = states.index(TrackStatus.TRACKING)
     assert iou(out[first][0].box, truth[first]) == 0.0  # the wrong lock
-    # the click's mask, then its descriptors, then the first check right after them
-    assert det.calls[:3] == ["segment", "encode", "describe"]
-    decided = first + next(i for i, (s, _) in enumerate(out[first:]) if s.phase != "confirming")
-    if level == RedetectLevel.AUTO and states[decided] == TrackStatus.TRACKING:
-        assert iou(out[decided][0].box, truth[decided]) > 0.5  # the check's detection re-centred it
-        again = decided
+    assert det.calls[:2] == ["encode", "describe"]  # the check came right after adoption
+    if level == RedetectLevel.AUTO and states[first + 1] == TrackStatus.TRACKING:
+        assert iou(out[first + 1][0].box, truth[first + 1]) > 0.5  # the check's detection re-centred it
+        again = first + 1
     else:  # the failed first check searches again...
-        assert states[decided] == TrackStatus.ACQUIRING
-        assert out[decided][0].phase == "acquire_search"
-        again = decided + states[decided:].index(TrackStatus.TRACKING)
-    assert again < decided + 5  # ...and finds the cat on a fresh frame
+        assert states[first + 1] == TrackStatus.ACQUIRING
+        assert out[first + 1][0].phase == "acquire_search"
+        again = first + 1 + states[first + 1 :].index(TrackStatus.TRACKING)
+    assert again < first + 6  # ...and finds the cat on a fresh frame
     assert all(iou(out[i][0].box, truth[i]) > 0.5 for i in range(again, 40))
     assert out[-1][0].redetections == 0
     assert TrackStatus.LOST not in states
@@ -720,20 +675,17 @@ def test_any_sequence_of_operator_actions_and_faults_stays_inside_the_state_tabl
     assert any("->" in r.getMessage() for r in caplog.records)  # it did go through the machine
 
 
-@pytest.mark.parametrize("given", ["box", "click"])
-def test_a_clear_cancels_a_running_acquisition_at_its_next_stage(given: str) -> None:
+def test_a_clear_cancels_a_running_acquisition_at_its_next_stage() -> None:
     frames, truth = make_frames(10, motion=scenes.ellipse_motion(rx=40, ry=20))
     det = FakeDetector(truth, gate=threading.Event())  # encode blocks: a huge picture being encoded
     with _session(det, RedetectLevel.AUTO) as session:
-        query = truth[0] if given == "box" else _click(truth[0])
-        session.set_queries([query, query])
+        session.set_queries([_click(truth[0]), _click(truth[0])])
         session.update(frames[0])
-        time.sleep(0.2)  # the worker is inside the first encode (a click: inside its mask)
+        time.sleep(0.2)  # the worker is inside the first encode
         session.clear()
         det.gate.set()
         assert session.wait_worker(10.0)
-        # the second query was never encoded, nothing described; a click's acquisition never began
-        assert det.calls == (["encode"] if given == "box" else ["segment"])
+        assert det.calls == ["encode"]  # the second query was never encoded, nothing described
         out = feed(session, frames[1:])
     assert all(s.state == TrackStatus.IDLE for s, _ in out)
 
