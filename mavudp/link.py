@@ -1,6 +1,7 @@
 """A MAVLink 2 endpoint over one UDP socket, with mavutil-style URLs (no pymavlink global state).
 
-``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral port and answers whoever replies;
+``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral port and hears only HOST:PORT (anyone else on
+the network could pose as the peer);
 ``udpin:HOST:PORT`` (also ``udp://HOST:PORT``, MAVSDK's spelling) listens and sends to the last peer heard.
 """
 
@@ -46,8 +47,8 @@ class _Writer:
 class UdpLink:
     """One UDP MAVLink 2 endpoint of system ``sysid``/``compid``.
 
-    ``mav`` is a pymavlink MAVLink object: call its ``*_send`` methods under ``send_lock`` (they are
-    thread-safe through ``send``). ``receive`` is for a single receiving thread.
+    ``send`` is thread-safe (packing and sending under one lock); ``receive`` is for a single receiving
+    thread.
 
     Args:
         url: udpout:HOST:PORT or udpin:HOST:PORT.
@@ -103,6 +104,8 @@ class UdpLink:
             return []
         except OSError:
             return []
+        if self.kind == "udpout" and addr != self._peer:
+            return []  # not the peer this link talks to
         if self.kind == "udpin" or self._peer is None:
             self._peer = addr
         try:

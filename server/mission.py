@@ -349,10 +349,12 @@ class Mission:
         elif isinstance(query, Template):
             query.validate()
         self.vision.set_queries([query], frame)
+        self.ground.reset()  # the new target's ground track starts afresh
         self._event("target", f"new {type(query).__name__.lower()} query")
 
     async def clear_target(self) -> None:
         self.vision.clear()
+        self.ground.reset()
         self._event("target", "target cleared")
 
     async def flight(self, action: str) -> dict[str, Any]:

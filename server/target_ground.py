@@ -9,6 +9,8 @@ down = 0 (flat ground at home's level).
 from __future__ import annotations
 
 import math
+import threading
+import time
 from typing import TYPE_CHECKING, Any
 
 from server.flight.ground_target import GroundEstimate, GroundTracker
@@ -23,7 +25,8 @@ FRESH_S = 0.5  # an estimate not updated for this long is not the target's posit
 
 
 class TargetGround:
-    """The filter fed with tracked frames; reset when the target is cleared.
+    """The filter fed with tracked frames (the vision thread); reset when the target is cleared or a new
+    query is given (any thread); read by the publish loop and the camera component (their threads).
 
     Args:
         flight: the camera model (`camera_hfov_deg`, `camera_tilt_deg`).
@@ -32,46 +35,60 @@ class TargetGround:
     def __init__(self, flight: FlightSettings) -> None:
         self.flight = flight
         self.tracker = GroundTracker()
-        self.updated_at: float | None = None  # time.monotonic() of the last frame that measured it
+        self._lock = threading.Lock()
+        # (time.monotonic() when a frame last updated it, that estimate): read and replaced whole
+        self._fresh: tuple[float, GroundEstimate] | None = None
+
+    def reset(self) -> None:
+        """Forget the target (a new query: its first point must not be blended with the old one's)."""
+        with self._lock:
+            self.tracker.reset()
+            self._fresh = None
 
     def update(self, out: VisionOutput, tel: Telemetry) -> GroundEstimate | None:
         """Measure the frame's box (state tracking only) and return the estimate when this frame updated
         it, else None."""
         tr = out.track
         if tr is None or tr.state is TrackStatus.IDLE:
-            self.tracker.reset()
-            self.updated_at = None
+            self.reset()
             return None
         if tr.state is not TrackStatus.TRACKING or tr.box is None or not tel.connected:
             return None
         p = tel.position_ned
-        if not all(math.isfinite(v) for v in (tel.roll_deg, tel.pitch_deg, tel.yaw_deg, p.down_m)):
-            return None
-        t = out.frame.received_monotonic
-        before = self.tracker.latest
-        f, size = self.flight, (out.frame.width, out.frame.height)
         attitude = (tel.roll_deg, tel.pitch_deg, tel.yaw_deg)
-        box = tuple(tr.box.as_list())
         drone = (p.north_m, p.east_m, p.down_m)
-        est = self.tracker.update(t, box, size, f.camera_hfov_deg, f.camera_tilt_deg, *attitude, drone)
-        if est is None or est is before:
+        if not all(math.isfinite(v) for v in (*attitude, *drone)):
             return None
-        self.updated_at = t
+        f, size, box = self.flight, (out.frame.width, out.frame.height), tuple(tr.box.as_list())
+        with self._lock:
+            before = self.tracker.latest
+            est = self.tracker.update(
+                out.frame.received_monotonic,
+                box,
+                size,
+                f.camera_hfov_deg,
+                f.camera_tilt_deg,
+                *attitude,
+                drone,
+            )
+            if est is None or est is before:
+                return None
+            self._fresh = (time.monotonic(), est)  # fresh from when it was computed, however late its frame
         return est
 
     def current(self, now: float) -> GroundEstimate | None:
         """The latest estimate while it is fresh (updated within FRESH_S of `now`, time.monotonic())."""
-        if self.updated_at is None or now - self.updated_at > FRESH_S:
-            return None
-        return self.tracker.latest
+        fresh = self._fresh
+        return fresh[1] if fresh is not None and now - fresh[0] <= FRESH_S else None
 
     def status(self, now: float, truth_ne: tuple[float, float] | None) -> dict[str, Any] | None:
         """/api/status's `target_ground`: n, e, vn, ve, sigma_m, age_s, and error_m against the truth's
         target position when the simulator or mocap gives one; None without a fresh estimate."""
-        est = self.current(now)
-        if est is None or self.updated_at is None:
+        fresh = self._fresh
+        if fresh is None or now - fresh[0] > FRESH_S:
             return None
-        out: dict[str, Any] = {**est.as_dict(), "age_s": round(now - self.updated_at, 3)}
+        at, est = fresh
+        out: dict[str, Any] = {**est.as_dict(), "age_s": round(now - at, 3)}
         out.pop("t", None)
         if truth_ne is not None:
             out["error_m"] = round(math.dist((est.north_m, est.east_m), truth_ne), 3)

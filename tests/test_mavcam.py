@@ -167,7 +167,11 @@ def test_a_bad_command_is_refused_with_a_reason_and_nothing_changes(
     gs, cam, host = rig
     ack = gs.command(cmd, *params)
     assert (ack.result, ack.result_param2) == (result, int(reason))
-    assert gs.pump(lambda m: m.get_type() == "STATUSTEXT", 1.0) is not None  # the reason in words
+    said = gs.pump(lambda m: m.get_type() == "STATUSTEXT", 0.5)
+    if reason in (Reason.UNKNOWN_MESSAGE, Reason.UNSUPPORTED):  # a ground station's probing: the ACK only
+        assert said is None
+    else:
+        assert said is not None  # the reason in words, for the operator
     assert host.queries == []
     assert cam.intervals() == {}
 
@@ -196,7 +200,7 @@ def test_a_rectangle_dragged_backwards_is_the_same_box() -> None:
     assert action.query == Box(160.0, 240.0, 320.0, 360.0)
 
 
-def test_the_geo_status_is_refused_until_there_is_a_ground_estimate() -> None:
+def test_the_geo_status_is_refused_by_a_camera_without_ground_estimates() -> None:
     params = [protocol.MSG_GEO_STATUS, 1e5, 0, 0, 0, 0, 0]
     assert isinstance(protocol.decode(mav.MAV_CMD_SET_MESSAGE_INTERVAL, params, SIZE), Refusal)
     assert isinstance(
@@ -241,3 +245,28 @@ def test_a_failing_gcs_never_stops_the_heartbeat_or_the_answers() -> None:
     finally:
         cam.stop()
         gs.close()
+
+
+def test_a_broadcast_command_for_another_component_is_left_to_it(
+    rig: tuple[GroundStation, MavlinkCamera, FakeHost],
+) -> None:
+    gs, _, _ = rig
+    gs.link.send(mav.MAVLink_command_long_message(0, 0, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 5.0))
+    assert gs.pump(lambda m: m.get_type() == "COMMAND_ACK", 0.5) is None
+    gs.link.send(
+        mav.MAVLink_command_long_message(0, 0, mav.MAV_CMD_CAMERA_STOP_TRACKING, 0, 0, 0, 0, 0, 0, 0, 0)
+    )
+    assert gs.pump(lambda m: m.get_type() == "COMMAND_ACK", 1.0) is not None  # ours: answered
+
+
+def test_a_long_refusal_is_said_in_chunks_of_one_id(
+    rig: tuple[GroundStation, MavlinkCamera, FakeHost],
+) -> None:
+    _, cam, _ = rig
+    sent: list = []
+    cam.link.send = sent.append  # type: ignore[method-assign]
+    cam._say("x" * 100)
+    assert [(m.id, m.chunk_seq, len(m.text)) for m in sent] == [(1, 0, 50), (1, 1, 50), (1, 2, 0)]
+    sent.clear()
+    cam._say("short")
+    assert [(m.id, m.chunk_seq) for m in sent] == [(0, 0)]

@@ -118,7 +118,7 @@ def test_the_target_is_placed_on_the_ground_in_status_and_geo_status(
     gcs: GcsProcess, station: GroundStation
 ) -> None:
     s = wait_status(gcs, lambda s: s["target_ground"] is not None, 10, "a ground estimate")
-    assert s["target_ground"]["error_m"] < 0.5  # the eval's figure (mean 0.06 m) is bench's; this: it works
+    assert s["target_ground"]["error_m"] < 0.5  # the error's figure is the eval's to measure; here: it works
     interval = station.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, protocol.MSG_GEO_STATUS, 1e6 / 5.0)
     assert interval.result == mav.MAV_RESULT_ACCEPTED
     active = mav.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE

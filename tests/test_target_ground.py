@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -51,10 +52,25 @@ def test_a_target_moving_under_the_drone_is_placed_and_followed_on_the_ground() 
         assert est is not None
     assert (est.north_m, est.east_m) == pytest.approx((0.5 * t - 0.75, 0.4), abs=0.02)
     assert est.vn_mps == pytest.approx(0.5, abs=0.05)
-    status = g.status(t, (0.5 * t - 0.75, 0.4))
+    now = time.monotonic()
+    status = g.status(now, (0.5 * t - 0.75, 0.4))
     assert status is not None
     assert status["error_m"] < 0.02
-    assert g.status(t + FRESH_S + 0.1, None) is None  # stale: no box since
+    assert g.status(now + FRESH_S + 0.1, None) is None  # stale: no box since
+    g.reset()  # a new query
+    assert g.current(time.monotonic()) is None
+    assert g.tracker.latest is None
+
+
+def test_a_position_that_is_not_a_number_never_poisons_the_estimate() -> None:
+    g = TargetGround(FlightSettings())
+    assert g.update(_out(0.0, (0.0, 0.0)), TEL) is not None
+    bad = Telemetry(connected=True, position_ned=PositionNed(float("nan"), 0.0, -5.0))
+    assert g.update(_out(0.1, (0.1, 0.0)), bad) is None
+    est = g.update(_out(0.2, (0.2, 0.0)), TEL)
+    assert est is not None
+    assert math.isfinite(est.north_m)
+    assert est.north_m == pytest.approx(0.2, abs=0.05)
 
 
 def test_only_tracked_frames_measure_and_idle_forgets() -> None:
@@ -91,20 +107,24 @@ def test_the_eval_scores_each_estimate_against_the_truth_of_its_frame(tmp_path: 
     assert got["ground_error_p95_m"] == pytest.approx(0.2, abs=1e-6)
 
 
-def test_the_geo_status_gives_the_estimate_as_latitude_and_longitude() -> None:
+def test_the_geo_status_places_the_estimate_from_the_vehicles_own_position() -> None:
     est = GroundEstimate(t=0.0, north_m=3.0, east_m=-4.0, vn_mps=0.0, ve_mps=0.5, sigma_m=0.05)
     active = mav.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
-    msg = geo_status(active, est, HOME, (0.0, 0.0, -5.0))
-    lat, lon = offset_lat_lon(HOME[0], HOME[1], 3.0, -4.0)
+    # the vehicle 1 m north of the local origin at 5 m: the target lies 2 m north and 4 m west of it
+    drone = (HOME[0], HOME[1], HOME[2] + 5.0)
+    msg = geo_status(active, est, drone, (1.0, 0.0, -5.0))
+    lat, lon = offset_lat_lon(HOME[0], HOME[1], 2.0, -4.0)
     assert (msg.lat, msg.lon) == (round(lat * 1e7), round(lon * 1e7))
-    assert msg.dist == pytest.approx(math.sqrt(9 + 16 + 25))
+    assert msg.alt == pytest.approx(HOME[2])  # the ground below the vehicle, at the origin's level
+    assert msg.dist == pytest.approx(math.sqrt(4 + 16 + 25))
     assert msg.hdg == pytest.approx(math.pi / 2)  # moving east
     assert msg.h_acc == pytest.approx(0.05)
-    # tracked but not placed (no home yet): an error, no position
-    assert (
-        geo_status(active, est, None, (0.0, 0.0, -5.0)).tracking_status
-        == mav.CAMERA_TRACKING_STATUS_FLAGS_ERROR
-    )
-    idle = geo_status(mav.CAMERA_TRACKING_STATUS_FLAGS_IDLE, None, HOME, (0.0, 0.0, -5.0))
+    # tracked but not placed (no global position yet): an error, no position
+    no_fix = geo_status(active, est, None, (0.0, 0.0, -5.0))
+    assert no_fix.tracking_status == mav.CAMERA_TRACKING_STATUS_FLAGS_ERROR
+    idle = geo_status(mav.CAMERA_TRACKING_STATUS_FLAGS_IDLE, None, drone, (0.0, 0.0, -5.0))
     assert idle.tracking_status == mav.CAMERA_TRACKING_STATUS_FLAGS_IDLE
     assert math.isnan(idle.vel_n)
+    far = GroundEstimate(t=0.0, north_m=1e9, east_m=0.0, vn_mps=0.0, ve_mps=0.0, sigma_m=1.0)
+    assert geo_status(active, far, drone, (0.0, 0.0, -5.0)).tracking_status == 2  # no latitude there
+    msg.pack(mav.MAVLink(None))  # every field fits its wire type

@@ -194,7 +194,7 @@ class GroundTracker:
         """Fuse the ground point of the box's centre seen at time t.
 
         Args:
-            t: the frame's capture time, s (must increase between measurements).
+            t: the frame's time, s (its receipt in the GCS; must increase between measurements).
             box: the target's XYXY box, pixels, or None when it was not seen.
             frame_size, hfov_deg, tilt_deg, roll_deg, pitch_deg, yaw_deg, drone_ned: camera and vehicle at t,
                 as in `ground_point` (ground at down = 0).
@@ -203,8 +203,8 @@ class GroundTracker:
             The new estimate; `latest` unchanged when there is no measurement (no box, a ray that misses the
             ground, or t not after the last measurement's).
         """
-        if box is None or not all(math.isfinite(v) for v in box) or not math.isfinite(t):
-            return self._latest
+        if box is None or not all(math.isfinite(v) for v in (*box, *drone_ned, t)):
+            return self._latest  # nothing to measure (a NaN would poison the state for good)
         if self._t is not None and not t > self._t:
             return self._latest
         m = _ray_matrix(frame_size, hfov_deg, ned_from_camera(tilt_deg, roll_deg, pitch_deg, yaw_deg))

@@ -67,8 +67,8 @@ class Telemetry:
         heartbeat_age_s: seconds since the last HEARTBEAT (inf before the first).
         landed_state: MAVSDK landed state name, e.g. "ON_GROUND", "IN_AIR", "LANDING".
         battery_voltage_v: battery voltage, V, or None if unknown.
-        home: (latitude deg, longitude deg, altitude AMSL m) of home, the local NED frame's origin; None
-            before the vehicle has sent it.
+        global_position: (latitude deg, longitude deg, altitude AMSL m) of the vehicle; None before the
+            vehicle has sent it.
     """
 
     connected: bool = False
@@ -90,7 +90,7 @@ class Telemetry:
     t_monotonic: float = 0.0
     heartbeat_age_s: float = math.inf
     landed_state: str = "UNKNOWN"
-    home: tuple[float, float, float] | None = None
+    global_position: tuple[float, float, float] | None = None
     battery_voltage_v: float | None = None
 
 

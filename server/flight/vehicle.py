@@ -165,8 +165,7 @@ class MavsdkVehicle:
             "health": (t.subscribe_health, self._on_health),
             "battery": (t.subscribe_battery, self._on_battery),
             "gps_info": (t.subscribe_gps_info, self._on_gps),
-            "position": (t.subscribe_position, lambda v: self._put(relative_alt_m=v.relative_altitude_m)),
-            "home": (t.subscribe_home, self._on_home),
+            "position": (t.subscribe_position, self._on_position),
         }
         self._tasks = [
             asyncio.create_task(self._follow(name, gen, apply), name=f"telemetry-{name}")
@@ -242,10 +241,10 @@ class MavsdkVehicle:
             battery_voltage_v=volt if math.isfinite(volt) else None,
         )
 
-    def _on_home(self, h: Any) -> None:
-        home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
-        if all(math.isfinite(v) for v in home):
-            self._put(home=home)
+    def _on_position(self, v: Any) -> None:
+        where = (v.latitude_deg, v.longitude_deg, v.absolute_altitude_m)
+        self._put(relative_alt_m=v.relative_altitude_m,
+                  global_position=where if all(math.isfinite(x) for x in where) else None)  # fmt: skip
 
     def _on_gps(self, g: Any) -> None:
         self._put(gps_fix=g.fix_type.name, gps_satellites=int(g.num_satellites))

@@ -26,8 +26,8 @@ from server.pipeline.types import Query, TrackState
 log = logging.getLogger(__name__)
 
 Vec3 = tuple[float, float, float]
-# (the target's fresh ground estimate or None, home (lat deg, lon deg, alt AMSL m) or None, the vehicle's
-# local NED position, m)
+# (the target's fresh ground estimate or None, the vehicle's global position (lat deg, lon deg, alt AMSL
+# m) or None, its local NED position, m)
 Ground = tuple[GroundEstimate | None, Vec3 | None, Vec3]
 
 COMPONENT_ID = mav.MAV_COMP_ID_CAMERA
@@ -41,7 +41,7 @@ class CameraHost(Protocol):
     def stream_fps(self) -> float: ...  # frames per second the GCS receives
     def track(self) -> TrackState | None: ...  # the latest frame's tracking state
     def take(self, query: Query | None) -> Refusal | None: ...  # a query (None: clear); why not, or None
-    def ground(self) -> Ground: ...  # the target's fresh ground estimate, home, the vehicle's position
+    def ground(self) -> Ground: ...  # the target's fresh ground estimate, where the vehicle is
 
 
 class MavlinkCamera:
@@ -131,11 +131,10 @@ class MavlinkCamera:
             for m in due:
                 try:
                     msg = self._message(m)
-                except Exception:  # a status that cannot be built must not stop the heartbeat
+                    if msg is not None:
+                        self._send(msg)
+                except Exception:  # a status that cannot be built or packed must not stop the heartbeat
                     log.exception("MAVLink camera: message %d failed", m)
-                    continue
-                if msg is not None:
-                    self._send(msg)
             self._wake.wait(max(0.0, wake - time.monotonic()))
             self._wake.clear()
 
@@ -145,20 +144,30 @@ class MavlinkCamera:
             for msg in self.link.receive():
                 if msg.get_type() != "COMMAND_LONG":
                     continue
+                acked: list[bool] = []
                 try:
-                    self._on_command(msg)
+                    self._on_command(msg, acked)
                 except Exception:  # one command that breaks something never stops the camera
                     log.exception("MAVLink camera: command %d failed", msg.command)
-                    self._ack(msg, mav.MAV_RESULT_FAILED, int(protocol.Reason.INTERNAL))
+                    if not acked:
+                        self._ack(msg, mav.MAV_RESULT_FAILED, int(protocol.Reason.INTERNAL))
 
     def _for_us(self, msg: mav.MAVLink_command_long_message) -> bool:
         return msg.target_system in (0, self.system_id) and msg.target_component in (0, COMPONENT_ID)
 
-    def _on_command(self, msg: mav.MAVLink_command_long_message) -> None:
+    def _on_command(self, msg: mav.MAVLink_command_long_message, acked: list[bool]) -> None:
+        """Answer one command (`acked` gets an entry once its COMMAND_ACK is sent)."""
         if not self._for_us(msg):
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         action = protocol.decode(msg.command, params, self.host.frame_size(), self.describe().geo)
+        quiet = (protocol.Reason.UNSUPPORTED, protocol.Reason.UNKNOWN_MESSAGE)  # not worth an operator's eye
+        if (
+            isinstance(action, Refusal)
+            and action.reason is protocol.Reason.UNSUPPORTED
+            and not msg.target_component
+        ):
+            return  # a broadcast command for another component (the autopilot's): not ours to answer
         if isinstance(action, Track | protocol.StopTracking):
             refused = self.host.take(action.query if isinstance(action, Track) else None)
             if refused is None and isinstance(action, Track):
@@ -166,10 +175,13 @@ class MavlinkCamera:
             action = refused or action
         if isinstance(action, Refusal):
             self._ack(msg, action.result, int(action.reason))
-            self._say(action.text)
+            acked.append(True)
+            if action.reason not in quiet:
+                self._say(action.text)
             log.info("camera command %d refused: %s", msg.command, action.text)
             return
         self._ack(msg, mav.MAV_RESULT_ACCEPTED, 0)
+        acked.append(True)
         if isinstance(action, protocol.SendMessage):
             out = self._message(action.msg_id)
             if out is not None:
@@ -180,13 +192,18 @@ class MavlinkCamera:
             self._wake.set()  # the status streams show the new state at their next tick
 
     def _say(self, text: str) -> None:
-        """STATUSTEXT (a warning) in 50-byte chunks of one id, as MAVLink 2 splits a longer text."""
+        """STATUSTEXT (a warning): one message with id 0, or 50-byte chunks of one id as MAVLink 2 splits a
+        longer text (ended by a shorter or an empty chunk)."""
         raw = text.encode()
+        if len(raw) <= 50:
+            self._send(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_WARNING, raw, 0, 0))
+            return
         self._text_id = self._text_id % 0xFFFF + 1
-        for seq in range(0, max(1, len(raw)), 50):
-            chunk = raw[seq : seq + 50]
-            warn = mav.MAVLink_statustext_message(mav.MAV_SEVERITY_WARNING, chunk, self._text_id, seq // 50)
-            self._send(warn)
+        chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")
+        for seq, chunk in enumerate(chunks):
+            self._send(mav.MAVLink_statustext_message(mav.MAV_SEVERITY_WARNING, chunk, self._text_id, seq))
 
     def _set_interval(self, action: protocol.SetInterval) -> None:
         with self._lock:

@@ -59,7 +59,11 @@ class MissionHost:
     def ground(self) -> Ground:
         tel = self.mission.vehicle.telemetry()
         p = tel.position_ned
-        return self.mission.ground.current(time.monotonic()), tel.home, (p.north_m, p.east_m, p.down_m)
+        return (
+            self.mission.ground.current(time.monotonic()),
+            tel.global_position,
+            (p.north_m, p.east_m, p.down_m),
+        )
 
     def describe(self) -> CameraDescription:
         s = self.mission.settings

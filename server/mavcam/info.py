@@ -82,23 +82,31 @@ def offset_lat_lon(lat_deg: float, lon_deg: float, north_m: float, east_m: float
 
 
 def geo_status(
-    status: int, est: GroundEstimate | None, home: tuple[float, float, float] | None,
+    status: int, est: GroundEstimate | None, drone_global: tuple[float, float, float] | None,
     drone_ned: tuple[float, float, float],
 ) -> mav.MAVLink_camera_tracking_geo_status_message:  # fmt: skip
-    """CAMERA_TRACKING_GEO_STATUS from the target's ground estimate (local NED from `home`, (lat deg, lon
-    deg, alt AMSL m)); without an estimate or a home the status is `status` with no position (0, NaN).
-    The target stands on flat ground at home's altitude; velocity down 0; dist is from the camera (at
-    `drone_ned`) to the target, m; hdg is the course of the estimated velocity, radians from north (NaN at
-    rest), its accuracy unknown (NaN)."""
+    """CAMERA_TRACKING_GEO_STATUS from the target's ground estimate (local NED m) placed from the vehicle's
+    own global position `drone_global` (lat deg, lon deg, alt AMSL m) at its local position `drone_ned`, so
+    that it holds whatever the local frame's origin (home, or the autopilot's EKF origin). The target stands
+    on the flat ground at the local origin's level (down = 0), velocity down 0; dist is from the camera to
+    the target, m; hdg is the course of the estimated velocity, radians from north (NaN at rest), its
+    accuracy unknown (NaN). Without an estimate or a global position the status is `status` with no
+    position (0, NaN); tracked but not placed is an error."""
     active = mav.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
-    if est is None or home is None or status != active:  # tracked but not placed on the ground: an error
+    placed = None
+    if est is not None and drone_global is not None and status == active:
+        lat, lon = offset_lat_lon(drone_global[0], drone_global[1], est.north_m - drone_ned[0],
+                                  est.east_m - drone_ned[1])  # fmt: skip
+        if math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90.0:
+            placed = (lat, (lon + 180.0) % 360.0 - 180.0)
+    if placed is None or est is None or drone_global is None:
         shown = mav.CAMERA_TRACKING_STATUS_FLAGS_ERROR if status == active else status
         return mav.MAVLink_camera_tracking_geo_status_message(shown, 0, 0, *[NAN] * 10, 0)
-    lat, lon = offset_lat_lon(home[0], home[1], est.north_m, est.east_m)
     moving = est.vn_mps != 0.0 or est.ve_mps != 0.0
     hdg = math.atan2(est.ve_mps, est.vn_mps) % (2 * math.pi) if moving else NAN
     dist = math.dist((est.north_m, est.east_m, 0.0), drone_ned)
+    ground_alt = drone_global[2] + drone_ned[2]  # the vehicle's altitude less its height above the origin
     return mav.MAVLink_camera_tracking_geo_status_message(
-        status, round(lat * 1e7), round(lon * 1e7), home[2], est.sigma_m, NAN, est.vn_mps, est.ve_mps, 0.0,
-        NAN, dist, hdg, NAN, 0,
+        status, round(placed[0] * 1e7), round(placed[1] * 1e7), ground_alt, est.sigma_m, NAN, est.vn_mps,
+        est.ve_mps, 0.0, NAN, dist, hdg, NAN, 0,
     )  # fmt: skip

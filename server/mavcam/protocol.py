@@ -20,7 +20,8 @@ MSG_CAMERA_SETTINGS = mav.MAVLINK_MSG_ID_CAMERA_SETTINGS
 MSG_VIDEO_STREAM_INFORMATION = mav.MAVLINK_MSG_ID_VIDEO_STREAM_INFORMATION
 MSG_IMAGE_STATUS = mav.MAVLINK_MSG_ID_CAMERA_TRACKING_IMAGE_STATUS
 MSG_GEO_STATUS = mav.MAVLINK_MSG_ID_CAMERA_TRACKING_GEO_STATUS
-# the messages SET_MESSAGE_INTERVAL may start (the geo status only with a ground estimate)
+# the messages SET_MESSAGE_INTERVAL may start (the geo status only from a camera that estimates ground
+# positions: CameraDescription.geo)
 STREAMED = (MSG_IMAGE_STATUS, MSG_GEO_STATUS)
 STREAM_ID = 1  # our one video stream
 DEFAULT_STATUS_HZ = 10.0  # an interval of 0 asks for "the default rate"

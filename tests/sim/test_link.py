@@ -30,3 +30,22 @@ def test_a_udpout_link_still_gets_its_peers_replies() -> None:
     finally:
         link.close()
         gcs.close()
+
+
+def test_a_udpout_link_hears_only_its_peer() -> None:
+    peer, other = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    for sock in (peer, other):
+        sock.bind(("127.0.0.1", 0))
+    link = UdpLink(f"udpout:127.0.0.1:{peer.getsockname()[1]}")
+    try:
+        link.send_bytes(b"ping")
+        _, addr = peer.recvfrom(64)
+        hb = link.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(link.mav)
+        other.sendto(hb, addr)  # someone else on the network, posing as the peer
+        assert link.receive() == []
+        peer.sendto(hb, addr)
+        assert [m.get_type() for m in link.receive()] == ["HEARTBEAT"]
+    finally:
+        link.close()
+        peer.close()
+        other.close()
