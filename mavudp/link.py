@@ -1,7 +1,7 @@
 """A MAVLink 2 endpoint over one UDP socket, with mavutil-style URLs (no pymavlink global state).
 
-``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral port and hears only HOST:PORT (anyone else on
-the network could pose as the peer);
+``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral port and answers whoever replies (or, with
+``peer_only``, hears only HOST:PORT: anyone else on the network could pose as the peer);
 ``udpin:HOST:PORT`` (also ``udp://HOST:PORT``, MAVSDK's spelling) listens and sends to the last peer heard.
 """
 
@@ -53,12 +53,14 @@ class UdpLink:
     Args:
         url: udpout:HOST:PORT or udpin:HOST:PORT.
         sysid / compid: our MAVLink system and component ids.
+        peer_only: udpout: drop datagrams from anyone but HOST:PORT (a vehicle, like PX4, hears every GCS
+            that sends to it; a camera that takes targets hears only its ground station).
 
     Raises:
         LinkError: a malformed URL or a socket that cannot be bound.
     """
 
-    def __init__(self, url: str, sysid: int = 1, compid: int = 1) -> None:
+    def __init__(self, url: str, sysid: int = 1, compid: int = 1, *, peer_only: bool = False) -> None:
         self.kind, host, port = parse_url(url)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.settimeout(0.1)
@@ -74,6 +76,7 @@ class UdpLink:
             self._sock.close()
             raise LinkError(f"cannot open MAVLink socket for {url}: {exc}") from None
         self.url = url
+        self.peer_only = peer_only
         self._lock = threading.Lock()
         self.mav = mavlink2.MAVLink(_Writer(self), srcSystem=sysid, srcComponent=compid)
         self._parser = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
@@ -104,7 +107,7 @@ class UdpLink:
             return []
         except OSError:
             return []
-        if self.kind == "udpout" and addr != self._peer:
+        if self.peer_only and self.kind == "udpout" and addr != self._peer:
             return []  # not the peer this link talks to
         if self.kind == "udpin" or self._peer is None:
             self._peer = addr

@@ -57,7 +57,7 @@ class MavlinkCamera:
     def __init__(
         self, url: str, system_id: int, host: CameraHost, describe: Callable[[], info.CameraDescription]
     ) -> None:
-        self.link = UdpLink(url, sysid=system_id, compid=COMPONENT_ID)
+        self.link = UdpLink(url, sysid=system_id, compid=COMPONENT_ID, peer_only=True)
         self.system_id = system_id
         self.host = host
         self.describe = describe

@@ -32,11 +32,11 @@ def test_a_udpout_link_still_gets_its_peers_replies() -> None:
         gcs.close()
 
 
-def test_a_udpout_link_hears_only_its_peer() -> None:
+def test_a_peer_only_udpout_link_hears_only_its_peer() -> None:
     peer, other = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
     for sock in (peer, other):
         sock.bind(("127.0.0.1", 0))
-    link = UdpLink(f"udpout:127.0.0.1:{peer.getsockname()[1]}")
+    link = UdpLink(f"udpout:127.0.0.1:{peer.getsockname()[1]}", peer_only=True)
     try:
         link.send_bytes(b"ping")
         _, addr = peer.recvfrom(64)
