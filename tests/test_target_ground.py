@@ -108,7 +108,9 @@ def test_the_eval_scores_each_estimate_against_the_truth_of_its_frame(tmp_path: 
 
 
 def test_the_geo_status_places_the_estimate_from_the_vehicles_own_position() -> None:
-    est = GroundEstimate(t=0.0, north_m=3.0, east_m=-4.0, vn_mps=0.0, ve_mps=0.5, sigma_m=0.05)
+    est = GroundEstimate(
+        t=0.0, north_m=3.0, east_m=-4.0, vn_mps=0.0, ve_mps=0.5, sigma_m=0.05, sigma_v_mps=0.05
+    )
     active = mav.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
     # the vehicle 1 m north of the local origin at 5 m: the target lies 2 m north and 4 m west of it
     drone = (HOME[0], HOME[1], HOME[2] + 5.0)
@@ -118,6 +120,11 @@ def test_the_geo_status_places_the_estimate_from_the_vehicles_own_position() -> 
     assert msg.alt == pytest.approx(HOME[2])  # the ground below the vehicle, at the origin's level
     assert msg.dist == pytest.approx(math.sqrt(4 + 16 + 25))
     assert msg.hdg == pytest.approx(math.pi / 2)  # moving east
+    assert msg.hdg_acc == pytest.approx(math.atan2(0.05, 0.5))
+    standing = GroundEstimate(
+        t=0.0, north_m=3.0, east_m=-4.0, vn_mps=0.02, ve_mps=0.0, sigma_m=0.05, sigma_v_mps=0.05
+    )
+    assert math.isnan(geo_status(active, standing, drone, (1.0, 0.0, -5.0)).hdg)  # its speed is noise
     assert msg.h_acc == pytest.approx(0.05)
     # tracked but not placed (no global position yet): an error, no position
     no_fix = geo_status(active, est, None, (0.0, 0.0, -5.0))

@@ -122,10 +122,11 @@ class GroundEstimate:
     """The filtered target state at one measurement.
 
     Attributes:
-        t: the measurement's time (the frame's capture time), s.
+        t: the measurement's time (the frame's receipt in the GCS), s.
         north_m, east_m: position, m, local NED.
         vn_mps, ve_mps: velocity, m/s, north and east.
         sigma_m: 1-sigma horizontal position uncertainty, m (sqrt of the mean of the two position variances).
+        sigma_v_mps: 1-sigma velocity uncertainty, m/s (sqrt of the mean of the two velocity variances).
     """
 
     t: float
@@ -134,6 +135,7 @@ class GroundEstimate:
     vn_mps: float
     ve_mps: float
     sigma_m: float
+    sigma_v_mps: float = math.inf
 
     def as_dict(self) -> dict[str, float]:
         """Rounded values for JSON: t (s), n, e (m), vn, ve (m/s), sigma_m (m)."""
@@ -223,7 +225,8 @@ class GroundTracker:
         self._t = t
         x, p = self._x, self._p
         sigma = math.sqrt(max(0.5 * (p[0, 0] + p[1, 1]), 0.0))
-        self._latest = GroundEstimate(t, float(x[0]), float(x[1]), float(x[2]), float(x[3]), sigma)
+        sigma_v = math.sqrt(max(0.5 * (p[2, 2] + p[3, 3]), 0.0))
+        self._latest = GroundEstimate(t, float(x[0]), float(x[1]), float(x[2]), float(x[3]), sigma, sigma_v)
         return self._latest
 
     def _step(self, dt: float, z: np.ndarray, r: np.ndarray) -> None:

@@ -89,9 +89,10 @@ def geo_status(
     own global position `drone_global` (lat deg, lon deg, alt AMSL m) at its local position `drone_ned`, so
     that it holds whatever the local frame's origin (home, or the autopilot's EKF origin). The target stands
     on the flat ground at the local origin's level (down = 0), velocity down 0; dist is from the camera to
-    the target, m; hdg is the course of the estimated velocity, radians from north (NaN at rest), its
-    accuracy unknown (NaN). Without an estimate or a global position the status is `status` with no
-    position (0, NaN); tracked but not placed is an error."""
+    the target, m; hdg is the course of the estimated velocity, radians from north, NaN while the speed
+    does not stand out of its noise; vel_acc and hdg_acc are their 1-sigma uncertainties. Without an
+    estimate or a global position the status is `status` with no position (0, NaN); tracked but not placed
+    is an error."""
     active = mav.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE
     placed = None
     if est is not None and drone_global is not None and status == active:
@@ -102,11 +103,15 @@ def geo_status(
     if placed is None or est is None or drone_global is None:
         shown = mav.CAMERA_TRACKING_STATUS_FLAGS_ERROR if status == active else status
         return mav.MAVLink_camera_tracking_geo_status_message(shown, 0, 0, *[NAN] * 10, 0)
-    moving = est.vn_mps != 0.0 or est.ve_mps != 0.0
+    # a course only where the speed stands out of its own noise (2 sigma); its accuracy, the angle that
+    # noise subtends at that speed
+    speed = math.hypot(est.vn_mps, est.ve_mps)
+    moving = math.isfinite(est.sigma_v_mps) and speed > 2.0 * est.sigma_v_mps
     hdg = math.atan2(est.ve_mps, est.vn_mps) % (2 * math.pi) if moving else NAN
+    hdg_acc = math.atan2(est.sigma_v_mps, speed) if moving else NAN
     dist = math.dist((est.north_m, est.east_m, 0.0), drone_ned)
     ground_alt = drone_global[2] + drone_ned[2]  # the vehicle's altitude less its height above the origin
     return mav.MAVLink_camera_tracking_geo_status_message(
         status, round(placed[0] * 1e7), round(placed[1] * 1e7), ground_alt, est.sigma_m, NAN, est.vn_mps,
-        est.ve_mps, 0.0, NAN, dist, hdg, NAN, 0,
+        est.ve_mps, 0.0, est.sigma_v_mps if math.isfinite(est.sigma_v_mps) else NAN, dist, hdg, hdg_acc, 0,
     )  # fmt: skip
