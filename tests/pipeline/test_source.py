@@ -13,7 +13,14 @@ from pathlib import Path
 import pytest
 
 from server.pipeline.errors import SourceError
-from server.pipeline.source import FileSource, FrameSource, RtspSource, SourceStats, open_source
+from server.pipeline.source import (
+    BACKOFF_MAX_S,
+    FileSource,
+    FrameSource,
+    RtspSource,
+    SourceStats,
+    open_source,
+)
 from server.pipeline.types import Frame
 from sim.rtsp import read_counter
 from tests.video_helpers import FedServer, write_test_video
@@ -112,7 +119,9 @@ def test_rtsp_source_reconnects_after_the_server_restarts() -> None:
         server = FedServer(port=port, width=320, height=240).start()
         restarted = time.monotonic()
         frame = None
-        end = restarted + 6.0
+        # the reader may have just begun its longest backoff; then one open that can meet the server's
+        # pipeline still starting (its timeout), a second, and the first frame (the suite's load: 6 s missed)
+        end = restarted + BACKOFF_MAX_S + 2 * 1.0 + 1.0
         while time.monotonic() < end and (frame is None or frame.received_monotonic < restarted):
             frame = source.read(timeout_s=0.5)
         assert frame is not None
