@@ -200,8 +200,9 @@ class Mission:
         self._latency_ms = (time.monotonic() - out.frame.received_monotonic) * 1000.0
         box = self._servo_box(out)
         size = (out.frame.width, out.frame.height)
+        tel = self.vehicle.telemetry()  # this frame's one read: the servo and the ground estimate share it
         if box is not None:
-            f, tel = self.settings.flight, self.vehicle.telemetry()
+            f = self.settings.flight
             xyxy = tuple(box.as_list())
             attitude = (tel.roll_deg, tel.pitch_deg) if f.attitude_compensation else None
             cmd = self.servo.update(xyxy, size, out.frame.received_monotonic, tel.relative_alt_m, attitude)
@@ -215,7 +216,7 @@ class Mission:
             self.servo.reset()
             self.command = VelocityCommand()  # no target: the snapshot must not show a stale command
         if out.track is not None:
-            self.run.record_track(out, self._event, self.ground.update(out, self.vehicle.telemetry()))
+            self.run.record_track(out, self._event, self.ground.update(out, tel))
         if self.video_hub.subscribers:
             self.video_hub.publish_threadsafe(self._video_message(out))
 

@@ -76,16 +76,21 @@ class TargetGround:
             self._fresh = (time.monotonic(), est)  # fresh from when it was computed, however late its frame
         return est
 
+    def _fresh_at(self, now: float) -> tuple[float, GroundEstimate] | None:
+        """(when, estimate) while it is fresh: updated within FRESH_S of `now` (time.monotonic())."""
+        fresh = self._fresh  # read once: the vision thread replaces it whole
+        return fresh if fresh is not None and now - fresh[0] <= FRESH_S else None
+
     def current(self, now: float) -> GroundEstimate | None:
-        """The latest estimate while it is fresh (updated within FRESH_S of `now`, time.monotonic())."""
-        fresh = self._fresh
-        return fresh[1] if fresh is not None and now - fresh[0] <= FRESH_S else None
+        """The latest estimate while it is fresh (see _fresh_at), else None."""
+        fresh = self._fresh_at(now)
+        return fresh[1] if fresh is not None else None
 
     def status(self, now: float, truth_ne: tuple[float, float] | None) -> dict[str, Any] | None:
         """/api/status's `target_ground`: n, e, vn, ve, sigma_m, age_s, and error_m against the truth's
         target position when the simulator or mocap gives one; None without a fresh estimate."""
-        fresh = self._fresh
-        if fresh is None or now - fresh[0] > FRESH_S:
+        fresh = self._fresh_at(now)
+        if fresh is None:
             return None
         at, est = fresh
         out: dict[str, Any] = {**est.as_dict(), "age_s": round(now - at, 3)}
