@@ -202,9 +202,14 @@ def test_a_rectangle_dragged_backwards_is_the_same_box() -> None:
 
 def test_the_geo_status_is_refused_by_a_camera_without_ground_estimates() -> None:
     params = [protocol.MSG_GEO_STATUS, 1e5, 0, 0, 0, 0, 0]
-    assert isinstance(protocol.decode(mav.MAV_CMD_SET_MESSAGE_INTERVAL, params, SIZE), Refusal)
-    assert isinstance(
-        protocol.decode(mav.MAV_CMD_SET_MESSAGE_INTERVAL, params, SIZE, geo=True), protocol.SetInterval
+    refused = protocol.decode(mav.MAV_CMD_SET_MESSAGE_INTERVAL, params, SIZE)
+    assert isinstance(refused, Refusal)
+    assert (refused.result, refused.reason) == (mav.MAV_RESULT_DENIED, Reason.UNKNOWN_MESSAGE)
+    got = protocol.decode(mav.MAV_CMD_SET_MESSAGE_INTERVAL, params, SIZE, geo=True)
+    assert got == protocol.SetInterval(protocol.MSG_GEO_STATUS, pytest.approx(0.1))
+    image = [protocol.MSG_IMAGE_STATUS, 1e5, 0, 0, 0, 0, 0]  # the image status is streamed by every camera
+    assert protocol.decode(mav.MAV_CMD_SET_MESSAGE_INTERVAL, image, SIZE) == protocol.SetInterval(
+        protocol.MSG_IMAGE_STATUS, pytest.approx(0.1)
     )
 
 

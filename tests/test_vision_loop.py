@@ -155,11 +155,18 @@ def test_missing_models_leave_the_video_running(video: Path) -> None:
 
 
 def test_a_frame_that_fails_does_not_stop_the_loop(video: Path) -> None:
-    collect = Collect(6)
-    loop = VisionLoop(lambda: FileSource(video), lambda: StubSession(fail_on=3), collect)
+    session = StubSession(fail_on=3)
+    collect = Collect(12)
+    loop = VisionLoop(lambda: FileSource(video), lambda: session, collect)
     _run(loop, collect)
-    indexes = [o.frame.index for o in collect.items]
-    assert len(indexes) >= 6  # frame 3 was skipped and the loop went on
+    first = next(i for i, o in enumerate(collect.items) if o.track is not None)  # the session is built
+    tracked = collect.items[first:]
+    assert len(tracked) >= 4, f"only {len(tracked)} outputs once the session was built"
+    assert all(o.track is not None for o in tracked), "a frame came out without its track"
+    # The session's third update raised: that frame has no output, and the next ones carry on from it.
+    assert [o.track.box.x0 for o in tracked[:4]] == [40.0, 42.0, 46.0, 48.0]  # type: ignore[union-attr]
+    assert tracked[2].frame.index > tracked[1].frame.index + 1
+    assert session.n >= len(tracked) + 1
 
 
 @pytest.fixture

@@ -42,22 +42,6 @@ def test_camera_rotation_is_proper(tilt):
     assert np.linalg.det(r) == pytest.approx(1.0)
 
 
-@pytest.mark.slow
-def test_scene_serves_and_updates():
-    scene = Scene3D(port=0)
-    try:
-        for i in range(5):
-            scene.update((i * 0.5, 0.0, -5.0), 10.0 * i, (i * 0.5 + 1.0, 0.0, 0.0))
-        assert len(scene._trails["drone"]) == 5
-        assert len(scene._trails["target"]) == 5
-        with urllib.request.urlopen(scene.url, timeout=5) as resp:
-            assert resp.status == 200
-        scene.replay(np.zeros((3, 3)), None)
-        assert len(scene._trails["drone"]) == 3
-    finally:
-        scene.stop()
-
-
 class FakeClock:
     """Seconds that advance only when a test says so."""
 
@@ -66,6 +50,40 @@ class FakeClock:
 
     def __call__(self) -> float:
         return self.t
+
+
+def _enu_polyline(ned: list[tuple[float, float, float]] | np.ndarray) -> np.ndarray:
+    """The (K-1, 2, 3) ENU line segments joining NED points in order (what a trail handle should hold)."""
+    enu = np.array([[e, n, -d] for n, e, d in ned])
+    return np.stack([enu[:-1], enu[1:]], axis=1)
+
+
+@pytest.mark.slow
+def test_scene_serves_and_updates():
+    clock = FakeClock()
+    scene = Scene3D(port=0, clock=clock)
+    try:
+        with urllib.request.urlopen(scene.url, timeout=5) as resp:
+            assert resp.status == 200
+            assert b"<html" in resp.read(4096).lower()
+        drone = [(i * 0.5, 0.0, -5.0) for i in range(5)]
+        target = [(i * 0.5 + 1.0, 0.0, 0.0) for i in range(5)]
+        for i in range(5):
+            clock.t = float(i)  # 1 s apart: every update is sent at the default 1 Hz
+            assert scene.update(drone[i], 10.0 * i, target[i])
+        # What viser shows (and sends to every client): the last pose, and both whole trails, in ENU.
+        np.testing.assert_allclose(scene._drone.position, [0.0, 2.0, 5.0])
+        np.testing.assert_allclose(scene._drone.wxyz, body_wxyz(40.0), atol=1e-6)
+        np.testing.assert_allclose(scene._camera.wxyz, camera_wxyz(-90.0), atol=1e-6)
+        np.testing.assert_allclose(scene._target.position, [0.0, 3.0, 0.0])
+        assert scene._target.visible
+        np.testing.assert_allclose(scene._drone_trail.points, _enu_polyline(drone))
+        np.testing.assert_allclose(scene._target_trail.points, _enu_polyline(target))
+        recorded = np.array([(0.0, 0.0, -1.0), (0.0, 1.0, -2.0), (0.0, 2.0, -3.0)])
+        scene.replay(recorded, None)
+        np.testing.assert_allclose(scene._drone_trail.points, _enu_polyline(recorded))
+    finally:
+        scene.stop()
 
 
 @pytest.mark.slow
@@ -102,14 +120,22 @@ def test_scene_refuses_a_zero_rate():
 
 @pytest.mark.slow
 def test_the_ground_estimate_is_drawn_beside_the_true_target():
-    scene = Scene3D(port=0, max_hz=1000.0)
+    clock = FakeClock()
+    scene = Scene3D(port=0, clock=clock)
     try:
+        estimates = [(i * 0.5, 0.2, 0.0) for i in range(4)]
         for i in range(4):
-            scene.update((0.0, 0.0, -5.0), 0.0, (i * 0.5, 0.0, 0.0), estimate_ned=(i * 0.5, 0.2, 0.0))
-        np.testing.assert_allclose(scene._trails["estimate"][-1], ned_to_enu((1.5, 0.2, 0.0)))
-        assert len(scene._trails["estimate"]) == 4
+            clock.t = float(i)  # 1 s apart: every update is sent at the default 1 Hz
+            assert scene.update((0.0, 0.0, -5.0), 0.0, (i * 0.5, 0.0, 0.0), estimate_ned=estimates[i])
+        np.testing.assert_allclose(scene._estimate.position, [0.2, 1.5, 0.0])
+        np.testing.assert_allclose(scene._target.position, [0.0, 1.5, 0.0])
         assert scene._estimate.visible
-        scene.update((0.0, 0.0, -5.0), 0.0, (2.0, 0.0, 0.0), estimate_ned=None)  # estimate lost: hidden
+        assert scene._target.visible
+        np.testing.assert_allclose(scene._estimate_trail.points, _enu_polyline(estimates))
+        clock.t = 4.0
+        assert scene.update((0.0, 0.0, -5.0), 0.0, (2.0, 0.0, 0.0), estimate_ned=None)  # estimate lost
         assert not scene._estimate.visible
+        assert scene._target.visible
+        np.testing.assert_allclose(scene._target.position, [0.0, 2.0, 0.0])
     finally:
         scene.stop()

@@ -28,7 +28,10 @@ def test_disarm_in_the_air_without_a_command_is_an_alarm():
     d = RebootDetector()
     d.armed(True, 0.0)
     d.in_air(True, 10.0)
-    assert d.armed(False, 10.5) is not None  # in the air half a second ago
+    alarm = d.armed(False, 10.5)  # in the air half a second ago
+    assert alarm is not None
+    assert "disarmed in the air without a command" in alarm
+    assert d.armed(False, 10.6) is None  # still disarmed: no second alarm
 
 
 @pytest.mark.parametrize(

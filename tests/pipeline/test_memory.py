@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.pipeline.memory import DescriptorMemory
+from server.pipeline.memory import DescriptorMemory, unit_mean
 
 
 def _unit(rng: np.random.Generator) -> np.ndarray:
@@ -40,21 +40,20 @@ def test_query_is_unit_mean_including_the_original() -> None:
 
 def test_bounded_keeps_original_newest_and_drops_the_most_redundant() -> None:
     rng = np.random.default_rng(1)
-    original, x, y = _unit(rng), _unit(rng), _unit(rng)
+    original, diverse, x, newest = _unit(rng), _unit(rng), _unit(rng), _unit(rng)
     near_x = x + 0.01 * _unit(rng)
-    mem = DescriptorMemory(max_size=3)
-    mem.add(original)
-    mem.add(x)
-    mem.add(near_x)
-    newest = y
+    mem = DescriptorMemory(max_size=4)
+    # The oldest non-original entry is the diverse one: dropping the oldest would drop it, not x or near_x.
+    for d in (original, diverse, x, near_x):
+        mem.add(d)
+    assert np.allclose(mem.query(), unit_mean([original, diverse, x, near_x]), atol=1e-6)
     mem.add(newest)
-    assert len(mem) == 3
-    kept = np.stack([mem.original, *[mem.query()]])
+    assert len(mem) == 4
     assert np.allclose(mem.original, original)
-    # x and near_x were redundant: one of them went; the newest stayed.
-    total = original + newest
-    assert mem.similarity(total) > 0.7
-    assert kept.shape == (2, 384)
+    # The query is the unit mean of exactly what is kept: the original, the diverse one, the newest and one
+    # of the redundant pair x, near_x.
+    kept_sets = ([original, diverse, near_x, newest], [original, diverse, x, newest])
+    assert any(np.allclose(mem.query(), unit_mean(kept), atol=1e-6) for kept in kept_sets)
 
 
 def test_reset_and_errors() -> None:

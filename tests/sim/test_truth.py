@@ -60,13 +60,43 @@ def test_publisher_writes_flushed_lines_and_sends_datagrams(tmp_path: Path) -> N
     assert [json.loads(line) for line in lines] == got
 
 
-def test_publisher_without_a_listener_does_not_fail() -> None:
+class RefusingSocket:
+    """A UDP socket whose sends fail as they do with nobody listening or a full buffer."""
+
+    def __init__(self, error: OSError) -> None:
+        self.error = error
+        self.tries = 0
+
+    def sendto(self, data: bytes, addr: object) -> int:
+        self.tries += 1
+        raise self.error
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize(
+    "error",
+    [
+        ConnectionRefusedError(111, "Connection refused"),
+        BlockingIOError(11, "Resource temporarily unavailable"),
+    ],
+)
+def test_publisher_without_a_listener_does_not_fail(tmp_path: Path, error: OSError) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    with TruthPublisher(None, ("127.0.0.1", port)) as pub:
-        for i in range(3):
+    path = tmp_path / "truth.jsonl"
+    with TruthPublisher(path, ("127.0.0.1", port)) as pub:
+        pub.publish(_record(0))  # a real socket and a closed port: Linux reports nothing
+        assert pub._sock is not None
+        pub._sock.close()
+        sock = pub._sock = RefusingSocket(error)  # type: ignore[assignment]  # what sendto may raise
+        for i in range(1, 4):
             pub.publish(_record(i))
+    assert sock.tries == 3, "every record was still offered to the live stream"
+    assert pub.sent == 1, "a refused datagram is not counted as sent"
+    assert [json.loads(line)["frame"] for line in path.read_text().splitlines()] == [0, 1, 2, 3]
 
 
 def test_unwritable_truth_file_is_a_clear_error(tmp_path: Path) -> None:
