@@ -269,7 +269,8 @@ class TrackSession(QueriesMixin, ResultsMixin):
         self._drop_tracker()
         self._confidence = None
         self.box_memory.reset()  # it began at the wrong box; the next passed check starts it again
-        self._appearance = None
+        if self._lock_evidence != "operator":  # the operator's own box (or click's object) stays the anchor
+            self._appearance = None
         self.scores.reset()  # its samples and look-alikes were of the wrong box's surround
         self._transition(Phase.ACQUIRE_SEARCH, reason, frame)
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from server.pipeline.calibration import stands_out
 from server.pipeline.policy import TRACKED, Phase
+from server.pipeline.quickfind import refind_near
 from server.pipeline.types import Frame, Mask, RedetectLevel
 from server.pipeline.worker import Result
 
@@ -89,14 +90,34 @@ class ResultsMixin:
             self._last_good = r.box
             self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
             return False
-        if r.tracker is None:  # only its box is stale: keep what it taught (if anything), search
-            self._last_good = r.box  # the search's size reference
+        if r.tracker is None:  # only its box is stale: keep what it taught (if anything), re-find
+            self._last_good = r.box  # the re-find's place and the search's size reference
             self._drop_tracker()
             self._confidence = None
-            why = f"acquisition result of frame {r.frame_index} is stale"
-            self._transition(Phase.ACQUIRE_SEARCH, why, frame)
+            if trusted and self._appearance is None:  # a click's object, as on its frame: the anchor
+                self._appearance = r.crop
+            self._refind_stale(r, frame)
             return False
         return self._adopt(r, frame)
+
+    def _refind_stale(self: TrackSession, r: Result, frame: Frame) -> None:
+        """An acquisition that could not be carried to now (its frame left the buffer, or a break): the
+        target is looked for where it was, first, by its anchor beside the acquired box on this frame
+        (quickfind.refind_near, no models); the tracker started there is the operator's target only once
+        the first check finds it standing out (CONFIRMING). Elsewhere, the fresh frames are searched
+        (quick passes with the anchor, SAM one pass in `full_search_every`)."""
+        assert r.box is not None
+        stale = f"acquisition result of frame {r.frame_index} is stale at frame {frame.index}"
+        hit = None
+        if self._appearance is not None:
+            hit = refind_near(frame.image, r.box, self._appearance, min_ncc=self.policy.refind_ncc)
+        if hit is None:
+            self._transition(Phase.ACQUIRE_SEARCH, f"{stale}: not beside its box, searching", frame)
+            return
+        self._start_tracker(frame, hit[1])
+        self._lock_evidence = r.evidence
+        self.memory.mark(frame.index)
+        self._transition(Phase.CONFIRMING, f"{stale}: re-found beside its box (ncc {hit[0]:.2f})", frame)
 
     def _learn(self: TrackSession, r: Result) -> None:
         """The hardest negatives of the acquisition's frame as look-alikes. Its own box is no positive: the

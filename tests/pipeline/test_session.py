@@ -368,25 +368,45 @@ def _assert_on_target(out: list[tuple[TrackState, float]], truth: dict[int, Box 
             assert iou(s.box, truth[s.frame]) > 0.3, s
 
 
-def test_a_result_older_than_the_buffer_never_starts_a_tracker_at_its_box(moving) -> None:
-    frames, truth = moving
-    det = FakeDetector(truth, gate=threading.Event())
+def _stale_click(frames: list[Frame], truth: dict[int, Box | None], det: FakeDetector) -> list[TrackState]:
+    """A click on frame 0 whose acquisition is held for 30 frames by a 10-frame buffer: it comes back
+    stale (its frame left the buffer) and is applied on frame 30."""
     with _session(det, RedetectLevel.AUTO, buffer_frames=10) as session:
-        session.set_queries([_click(truth[0])])  # a click waits for its acquisition
+        session.set_queries([_click(truth[0])])
         waiting = [(session.update(f), 0.0) for f in frames[:30]]  # acquisition blocked for 30 frames
         det.gate.set()
         assert session.wait_worker(30.0)
         out = waiting + feed(session, frames[30:])
     states = [s.state for s, _ in out]
-    assert set(states[:31]) == {TrackStatus.ACQUIRING}  # the stale box was never tracked
-    assert out[30][0].box is None
-    assert "detect" in det.calls  # it searched the current frames instead
-    first = states.index(TrackStatus.TRACKING)
-    assert first < 40
+    assert set(states[:30]) == {TrackStatus.ACQUIRING}  # nothing tracked before the result came
     assert states[-1] == TrackStatus.TRACKING
-    _assert_on_target(out, truth)
+    _assert_on_target(out, truth)  # never at the stale box: it does not overlap the target from frame 30
     assert out[-1][0].redetections == 0  # finishing an acquisition is not a re-detection
     assert TrackStatus.LOST not in states
+    return [s for s, _ in out]
+
+
+def test_a_result_older_than_the_buffer_is_re_found_beside_its_box() -> None:
+    motion = scenes.linear_motion((130, 240), (310, 240), (1.0, 1.0))
+    frames, truth = make_frames(60, distractors=(), motion=motion)  # 3 px a frame: 90 px by frame 30
+    assert iou(truth[0], truth[30]) < 0.2
+    det = FakeDetector(truth, gate=threading.Event())
+    out = _stale_click(frames, truth, det)
+    first = next(s for s in out if s.box is not None)
+    assert first.frame <= 31  # at once when the stale result is applied (frame 30): placed beside it
+    assert iou(first.box, truth[first.frame]) > 0.6
+    assert "acquire_search" not in {s.phase for s in out}  # no search: the re-find needs no models
+    assert "detect" not in det.calls
+
+
+def test_a_result_older_than_the_buffer_is_searched_for_when_the_target_left_its_place() -> None:
+    motion = scenes.linear_motion((110, 240), (530, 240), (1.0, 1.0))
+    frames, truth = make_frames(60, distractors=(), motion=motion)  # 7 px a frame: 1.8 widths by frame 30
+    det = FakeDetector(truth, gate=threading.Event())
+    out = _stale_click(frames, truth, det)
+    assert all(s.box is None for s in out[:31])  # nothing beside the stale box: no tracker there
+    assert out[30].phase == "acquire_search"  # it searched the current frames instead
+    assert next(i for i, s in enumerate(out) if s.state == TrackStatus.TRACKING) < 45
 
 
 def test_mark_lost_during_acquisition_makes_its_box_stale(moving) -> None:
@@ -402,7 +422,7 @@ def test_mark_lost_during_acquisition_makes_its_box_stale(moving) -> None:
         out += feed(session, frames[30:])
     states = [s.state for s, _ in out]
     assert set(states[:31]) == {TrackStatus.ACQUIRING}
-    assert "detect" in det.calls
+    assert out[30][0].phase == "acquire_search"  # the cat left its box's place: searched for
     assert states[-1] == TrackStatus.TRACKING
     _assert_on_target(out, truth)
 
