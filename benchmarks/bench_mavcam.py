@@ -60,8 +60,13 @@ def one_try(gcs: GcsProcess, gs: GroundStation, size: tuple[int, int]) -> dict[s
             gs.command(mav.MAV_CMD_CAMERA_TRACK_POINT, (x0 + x1) / 2 / w, (y0 + y1) / 2 / h, 0.02)
 
         def on_target(m: Any, kind: str = kind) -> bool:
-            box, truth = status_box(m, size), status(gcs)["truth"]["target_box"]
-            if m.tracking_status != ACTIVE or box is None or truth is None:
+            # the truth (an HTTP call) only for an ACTIVE status: at 20 Hz of statuses, a call for each
+            # made this client fall seconds behind the stream on a busy machine (every point try missed)
+            box = status_box(m, size)
+            if m.tracking_status != ACTIVE or box is None:
+                return False
+            truth = status(gcs)["truth"]["target_box"]
+            if truth is None:
                 return False
             if kind == "rectangle":
                 return iou(Box(*box), Box(*truth)) >= 0.5
