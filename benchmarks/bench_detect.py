@@ -26,25 +26,18 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from server.factory import build_detector
 from server.pipeline.calibration import ScoreModel
 from server.pipeline.candidates import negatives
-from server.pipeline.detect import Detector, build_detector
+from server.pipeline.detect import Detector
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import appearance_crop, quick_find
+from server.pipeline.track import iou
 from server.pipeline.types import Box, Click, Frame
 from server.settings import load_settings
 from tests.pipeline import scenes
 
 FPS = 30.0
-
-
-def iou(a: Box, b: Box) -> float:
-    """IoU of two XYXY boxes."""
-    ix = max(0.0, min(a.x1, b.x1) - max(a.x0, b.x0))
-    iy = max(0.0, min(a.y1, b.y1) - max(a.y0, b.y0))
-    inter = ix * iy
-    union = a.area + b.area - inter
-    return inter / union if union > 0 else 0.0
 
 
 def attempt(

@@ -155,7 +155,7 @@ def found_table(items: list, models: bool, config: str | None) -> list[str]:
     rows.append("|---|---|---|---|---|---|")
     finder = None
     if models:
-        from server.pipeline.detect import build_detector
+        from server.factory import build_detector
         from server.settings import load_settings
 
         finder = TemplateFinder(build_detector(load_settings(config)), GeometryMatcher(method="sift"))

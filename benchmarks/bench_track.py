@@ -112,7 +112,7 @@ def refind_rows(sequences: dict[str, list]) -> list[tuple[str, str, str, str]]:
 
 def acquisition(frames: list, runs: int) -> list[float]:
     """Seconds from set_queries to the first tracking state, frames at 30 fps, real models."""
-    from server.pipeline.detect import build_detector
+    from server.factory import build_detector
     from server.pipeline.session import TrackSession
     from server.settings import load_settings
 

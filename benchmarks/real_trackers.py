@@ -67,7 +67,7 @@ class SessionTracker:
     """The project's TrackSession (box query, --redetect auto), paced `fast` or `realtime` (module doc)."""
 
     def __init__(self, name: str = "ours", pace: str = "fast") -> None:
-        from server.pipeline.detect import build_detector
+        from server.factory import build_detector
         from server.settings import load_settings
 
         if pace not in PACES:

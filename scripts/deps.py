@@ -96,7 +96,18 @@ class Report:
 
 
 EVAL = "server.evaluation"
-MISSION_PARTS = ("mission", "mission_state", "vision_loop", "target_ground", "loop_thread", "viz", "truth")
+MISSION_PARTS = (
+    "mission",
+    "mission_state",
+    "mission_camera",
+    "follow",
+    "runs",
+    "vision_loop",
+    "target_ground",
+    "loop_thread",
+    "viz",
+    "truth",
+)
 # helpers the mission shares with the entry points (api, eval-runs, cli)
 HELPERS = ("hub", "trajectory_buffer", "gc_watch", "pictures", "eventlog")
 LAYERS: tuple[Layer, ...] = (
@@ -127,33 +138,8 @@ LAYERS: tuple[Layer, ...] = (
     Layer("sim", 1, "sim", ("sim",), "tar-sim; the GCS never imports it"),
 )
 
-ALLOWLIST: tuple[Allowed, ...] = (
-    Allowed(
-        "server.pipeline.models",
-        "server.settings",
-        "ModelSettings moves into server/pipeline (the pipeline owns it; settings.py composes it)",
-    ),
-    Allowed(
-        "server.pipeline.detect",
-        "server.settings",
-        "build_detector(Settings) moves to server/factory.py (builders belong in the factory)",
-    ),
-    Allowed(
-        "server.flight.offboard",
-        "server.settings",
-        "FlightSettings moves into server/flight (or Limits.from_settings into server/factory.py)",
-    ),
-    Allowed(
-        "server.mavcam.host",
-        "server.mission",
-        "MissionHost types its mission by a Protocol in server/mavcam (its view of the Mission)",
-    ),
-    Allowed(
-        "server.evaluation.suite",
-        "sim.world",
-        "the texture builders apriltag_image/photo_image move out of sim/ (e.g. to a package both import)",
-    ),
-)
+# Known violations, each with the move that removes it (the list only shrinks; empty since issue 15).
+ALLOWLIST: tuple[Allowed, ...] = ()
 
 
 def module_name(root: Path, path: Path) -> str:

@@ -8,6 +8,7 @@ from server.flight.geofence import Geofence
 from server.flight.offboard import FlightEvent, Limits, OffboardSession
 from server.flight.servo import Servo
 from server.flight.vehicle import Vehicle
+from server.pipeline.detect import Detector, load_detector
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.session import TrackSession
 from server.pipeline.source import FrameSource, open_source
@@ -23,8 +24,6 @@ def build_track_session(settings: Settings, detector: object | None = None) -> T
 
         detector = ModelProcess(settings)
     elif detector is None:
-        from server.pipeline.detect import build_detector
-
         detector = build_detector(settings)
     v = settings.vision
     try:
@@ -43,6 +42,15 @@ def build_track_session(settings: Settings, detector: object | None = None) -> T
         if built and callable(close):  # a model process built here would outlive the refused session
             close()
         raise
+
+
+def build_detector(settings: Settings) -> Detector:
+    """A Detector on the real models named by `settings` (models section), with the vision section's
+    detection parameters. Raises ModelError (a missing or corrupt model file; the message names the fix)."""
+    v = settings.vision
+    return load_detector(
+        settings.models, proposals=v.proposals, threshold=v.similarity_threshold, margin=v.margin
+    )
 
 
 def build_source(settings: Settings) -> FrameSource:

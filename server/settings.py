@@ -7,46 +7,20 @@ Loaded by `load_settings(path)`: defaults < configs/default.yaml (or the given Y
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from mavudp.link import LinkError, parse_url
+from server.flight.settings import FlightSettings
+from server.pipeline.model_settings import ModelSettings
 from server.pipeline.types import RedetectLevel
 
 
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
-
-
-class ModelSettings(Section):
-    """Where the model files live and how they run. Empty paths mean the embedded defaults in the cache dir.
-
-    cache_dir: None -> env TAR_GCS_MODELS_DIR, else the user cache dir / tar-gcs / models.
-    threads: onnxruntime intra-op threads of each model; None (default) -> the machine's cores less one (at
-        least 1), so that the fast path (tracker, frame reader, setpoints) always has a core of its own.
-    dino_short_side_px: DINO input short side (multiple of 14; 336 -> 448x336 for 640x480, 32x24 patches).
-    precision: "int8" (default) runs the installed int8 copies of the DINO and SAM image encoders, "fp32"
-        the float32 originals; user files (the *_path settings) run as they are.
-    process: a tracking session (the GCS's, `tar-gcs track`'s) runs the models in a process of their own
-        (server/pipeline/model_process.py), so that a model job never holds the interpreter lock the fast
-        path needs; False runs them on the session's worker thread, in one process.
-    """
-
-    cache_dir: Path | None = None
-    dino_path: Path | None = None
-    sam_encoder_path: Path | None = None
-    sam_decoder_path: Path | None = None
-    threads: int | None = Field(None, ge=1, le=64)
-    # How much nicer than the fast path the model threads run (Linux; server/pipeline/priority.py). Off by
-    # default: measured (benchmarks/bench_load.py, docs/benchmarks.md), +5 did not raise the fast path's rate
-    # (30 fps either way) and made model jobs 1.5x slower alone and 10x slower beside other busy programs.
-    nice: int = Field(0, ge=0, le=19)
-    dino_short_side_px: int = Field(336, ge=112, le=1008, multiple_of=14)
-    precision: Literal["int8", "fp32"] = "int8"
-    process: bool = True
 
 
 class VisionSettings(Section):
@@ -73,51 +47,6 @@ class VisionSettings(Section):
     # A passed check refits the tracked box to SAM's mask of its object (TrackPolicy.refit_box). Off until
     # the paper suite has run with it: it adds a SAM embedding to every check.
     refit_box: bool = False
-
-
-class FlightSettings(Section):
-    """Servo gains, limits, watchdog and geofence."""
-
-    max_horizontal_m_s: float = Field(2.0, gt=0.0, le=15.0)
-    max_vertical_m_s: float = Field(1.0, gt=0.0, le=5.0)
-    max_yawspeed_deg_s: float = Field(45.0, gt=0.0, le=180.0)
-    stale_after_s: float = Field(0.3, gt=0.0, le=2.0)
-    hold_after_s: float = Field(5.0, gt=0.0, le=60.0)  # > a 1-2 s occlusion + one re-detection round
-    geofence_radius_m: float = Field(50.0, gt=0.0, le=1000.0)
-    min_alt_m: float = Field(1.0, ge=0.0, le=100.0)
-    max_alt_m: float = Field(30.0, gt=0.0, le=120.0)
-    takeoff_alt_m: float = Field(5.0, gt=0.5, le=120.0)
-    max_horizontal_accel_m_s2: float = Field(2.0, gt=0.0, le=10.0)
-    max_vertical_accel_m_s2: float = Field(1.0, gt=0.0, le=5.0)
-    max_yaw_accel_deg_s2: float = Field(90.0, gt=0.0, le=720.0)
-    setpoint_rate_hz: float = Field(25.0, ge=20.0, le=100.0)
-    geofence_margin_m: float = Field(1.5, ge=0.0, le=50.0)
-    link_timeout_s: float = Field(3.0, gt=0.0, le=30.0)
-    servo_mode: str = Field("P", pattern="^(P|PID)$")
-    servo_k_x: float = Field(4.0, ge=0.0, le=20.0)
-    servo_k_y: float = Field(4.0, ge=0.0, le=20.0)
-    servo_k_z: float = Field(0.5, ge=0.0, le=10.0)
-    servo_yaw_k: float = Field(0.0, ge=0.0, le=5.0)
-    servo_deadband: float = Field(0.01, ge=0.0, le=0.2)
-    servo_filter: str = Field("default", pattern="^(default|paper|none)$")
-    camera_tilt_deg: float = Field(0.0, ge=0.0, le=90.0)
-    camera_hfov_deg: float = Field(70.0, gt=5.0, lt=170.0)
-    # Level the target's image position by the vehicle's roll and pitch before the servo (a body-fixed
-    # camera; turn off for a stabilised gimbal): see server/flight/attitude.py.
-    attitude_compensation: bool = True
-    # Cap the acceleration per direction so the tilt keeps the target's box inside a body-fixed camera's
-    # frame (server/flight/view_keeping.py); turn off for a stabilised gimbal.
-    keep_in_view: bool = True
-
-    def model_post_init(self, context: Any, /) -> None:
-        """Refuse an empty altitude band and a takeoff altitude outside it."""
-        # the messages name the fields, never their values (the API's errors never echo input)
-        if self.min_alt_m >= self.max_alt_m:
-            raise ValueError("min_alt_m must be below max_alt_m")
-        if not self.min_alt_m <= self.takeoff_alt_m <= self.max_alt_m:
-            raise ValueError("takeoff_alt_m must lie within min_alt_m..max_alt_m (the geofence)")
-        if self.hold_after_s <= self.stale_after_s:
-            raise ValueError("hold_after_s must exceed stale_after_s")
 
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")

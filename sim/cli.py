@@ -24,6 +24,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
+from pathlib import Path
 from typing import Any, Protocol
 
 import cv2
@@ -32,6 +33,7 @@ from sim.camera import DronePose, PinholeCamera, Renderer
 from sim.dynamics import WindGusts
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from sim.sensor import SensorCamera
+from sim.template import write_template
 from sim.truth import (
     DEFAULT_TRUTH_UDP,
     TruthError,
@@ -67,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mavlink", default="udpout:127.0.0.1:14540", help="vehicle's MAVLink URL")
     parser.add_argument("--rtsp-port", type=int, default=8554, help="RTSP port (0: a free one)")
     parser.add_argument("--truth", default=None, help="write truth records to this JSONL file")
+    parser.add_argument(
+        "--template", default=None, metavar="PNG",
+        help="first write a picture of the target here (its texture rotated 20 deg, not a frame crop)",
+    )  # fmt: skip
     parser.add_argument(
         "--realtime",
         type=int,
@@ -256,6 +262,9 @@ def main(argv: list[str] | None = None) -> int:
     cv2.setNumThreads(1)  # the renderer runs on one core, leaving the rest to the GCS
     with ExitStack() as stack, _stop_on_signals() as stop:
         try:
+            if args.template:
+                write_template(scenario, Path(args.template))
+                print(f"template: {args.template}", flush=True)
             truth = stack.enter_context(TruthPublisher(args.truth, truth_udp))
             vehicle, rtsp = _start_parts(stack, args, scenario)
         except Exception as exc:  # our parts' errors carry one clear line

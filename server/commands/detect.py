@@ -31,8 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from server.commands.output import one_line
-from server.pipeline.errors import PipelineError, QueryError
+from server.pipeline.errors import PipelineError, QueryError, one_line
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -81,7 +80,7 @@ def _detect(args: argparse.Namespace) -> dict:
         query = Template(read_picture_file(args.template, "template", max_pixels=limit))
         query.validate()
 
-    from server.pipeline.detect import build_detector
+    from server.factory import build_detector
 
     detector = build_detector(settings)
     frame = Frame(image, 0, 0.0)

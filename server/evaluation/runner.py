@@ -17,7 +17,6 @@ import asyncio
 import contextlib
 import math
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from mavudp.link import free_udp_port
 from server.flight.offboard import SessionState
 from server.flight.types import FlightError, NedVelocityCommand
 from server.pipeline.errors import PipelineError
@@ -63,13 +63,6 @@ def end_process(proc: subprocess.Popen, sig: int, timeout_s: float) -> int | Non
     return proc.returncode
 
 
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @dataclass(frozen=True)
 class SimEndpoints:
     """How the GCS reaches a running simulator: RTSP URL, MAVSDK URL, truth URL (udp://HOST:PORT)."""
@@ -96,14 +89,16 @@ class SimProcess:
         camera: tar-sim's camera: "sensor" (a real camera's effects, its default) or "clean".
         truth_path: tar-sim also writes every frame's truth record here (JSONL, from its first frame: the
             query phase too, which the run record, started at engage, does not hold).
+        template_path: tar-sim writes a picture of its target here before it starts (`--template`: the
+            texture rotated and rescaled, not a frame crop), for a template query.
     """
 
     def __init__(
         self, scenario: str, *, log_path: Path | None = None, fps: float = 30.0, camera: str = "sensor",
-        truth_path: Path | None = None,
+        truth_path: Path | None = None, template_path: Path | None = None,
     ) -> None:  # fmt: skip
         self.scenario, self.log_path, self.fps, self.camera = scenario, log_path, fps, camera
-        self.truth_path = truth_path
+        self.truth_path, self.template_path = truth_path, template_path
         self.proc: subprocess.Popen[str] | None = None
         self.lines: list[str] = []
         self._log: IO[str] | None = None
@@ -117,6 +112,8 @@ class SimProcess:
                "--truth-udp", f"127.0.0.1:{truth}", "--camera", self.camera]  # fmt: skip
         if self.truth_path is not None:
             cmd += ["--truth", str(self.truth_path)]
+        if self.template_path is not None:
+            cmd += ["--template", str(self.template_path)]
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 (closed in stop())

@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import numpy as np
 import yaml
 
 from server.evaluation import runner
@@ -124,31 +123,16 @@ def _gcs_log(path: Path) -> Iterator[None]:
         handler.close()
 
 
-def template_image(scenario: dict[str, Any], angle_deg: float = 20.0, side_px: int = 160) -> np.ndarray:
-    """A picture of the scenario's target that is not a frame crop: its texture, rotated and rescaled.
+def read_template(path: Path) -> Template:
+    """The template picture tar-sim wrote (`--template`, sim/template.py) as a Template query.
 
-    Returns HxWx3 uint8 RGB (grey in all channels when the scenario's camera is grey).
+    Raises:
+        runner.EvalError: the file is missing or not a picture.
     """
-    from sim.world import apriltag_image, photo_image  # the texture builders of the simulator itself
-
-    spec, grey = scenario.get("target", {}), bool(scenario.get("camera", {}).get("grayscale"))
-    if spec.get("kind", "apriltag") == "apriltag":
-        img = cv2.cvtColor(apriltag_image(int(spec.get("tag_id", 0))), cv2.COLOR_GRAY2RGB)
-        alpha = np.full(img.shape[:2], 255, np.uint8)
-    else:
-        img, alpha = photo_image(spec.get("photo", "coffee"), float(spec.get("hue_shift_deg", 0.0)))
-    back = np.full_like(img, 128)
-    img = (img * (alpha[..., None] / 255.0) + back * (1 - alpha[..., None] / 255.0)).astype(np.uint8)
-    scale = side_px / max(img.shape[:2])
-    img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    h, w = img.shape[:2]
-    m = cv2.getRotationMatrix2D((w / 2, h / 2), angle_deg, 1.0)
-    size = int(np.ceil(np.hypot(w, h)))
-    m[:, 2] += ((size - w) / 2, (size - h) / 2)
-    img = cv2.warpAffine(img, m, (size, size), flags=cv2.INTER_LINEAR, borderValue=(128, 128, 128))
-    if grey:
-        img = cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
-    return np.ascontiguousarray(img)
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise runner.EvalError(f"tar-sim wrote no readable template picture at {path}")
+    return Template(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
 
 
 def truth_query(
@@ -224,15 +208,18 @@ async def run_case(
     from server.mission import Mission
 
     sc = read_scenario(scenario)
-    template = Template(template_image(sc)) if modality == "template" and perception == "pipeline" else None
+    wants_template = modality == "template" and perception == "pipeline"
+    template_path = out_dir / "template.png" if wants_template else None  # tar-sim writes it
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
     t0 = time.time()
     sim_process = runner.SimProcess(
-        scenario, log_path=out_dir / "sim.log", camera=camera, truth_path=out_dir / "sim_truth.jsonl"
-    )
+        scenario, log_path=out_dir / "sim.log", camera=camera, truth_path=out_dir / "sim_truth.jsonl",
+        template_path=template_path,
+    )  # fmt: skip
     with sim_process as sim, _gcs_log(out_dir / "gcs.log"):
         ep = sim.start()
         progress(f"tar-sim up: {ep.video_url}, {ep.mavlink_url}, truth {ep.truth_url}")
+        template = read_template(template_path) if template_path is not None else None
         settings = eval_settings(ep, sc, out_dir / "runs", config)
         mission = Mission(settings, perception=perception, viz=False, runs_dir=out_dir / "runs")
         await mission.start()

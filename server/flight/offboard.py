@@ -33,7 +33,7 @@ from server.flight.vehicle import Vehicle
 from server.flight.view_keeping import ViewBounds
 
 if TYPE_CHECKING:
-    from server.settings import FlightSettings
+    from server.flight.settings import FlightSettings
 
 log = logging.getLogger(__name__)
 

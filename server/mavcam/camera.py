@@ -35,7 +35,7 @@ HEARTBEAT_S = 1.0
 
 
 class CameraHost(Protocol):
-    """What the camera needs from the GCS (server.mavcam.host.MissionHost)."""
+    """What the camera needs from the GCS (server.mission_camera.MissionHost)."""
 
     def frame_size(self) -> tuple[int, int] | None: ...  # the live frame's (width, height), px
     def stream_fps(self) -> float: ...  # frames per second the GCS receives

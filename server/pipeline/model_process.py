@@ -44,11 +44,11 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from server.pipeline.errors import ModelError, PipelineError
+from server.pipeline.errors import ModelError, PipelineError, one_line
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.priority import thread_nice
 from server.pipeline.types import Frame
-from server.pipeline.worker import Job, Result, one_line
+from server.pipeline.worker import Job, Result
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,7 @@ _ROOT = Path(__file__).resolve().parents[2]  # the directory that holds the `ser
 
 
 class ModelProcess:
-    """The real models (server.pipeline.detect.build_detector) in a child process, run job by job.
+    """The real models (server.pipeline.detect.load_detector) in a child process, run job by job.
 
     Args:
         settings: the app's server.settings.Settings (models and vision sections are used).
@@ -303,7 +303,7 @@ def _attach(name: str) -> SharedMemory:
 
 def _serve(conn: Connection) -> None:
     """The child's body: load the models, then run jobs until "stop" or the parent's end."""
-    from server.pipeline.detect import build_detector
+    from server.pipeline.detect import load_detector
     from server.pipeline.geometry import GeometryMatcher
     from server.pipeline.jobs import run_job
     from server.pipeline.priority import name_this_thread, set_this_thread_nice
@@ -319,7 +319,10 @@ def _serve(conn: Connection) -> None:
     flag = _attach(flag_name)
     cancel = np.ndarray((1,), np.int64, buffer=flag.buf)
     try:
-        detector = build_detector(settings.model_copy(update={"models": models}))
+        v = settings.vision
+        detector = load_detector(
+            models, proposals=v.proposals, threshold=v.similarity_threshold, margin=v.margin
+        )
     except PipelineError as exc:
         conn.send(("load_error", str(exc)))
         return
@@ -351,7 +354,7 @@ def _serve(conn: Connection) -> None:
             answer: tuple[Any, ...] = ("result", seq, run_job(job, detector, policy))
         except Exception as exc:  # one job's failure must not end the process
             logging.getLogger(__name__).exception("a %s job failed in the model process", job.kind)
-            answer = ("failed", seq, one_line(exc))
+            answer = ("failed", seq, one_line(exc, typed=True))
         try:
             conn.send(answer)
         except (OSError, ValueError):

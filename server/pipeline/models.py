@@ -28,9 +28,9 @@ from pathlib import Path
 
 from server.pipeline.describe import Describer, check_dino
 from server.pipeline.errors import ModelError
+from server.pipeline.model_settings import ModelSettings
 from server.pipeline.runtime import FIX_HINT, OnnxModel, model_threads
 from server.pipeline.segment import Segmenter, check_decoder, check_encoder
-from server.settings import ModelSettings
 
 ENV_DIR = "TAR_GCS_MODELS_DIR"
 MANIFEST = "manifest.json"

@@ -14,17 +14,20 @@ import numpy as np
 import pytest
 
 from server.cli import main
+from server.evaluation.runner import EvalError
 from server.evaluation.suite import (
     PAPER_MEAN_DTW_M,
     Case,
     median_run,
     paper_suite,
     read_scenario,
+    read_template,
     results_table,
-    template_image,
     truth_query,
 )
 from server.pipeline.types import Box, Click
+from sim.scenario import load_scenario
+from sim.template import template_image, write_template
 
 SUMMARY_KEYS = ("mean_dtw_m", "dtw_distance_m", "tracked_fraction", "redetections", "unrecovered_losses",
                 "reacquire_s", "box_iou_mean")  # fmt: skip
@@ -76,17 +79,24 @@ def test_the_paper_suite_covers_its_cases_and_names() -> None:
 
 
 @pytest.mark.parametrize("scenario", ["apriltag_sine", "turtle_sine", "circle"])
-def test_template_is_the_rotated_texture_in_the_cameras_colours(scenario: str) -> None:
-    sc = read_scenario(scenario)
+def test_template_is_the_rotated_texture_in_the_cameras_colours(scenario: str, tmp_path: Path) -> None:
+    sc = load_scenario(scenario)
     img = template_image(sc)
     assert img.dtype == np.uint8
     assert img.ndim == 3
     assert img.shape[2] == 3
     assert img.shape[0] == img.shape[1] > 160  # rotated 20 deg: the square grows past the 160 px texture
-    grey = bool(sc["camera"].get("grayscale"))
     same = np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2])
-    assert same or not grey  # a grey camera gets a grey template
+    assert same or not sc.camera.grayscale  # a grey camera gets a grey template
     assert img[0, 0].tolist() == [128, 128, 128]  # the rotation's corner fill, not a frame's pixels
+    write_template(sc, tmp_path / "t.png")  # what `tar-sim --template` writes and the eval reads
+    assert np.array_equal(read_template(tmp_path / "t.png").image, img)
+
+
+def test_a_missing_template_picture_is_an_eval_error(tmp_path: Path) -> None:
+    (tmp_path / "t.png").write_bytes(b"not a png")
+    with pytest.raises(EvalError, match="no readable template"):
+        read_template(tmp_path / "t.png")
 
 
 def test_truth_query_waits_for_the_target_near_the_centre() -> None:

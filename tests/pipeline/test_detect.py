@@ -9,6 +9,7 @@ import pytest
 from server.pipeline import proposals as prop
 from server.pipeline.detect import Detector
 from server.pipeline.errors import QueryError, UnsupportedQueryError
+from server.pipeline.track import iou
 from server.pipeline.types import Box, Click, Frame, Mask, Template, Text
 from server.settings import VisionSettings
 
@@ -261,9 +262,7 @@ from tests.pipeline import scenes  # noqa: E402
 
 
 def _iou(a: Box, b: Box) -> float:
-    ix = max(0.0, min(a.x1, b.x1) - max(a.x0, b.x0))
-    iy = max(0.0, min(a.y1, b.y1) - max(a.y0, b.y0))
-    return ix * iy / (a.area + b.area - ix * iy)
+    return iou(a, b)
 
 
 def _frame(index: int, layout: dict[str, tuple[int, float, float]], texture: str) -> tuple[Frame, dict]:
@@ -385,12 +384,13 @@ def test_box_check_is_dino_only_and_tells_the_object_from_the_ground(describer, 
 def test_template_finds_a_small_simulated_target(detector: Detector, scene: str) -> None:
     """The simulator's 40-60 px targets from a picture of their texture (not a frame crop): only the
     template's small scales match them (TEMPLATE_SIDES_PX)."""
-    from server.evaluation.suite import read_scenario, template_image
+    from sim.scenario import load_scenario
+    from sim.template import template_image
     from tests.pipeline.sim_scenes import sim_sequence
 
     image, truth = next(iter(sim_sequence(scene, 1)))
     frame = Frame(image, 0, 0.0)
-    query = detector.encode(frame, Template(template_image(read_scenario(scene))))
+    query = detector.encode(frame, Template(template_image(load_scenario(scene))))
     found = detector.detect(frame, query.queries())
     assert found, f"the {scene} target was not found"
     cx, cy = found[0].box.center

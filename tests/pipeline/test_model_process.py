@@ -16,8 +16,7 @@ from multiprocessing.shared_memory import SharedMemory
 import numpy as np
 import pytest
 
-from server.factory import build_track_session
-from server.pipeline.detect import build_detector
+from server.factory import build_detector, build_track_session
 from server.pipeline.errors import ModelError
 from server.pipeline.jobs import run_job
 from server.pipeline.model_process import ModelProcess

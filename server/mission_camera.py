@@ -1,5 +1,5 @@
-"""The camera component's view of the Mission: the live frame, the track, and the one place that turns a
-query into tracking (Mission.set_target, the same as the web page's)."""
+"""The camera component (server.mavcam) on the Mission: the live frame, the track, and the one place that
+turns a query into tracking (Mission.set_target, the same as the web page's)."""
 
 from __future__ import annotations
 

@@ -1,0 +1,55 @@
+"""The flight settings (the `flight` section of server.settings.Settings): owned by the flight layer that
+uses them, composed into the app's settings by server/settings.py."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class FlightSettings(BaseModel):
+    """Servo gains, limits, watchdog and geofence."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    max_horizontal_m_s: float = Field(2.0, gt=0.0, le=15.0)
+    max_vertical_m_s: float = Field(1.0, gt=0.0, le=5.0)
+    max_yawspeed_deg_s: float = Field(45.0, gt=0.0, le=180.0)
+    stale_after_s: float = Field(0.3, gt=0.0, le=2.0)
+    hold_after_s: float = Field(5.0, gt=0.0, le=60.0)  # > a 1-2 s occlusion + one re-detection round
+    geofence_radius_m: float = Field(50.0, gt=0.0, le=1000.0)
+    min_alt_m: float = Field(1.0, ge=0.0, le=100.0)
+    max_alt_m: float = Field(30.0, gt=0.0, le=120.0)
+    takeoff_alt_m: float = Field(5.0, gt=0.5, le=120.0)
+    max_horizontal_accel_m_s2: float = Field(2.0, gt=0.0, le=10.0)
+    max_vertical_accel_m_s2: float = Field(1.0, gt=0.0, le=5.0)
+    max_yaw_accel_deg_s2: float = Field(90.0, gt=0.0, le=720.0)
+    setpoint_rate_hz: float = Field(25.0, ge=20.0, le=100.0)
+    geofence_margin_m: float = Field(1.5, ge=0.0, le=50.0)
+    link_timeout_s: float = Field(3.0, gt=0.0, le=30.0)
+    servo_mode: str = Field("P", pattern="^(P|PID)$")
+    servo_k_x: float = Field(4.0, ge=0.0, le=20.0)
+    servo_k_y: float = Field(4.0, ge=0.0, le=20.0)
+    servo_k_z: float = Field(0.5, ge=0.0, le=10.0)
+    servo_yaw_k: float = Field(0.0, ge=0.0, le=5.0)
+    servo_deadband: float = Field(0.01, ge=0.0, le=0.2)
+    servo_filter: str = Field("default", pattern="^(default|paper|none)$")
+    camera_tilt_deg: float = Field(0.0, ge=0.0, le=90.0)
+    camera_hfov_deg: float = Field(70.0, gt=5.0, lt=170.0)
+    # Level the target's image position by the vehicle's roll and pitch before the servo (a body-fixed
+    # camera; turn off for a stabilised gimbal): see server/flight/attitude.py.
+    attitude_compensation: bool = True
+    # Cap the acceleration per direction so the tilt keeps the target's box inside a body-fixed camera's
+    # frame (server/flight/view_keeping.py); turn off for a stabilised gimbal.
+    keep_in_view: bool = True
+
+    def model_post_init(self, context: Any, /) -> None:
+        """Refuse an empty altitude band and a takeoff altitude outside it."""
+        # the messages name the fields, never their values (the API's errors never echo input)
+        if self.min_alt_m >= self.max_alt_m:
+            raise ValueError("min_alt_m must be below max_alt_m")
+        if not self.min_alt_m <= self.takeoff_alt_m <= self.max_alt_m:
+            raise ValueError("takeoff_alt_m must lie within min_alt_m..max_alt_m (the geofence)")
+        if self.hold_after_s <= self.stale_after_s:
+            raise ValueError("hold_after_s must exceed stale_after_s")
