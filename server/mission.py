@@ -11,35 +11,30 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import time
 from collections import deque
 from pathlib import Path
 from typing import Any
 
-import cv2
-import numpy as np
-
-from server.evaluation.records import RunRecorder, list_runs, load_run, new_run_id
-from server.evaluation.score import follow_dtw
-from server.factory import build_geofence, build_offboard, build_servo, build_source, build_track_session
-from server.flight.offboard import FlightEvent, SessionState
+from server.factory import build_geofence, build_offboard, build_source, build_track_session
+from server.flight.offboard import FlightEvent, Limits, SessionState
 from server.flight.types import FlightError, VelocityCommand
 from server.flight.vehicle import MavsdkVehicle, Vehicle
-from server.flight.view_keeping import ViewBounds, view_accel_bounds
+from server.flight.view_keeping import ViewBounds
+from server.follow import FollowController
 from server.hub import LatestHub
 from server.loop_thread import LoopThread
-from server.mission_state import RunTracker, snapshot
+from server.mission_state import snapshot
 from server.pipeline.errors import PipelineError
 from server.pipeline.types import Box, Click, Query, Template, Text, TrackStatus
+from server.runs import Runs, live_dtw
 from server.settings import Settings
 from server.target_ground import TargetGround
 from server.truth import TruthReceiver
-from server.vision_loop import VisionLoop, VisionOutput
+from server.vision_loop import VisionLoop, VisionOutput, video_message
 
 log = logging.getLogger(__name__)
 
-TRUTH_COLUMNS = ("t", "drone_n", "drone_e", "target_n", "target_e")
 ACTIONS = ("arm", "disarm", "takeoff", "land", "rtl", "hold", "engage", "disengage")
 
 
@@ -78,8 +73,11 @@ class Mission:
             on_reboot=self._on_vehicle_reboot,
         )
         self.offboard = build_offboard(self.vehicle, settings, on_event=self._on_flight_event)
-        self.servo = build_servo(settings)
         self.truth = TruthReceiver(on_record=self._on_truth)
+        # the servo's one owner: the vision thread (commands go to the flight loop)
+        self.follow = FollowController(
+            settings, perception, self.truth, lambda *a: self._flight.call_soon(self._submit, *a)
+        )
         self.vision = VisionLoop(
             lambda: build_source(settings),
             lambda: build_track_session(settings),
@@ -90,7 +88,8 @@ class Mission:
         self.state_hub: LatestHub[dict[str, Any]] = LatestHub()
         self.video_hub: LatestHub[tuple[dict[str, Any], bytes]] = LatestHub()
         self.events: deque[dict[str, Any]] = deque(maxlen=30)
-        self.run = RunTracker()
+        self.runs = Runs(self.runs_dir, self._event)
+        self.run = self.runs.tracker  # the open run's recorder and live scores (the snapshot shows them)
         self.latest: VisionOutput | None = None
         self.command = VelocityCommand()
         self.vehicle_error: str | None = None
@@ -100,7 +99,6 @@ class Mission:
         self.camera: Any = None  # server.mavcam's MAVLink camera (settings.qgc.enabled)
         self.ground = TargetGround(settings.flight)  # the target's position on the ground
         self._tasks: list[asyncio.Task[None]] = []
-        self._closing: list[asyncio.Task[Any]] = []  # runs whose whole-run score is being computed
         s = settings.server
         self._flight = LoopThread("flight", priority=s.fast_path_priority, realtime=s.fast_path_realtime)
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -149,7 +147,7 @@ class Mission:
 
     def _start_camera(self, api_loop: asyncio.AbstractEventLoop) -> None:
         from mavudp.link import LinkError
-        from server.mavcam.host import start_camera
+        from server.mission_camera import start_camera
 
         try:
             self.camera = start_camera(self, api_loop)
@@ -171,8 +169,8 @@ class Mission:
         if self.offboard.state is SessionState.ENGAGED:
             with contextlib.suppress(FlightError):
                 await asyncio.wait_for(self.offboard.stop("GCS shutting down"), 5.0)
-        self._close_run("GCS shut down")
-        await asyncio.gather(*self._closing, return_exceptions=True)  # every summary.json written
+        self.runs.close("GCS shut down")
+        await self.runs.closed()  # every summary.json written
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -198,56 +196,13 @@ class Mission:
         """Runs on the vision thread for every processed frame."""
         self.latest = out
         self._latency_ms = (time.monotonic() - out.frame.received_monotonic) * 1000.0
-        box = self._servo_box(out)
-        size = (out.frame.width, out.frame.height)
         tel = self.vehicle.telemetry()  # this frame's one read: the servo and the ground estimate share it
-        if box is not None:
-            f = self.settings.flight
-            xyxy = tuple(box.as_list())
-            attitude = (tel.roll_deg, tel.pitch_deg) if f.attitude_compensation else None
-            cmd = self.servo.update(xyxy, size, out.frame.received_monotonic, tel.relative_alt_m, attitude)
-            view = None
-            if f.keep_in_view and all(math.isfinite(a) for a in (tel.roll_deg, tel.pitch_deg)):
-                view = view_accel_bounds(
-                    xyxy, size, f.camera_hfov_deg, f.camera_tilt_deg, (tel.roll_deg, tel.pitch_deg)
-                )
-            self._call_soon(self._submit, cmd, out.frame.received_monotonic, view)
-        else:
-            self.servo.reset()
+        if self.follow.on_frame(out, tel) is None:
             self.command = VelocityCommand()  # no target: the snapshot must not show a stale command
         if out.track is not None:
             self.run.record_track(out, self._event, self.ground.update(out, tel))
         if self.video_hub.subscribers:
-            self.video_hub.publish_threadsafe(self._video_message(out))
-
-    def _servo_box(self, out: VisionOutput) -> Box | None:
-        if self.perception == "oracle":
-            rec = self.truth.latest
-            age = self.truth.age_s()
-            if rec and rec.get("visible") and rec.get("target_box") and age is not None and age < 0.3:
-                return Box(*rec["target_box"])
-            return None
-        tr = out.track
-        return tr.box if tr is not None and tr.state is TrackStatus.TRACKING else None
-
-    def _video_message(self, out: VisionOutput) -> tuple[dict[str, Any], bytes]:
-        bgr = cv2.cvtColor(out.frame.image, cv2.COLOR_RGB2BGR)
-        ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 80])
-        tr = out.track
-        header = {
-            "frame": out.frame.index,
-            "capture_wall_ms": round(out.wall_time * 1000.0, 1),
-            "track": {
-                "state": tr.state.value if tr else "idle",
-                "box": tr.box.as_list() if tr and tr.box else None,
-                "score": tr.score if tr else None,
-                "outline": out.outline,
-            },
-        }
-        return header, jpeg.tobytes() if ok else b""
-
-    def _call_soon(self, fn: Any, *args: Any) -> None:
-        self._flight.call_soon(fn, *args)
+            self.video_hub.publish_threadsafe(video_message(out))
 
     def _submit(self, cmd: VelocityCommand, stamp: float, view: ViewBounds | None = None) -> None:
         self.command = cmd
@@ -291,10 +246,10 @@ class Mission:
             self.state_hub.publish_threadsafe(snap)
             self.run.record_telemetry(self.vehicle.telemetry())
             if self.run.recorder is not None and self.offboard.state is not SessionState.ENGAGED:
-                self._close_run(self.offboard.reason or "disengaged")
+                self.runs.close(self.offboard.reason or "disengaged")
             if t0 >= next_dtw and self.run.recorder is not None:
                 next_dtw = t0 + 2.0
-                self.run.dtw = await asyncio.to_thread(self.run.live_dtw, _live_dtw)
+                self.run.dtw = await asyncio.to_thread(self.run.live_dtw, live_dtw)
             if self.viz is not None:
                 self._update_viz()
             await asyncio.sleep(max(0.0, period - (time.monotonic() - t0)))
@@ -388,68 +343,29 @@ class Mission:
             tr = self.latest.track if self.latest else None
             if tr is None or tr.state is not TrackStatus.TRACKING:
                 raise FlightError("engage refused: no target is being tracked (select one on the video)")
-        self.servo.reset()
+        self.follow.reset()
         await self.offboard.engage()
-        self._start_run()
-
-    # ------------------------------------------------------------------ runs
-    def _start_run(self) -> None:
-        if self.run.recorder is not None:
-            return
-        rid = new_run_id()
-        meta = {
+        self.runs.open({
             "perception": self.perception,
             "settings": self.settings.model_dump(mode="json", exclude={"server": {"token"}}),
-            "versions": _versions(),
-        }
-        self.run.open(RunRecorder(self.runs_dir / rid, meta))
-        self._event("run", f"recording {rid}")
+        })  # fmt: skip
 
-    def _close_run(self, reason: str) -> None:
-        """End the run at once; its whole-run DTW and summary.json follow on a worker thread (seconds
-        for an hour's flight: never on this loop, which streams setpoints and telemetry)."""
-        finish = self.run.detach(reason)
-        if finish is None:
-            return
-        self._event("run", f"run closed ({reason})")
-        self._closing = [t for t in self._closing if not t.done()]
-        self._closing.append(asyncio.create_task(asyncio.to_thread(finish, _live_dtw), name="run-summary"))
-
+    # ------------------------------------------------------------------ runs
     def list_runs(self) -> list[dict[str, Any]]:
-        return list_runs(self.runs_dir)
-
-    def _run_folder(self, run_id: str) -> Path:
-        folder = self.runs_dir / run_id
-        if not (folder / "meta.json").exists() or folder.parent != self.runs_dir:
-            raise KeyError(run_id)
-        return folder
+        return self.runs.list()
 
     def get_run(self, run_id: str) -> dict[str, Any]:
-        run = load_run(self._run_folder(run_id))
-        truth = run.streams.get("truth", {})
-        return {
-            "id": run.id,
-            "meta": run.meta,
-            "summary": run.summary,
-            "events": run.events[-500:],
-            "truth": {k: truth[k].tolist() for k in TRUTH_COLUMNS if k in truth},
-        }
+        return self.runs.get(run_id)
 
     def replay_run(self, run_id: str) -> dict[str, Any]:
         """Put a recorded run's trajectories (truth, else telemetry for the drone) into the 3D view."""
-        run = load_run(self._run_folder(run_id))
-        truth, tel = run.streams.get("truth", {}), run.streams.get("telemetry", {})
-        if truth.get("t") is not None and len(truth["t"]):
-            drone = np.stack([truth["drone_n"], truth["drone_e"], truth["drone_d"]], axis=1)
-            target = np.stack([truth["target_n"], truth["target_e"], truth["target_d"]], axis=1)
-        elif tel.get("t") is not None and len(tel["t"]):
-            drone, target = np.stack([tel["n"], tel["e"], tel["d"]], axis=1), None
-        else:
+        paths = self.runs.trajectories(run_id)
+        if paths is None:
             return {"id": run_id, "replayed": False, "detail": "the run holds no trajectory"}
         if self.viz is None:
             return {"id": run_id, "replayed": False, "detail": "the 3D view is not running"}
-        self.viz.replay(drone, target)
-        return {"id": run_id, "replayed": True, "points": len(drone)}
+        self.viz.replay(*paths)
+        return {"id": run_id, "replayed": True, "points": len(paths[0])}
 
     async def update_settings(self, patch: dict[str, Any]) -> Settings:
         """Validate and apply a partial settings change (vision + flight) to the running parts."""
@@ -463,25 +379,10 @@ class Mission:
         if self.vision.session is not None:  # every vision field live, or a ValueError (422): nothing changes
             self.vision.session.apply_vision(new.vision)
         self.settings = new
-        self.offboard.limits = build_offboard(self.vehicle, new).limits
+        self.offboard.limits = Limits.from_settings(new.flight)
         self.offboard.geofence = build_geofence(new)
         self.offboard.stale_after_s = new.flight.stale_after_s
         self.offboard.hold_after_s = new.flight.hold_after_s
-        self.servo = build_servo(new)
+        self.follow.reconfigure(new)
         self._event("settings", f"settings changed: {sorted(patch)}")
         return new
-
-
-def _live_dtw(*args: Any) -> dict[str, float] | None:
-    """DTW for the live GCS: the numpy backend, so no JIT compile ever stalls the vision thread."""
-    return follow_dtw(*args, backend="numpy")
-
-
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {}
-    for pkg in ("tar-gcs", "mavsdk", "onnxruntime", "opencv-contrib-python-headless", "av"):
-        with contextlib.suppress(PackageNotFoundError):
-            out[pkg] = version(pkg)
-    return out

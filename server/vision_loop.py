@@ -247,3 +247,23 @@ class VisionLoop:
         cx, cy = state.box.center
         dx, dy = cx - self._outline_center[0], cy - self._outline_center[1]
         return [[int(x + dx), int(y + dy)] for x, y in self._outline]
+
+
+def video_message(out: VisionOutput) -> tuple[dict[str, Any], bytes]:
+    """The frame for the page's video socket: (header: frame index, capture wall time in ms, the track's
+    state, box and outline in frame pixels; the frame as JPEG at quality 80, b"" when it cannot be
+    encoded)."""
+    bgr = cv2.cvtColor(out.frame.image, cv2.COLOR_RGB2BGR)
+    ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    tr = out.track
+    header = {
+        "frame": out.frame.index,
+        "capture_wall_ms": round(out.wall_time * 1000.0, 1),
+        "track": {
+            "state": tr.state.value if tr else "idle",
+            "box": tr.box.as_list() if tr and tr.box else None,
+            "score": tr.score if tr else None,
+            "outline": out.outline,
+        },
+    }
+    return header, jpeg.tobytes() if ok else b""

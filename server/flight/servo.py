@@ -32,6 +32,7 @@ import numpy as np
 
 from server.flight.attitude import body_from_camera, level_pixel
 from server.flight.filters import IirFilter, make_filter
+from server.flight.offboard import Limits
 from server.flight.types import ZERO_VELOCITY, FlightError, VelocityCommand
 
 Box = tuple[float, float, float, float]
@@ -138,6 +139,7 @@ class Servo:
         self.min_motion_frac = min_motion_frac
         self.limits = np.array([max_horizontal_m_s, max_horizontal_m_s, max_vertical_m_s])
         self.max_yawspeed_deg_s = max_yawspeed_deg_s
+        self.caps = Limits(max_horizontal_m_s, max_vertical_m_s, max_yawspeed_deg_s)  # the command's caps
         self.filter = (
             IirFilter(*coefficients, channels=4) if coefficients else make_filter(filter_preset, fs_hz, 4)
         )
@@ -192,7 +194,7 @@ class Servo:
             down += u[2]
         else:
             forward, right, down = image_to_body(u[0], u[1], u[2], self.camera_tilt_deg)
-        return _limit(VelocityCommand(forward, right, down, yaw), self.limits[0], self.limits[2])
+        return self.caps.clamp(VelocityCommand(forward, right, down, yaw))
 
     def _direction(
         self,
@@ -244,15 +246,3 @@ class Servo:
                 u = u + self._integral
         self._prev_error, self._prev_t = e.copy(), t
         return np.clip(u, -self.limits, self.limits)
-
-
-def _limit(cmd: VelocityCommand, max_h: float, max_v: float) -> VelocityCommand:
-    """Scale the horizontal part to max_h (keeping its direction) and clip the vertical to max_v."""
-    h = cmd.horizontal_m_s
-    s = max_h / h if h > max_h else 1.0
-    return VelocityCommand(
-        cmd.forward_m_s * s,
-        cmd.right_m_s * s,
-        float(np.clip(cmd.down_m_s, -max_v, max_v)),
-        cmd.yawspeed_deg_s,
-    )

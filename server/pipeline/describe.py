@@ -205,7 +205,7 @@ class Describer:
         h, w = image_hw
         s = self.short_side_px / min(h, w)
         s = min(s, self.max_long_side_px / max(h, w))
-        return _round14(h * s), _round14(w * s)
+        return round_to_patch(h * s), round_to_patch(w * s)
 
     def features(self, image: np.ndarray, input_hw: tuple[int, int] | None = None) -> FeatureMap:
         """Dense features of an image.
@@ -251,5 +251,18 @@ def _feature_map(tokens: np.ndarray, gh: int, gw: int, image_hw: tuple[int, int]
     return FeatureMap(patches, cls, image_hw)
 
 
-def _round14(v: float) -> int:
+def round_to_patch(v: float) -> int:
+    """`v` px to the nearest multiple of the patch side (at least one patch)."""
     return max(PATCH_PX, round(v / PATCH_PX) * PATCH_PX)
+
+
+def patch_span(box: Box, grid_hw: tuple[int, int], size_wh: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1) rows and columns of a (gh, gw) patch grid that an XYXY pixel box on a
+    size_wh = (width, height) px image touches; never empty."""
+    gh, gw = grid_hw
+    sx, sy = gw / float(size_wh[0]), gh / float(size_wh[1])
+    x0 = min(gw - 1, max(0, int(box.x0 * sx)))
+    y0 = min(gh - 1, max(0, int(box.y0 * sy)))
+    x1 = max(x0 + 1, min(gw, int(np.ceil(box.x1 * sx))))
+    y1 = max(y0 + 1, min(gh, int(np.ceil(box.y1 * sy))))
+    return y0, y1, x0, x1

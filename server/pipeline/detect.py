@@ -24,78 +24,23 @@ import numpy as np
 
 from server.pipeline import proposals as prop
 from server.pipeline.click import click_mask
+from server.pipeline.describe import patch_span, unit
+from server.pipeline.encodings import Detection, QueryEncoding
 from server.pipeline.errors import QueryError, UnsupportedQueryError
+from server.pipeline.template_encode import TEMPLATE_SIDES_PX, encode_template
 from server.pipeline.types import Box, Click, Frame, Mask, Query, Template, Text
 
 if TYPE_CHECKING:
-    from server.settings import Settings
+    from server.pipeline.model_settings import ModelSettings
 
 PROPOSAL_MODES = ("guided", "everything")
 DESCRIPTOR_DIM = 384
-# Long sides (px) at which a template is described. In a 640x480 frame at the describer's default input
-# (448x336) a 100-250 px object spans 5-12 patches; a template upscaled to 448 px would span 32, and DINO
-# patch features are not scale-free: a template matches the object best when described at about the size
-# the object has in the frame (block-9 features; the sim's 40-60 px AprilTag 0.67-0.69 at 56 px, 0.51-0.52
-# at 140-182 px, the sim's cup 0.60 at 42 px and nothing above 0.45 from 84 px on; a 250 px cat 0.60 at
-# 140-182 px, nothing at 42-56 px). The object's size in the frame is unknown: the template is described
-# at each of these sides and each becomes a query of its own (the paper's rule: a region takes its most
-# similar query).
-TEMPLATE_SIDES_PX = (42, 56, 84, 112, 140, 182)
-PATCH_PX = 14
 # describe_box trims this fraction of a tracked box from each side: the tracker's box hugs the object
 # loosely, and the trimmed core holds mostly the object's patches.
 BOX_INSET = 0.15
 TEXT_UNSUPPORTED = (
     "no text backend installed: text queries need a CLIP-like model, none ships on this machine"
 )
-
-
-@dataclass(frozen=True)
-class QueryEncoding:
-    """What a query or a region becomes.
-
-    Attributes:
-        descriptor: (384,) float32, unit L2 norm (mask-pooled DINO features; templates: the mean of
-            `scales`).
-        mask: frame-size mask for click/box/region encodings, None for templates.
-        box: tight XYXY pixel box of `mask`, None for templates.
-        score: SAM's predicted IoU of the mask (1.0 for templates; 0.0 when a box had to stand in for an
-            empty mask).
-        scales: templates: (S, 384) unit rows, the picture described at each of the template sides;
-            None otherwise.
-        object_mask: templates: the chosen object mask, HxW bool in template pixels (None when the whole
-            picture was pooled, and for other queries); template_match restricts keypoints to it.
-    """
-
-    descriptor: np.ndarray
-    mask: Mask | None
-    box: Box | None
-    score: float
-    scales: np.ndarray | None = None
-    object_mask: np.ndarray | None = None
-
-    def queries(self) -> np.ndarray:
-        """(K, 384) unit rows to detect with: a template's scales, else the descriptor alone."""
-        return self.scales if self.scales is not None else self.descriptor[None, :]
-
-
-@dataclass(frozen=True)
-class Detection:
-    """One found object region.
-
-    Attributes:
-        box: tight XYXY pixel box of `mask`.
-        mask: the region (frame pixels); mask.score is SAM's predicted IoU.
-        score: cosine similarity of the region's pooled descriptor to the query it was assigned to.
-        query_index: which query (row of `descriptors`) the region took.
-        runner_up: best similarity to that query among the other candidate regions, None if none.
-    """
-
-    box: Box
-    mask: Mask
-    score: float
-    query_index: int
-    runner_up: float | None
 
 
 @dataclass
@@ -251,7 +196,7 @@ class Detector:
         """
         box.validate(frame.width, frame.height)
         box = box.clipped(frame.width, frame.height).grown(-min(max(inset, 0.0), 0.45))
-        return _unit(self._features(frame).pool_box(box))
+        return unit(self._features(frame).pool_box(box))
 
     def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box, inset: float = BOX_INSET) -> float:
         """How well the box holds the object of a mask-pooled `descriptor`, DINO only (no SAM).
@@ -266,13 +211,13 @@ class Detector:
         box.validate(frame.width, frame.height)
         b = box.clipped(frame.width, frame.height).grown(-min(max(inset, 0.0), 0.45))
         feats = self._features(frame)
-        d = _unit(descriptor)
-        y0, y1, x0, x1 = _patch_span(b, feats.patches.shape[:2], (frame.width, frame.height))
+        d = unit(descriptor)
+        y0, y1, x0, x1 = patch_span(b, feats.patches.shape[:2], (frame.width, frame.height))
         patches = feats.patches[y0:y1, x0:x1].reshape(-1, feats.patches.shape[2])
         w = np.clip(patches @ d, 0.0, None)
         if float(w.sum()) <= 0.0:
             return float(np.max(patches @ d))
-        return float(_unit((w[:, None] * patches).sum(axis=0)) @ d)
+        return float(unit((w[:, None] * patches).sum(axis=0)) @ d)
 
     def peaks(self, frame: Frame, descriptor: np.ndarray, k: int) -> list[tuple[float, float, float]]:
         """The k strongest peaks >= peak_floor of the DINO similarity map to `descriptor` (no SAM).
@@ -293,7 +238,7 @@ class Detector:
         """
         feats = self._features(frame)
         sim = feats.similarity(descriptor)
-        y0, y1, x0, x1 = _patch_span(box.grown(0.25), sim.shape, (frame.width, frame.height))
+        y0, y1, x0, x1 = patch_span(box.grown(0.25), sim.shape, (frame.width, frame.height))
         inside = sim[y0:y1, x0:x1]
         outside = sim.copy()
         outside[y0:y1, x0:x1] = -np.inf
@@ -302,35 +247,11 @@ class Detector:
         return best_out >= self.peak_floor and best_out > best_in
 
     def encode_template(self, template: Template) -> QueryEncoding:
-        """Descriptor of a template picture's dominant object.
-
-        Candidates: a point prompt at the picture's centre and a box prompt over the picture inset by 5 %;
-        the one with the best predicted IoU wins among masks with score >= min_mask_score that cover
-        2-98 % of the picture. Without such a mask the whole picture is pooled. The picture is described at
-        each of the `template_sides_px` long sides (see TEMPLATE_SIDES_PX): `scales`, one row per side.
-
-        Raises:
-            QueryError: the template is not an HxWx3 uint8 image of at least 8x8.
-        """
-        template.validate()
-        img = np.ascontiguousarray(template.image)
-        h, w = img.shape[:2]
-        emb = self.segmenter.embed(img)
-        inset = Box(0.05 * w, 0.05 * h, 0.95 * w, 0.95 * h)
-        best: Mask | None = None
-        for cand in (self.segmenter.point(emb, w / 2.0, h / 2.0), self.segmenter.box(emb, inset)):
-            frac = cand.area / float(h * w)
-            if cand.score >= self.min_mask_score and 0.02 <= frac <= 0.98:
-                best = cand if best is None or cand.score > best.score else best
-        chosen = best.mask if best is not None else np.ones((h, w), bool)
-        descs = []
-        for side in self.template_sides_px:
-            s = side / float(max(h, w))
-            feats = self.describer.features(img, input_hw=(_round14(h * s), _round14(w * s)))
-            descs.append(_unit(feats.pool(chosen)))
-        scales = np.stack(descs).astype(np.float32)
-        obj = best.mask if best is not None else None
-        return QueryEncoding(_unit(scales.mean(axis=0)), None, None, 1.0, scales, obj)
+        """Descriptor of a template picture's dominant object, at each of `template_sides_px`
+        (server.pipeline.template_encode.encode_template). Raises QueryError for a malformed picture."""
+        return encode_template(
+            self.segmenter, self.describer, template, self.template_sides_px, self.min_mask_score
+        )
 
     # ---- detection ----------------------------------------------------------------------------------
 
@@ -373,7 +294,7 @@ class Detector:
         masks = [masks[i] for i in keep]
         cont = cont[np.ix_(keep, keep)]
         feats = self._features(frame)
-        descs = np.stack([_unit(feats.pool(m.mask)) for m in masks])
+        descs = np.stack([unit(feats.pool(m.mask)) for m in masks])
         scored = prop.assign(descs, queries, cont > self.same_object)
         self.last_timings_ms["score"] = (time.perf_counter() - t1) * 1e3
         return [
@@ -445,43 +366,22 @@ class Detector:
         return entry.features
 
 
-def build_detector(settings: Settings) -> Detector:
-    """A Detector on the real models named by `settings` (vision section for its parameters).
+def load_detector(models: ModelSettings, *, proposals: str, threshold: float, margin: float) -> Detector:
+    """A Detector on the real models that `models` names, with the vision settings' detection parameters
+    (server.factory.build_detector passes them from the app's settings).
 
     Raises:
         ModelError: a model file is missing or corrupt (the message names the fixing command).
     """
     from server.pipeline.models import load_describer, load_segmenter
 
-    v = settings.vision
     return Detector(
-        load_segmenter(settings.models),
-        load_describer(settings.models),
-        proposals=v.proposals,
-        threshold=v.similarity_threshold,
-        margin=v.margin,
+        load_segmenter(models),
+        load_describer(models),
+        proposals=proposals,
+        threshold=threshold,
+        margin=margin,
     )
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    v = np.asarray(v, np.float32).ravel()
-    n = float(np.linalg.norm(v))
-    return v / n if n > 0 else v
-
-
-def _round14(v: float) -> int:
-    return max(PATCH_PX, round(v / PATCH_PX) * PATCH_PX)
-
-
-def _patch_span(box: Box, grid_hw: tuple[int, int], size_wh: tuple[int, int]) -> tuple[int, int, int, int]:
-    """(y0, y1, x0, x1) patch-grid rows/columns a pixel box touches, never empty."""
-    gh, gw = grid_hw
-    sx, sy = gw / float(size_wh[0]), gh / float(size_wh[1])
-    x0 = min(gw - 1, max(0, int(box.x0 * sx)))
-    y0 = min(gh - 1, max(0, int(box.y0 * sy)))
-    x1 = max(x0 + 1, min(gw, int(np.ceil(box.x1 * sx))))
-    y1 = max(y0 + 1, min(gh, int(np.ceil(box.y1 * sy))))
-    return y0, y1, x0, x1
 
 
 def _containment(a: np.ndarray, b: np.ndarray) -> float:
