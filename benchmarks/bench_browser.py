@@ -18,22 +18,20 @@ running without its MAVLink link).
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.latency import CounterSender, median_p95
+from mavudp.link import free_udp_port
 from server.app import create_app
 from server.settings import load_settings
-from sim.rtsp import COUNTER_BITS, COUNTER_STRIP_PX, RtspServer, pattern_frame
+from sim.rtsp import COUNTER_BITS, COUNTER_STRIP_PX, RtspServer
 from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS, TOKEN, VIEWPORT, ServerThread, serve_scripted
 
 # Runs in the page: after each paint, read the counter strip off the canvas (same rule as
@@ -74,33 +72,6 @@ class Row:
     seconds: float
 
 
-class Sender:
-    """Pushes counter frames into an RtspServer at its fps; remembers each counter's push wall time (ms)."""
-
-    def __init__(self, server: RtspServer) -> None:
-        self.server = server
-        self.sent_ms: dict[int, float] = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        period, start, i = 1.0 / self.server.fps, time.monotonic(), 0
-        while not self._stop.is_set():
-            image = pattern_frame(i, self.server.width, self.server.height)
-            self.sent_ms[i % (1 << COUNTER_BITS)] = time.time() * 1000.0
-            self.server.push(image)
-            i += 1
-            self._stop.wait(max(0.0, start + i * period - time.monotonic()))
-
-    def __enter__(self) -> Sender:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-
-
 def record_paints(browser: Any, url: str, seconds: float, warmup_s: float = 2.0) -> list[list[float]]:
     """Open the page, wait for video, then collect [counter, paint ms, capture ms] for `seconds`."""
     ctx = browser.new_context(viewport=VIEWPORT)
@@ -116,17 +87,14 @@ def record_paints(browser: Any, url: str, seconds: float, warmup_s: float = 2.0)
     return paints
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def measure_sim(browser: Any, seconds: float) -> list[Row]:
     """The real engine on a real RTSP stream: push -> paint, and push -> GCS receipt."""
     from server.mission import Mission
 
-    with RtspServer(width=640, height=480, fps=30.0, port=0) as rtsp, Sender(rtsp) as sender:
+    with (
+        RtspServer(width=640, height=480, fps=30.0, port=0) as rtsp,
+        CounterSender(rtsp, clock=lambda: time.time() * 1000.0) as sender,
+    ):
         runs = tempfile.mkdtemp(prefix="tar-bench-runs-")
         settings = load_settings(
             connection={"video_url": rtsp.url, "mavlink_url": f"udpin://127.0.0.1:{free_udp_port()}"},
@@ -141,7 +109,7 @@ def measure_sim(browser: Any, seconds: float) -> list[Row]:
             server.stop()
     total, to_gcs, bad = [], [], 0
     for counter, paint_ms, capture_ms in paints:
-        sent = sender.sent_ms.get(int(counter)) if counter >= 0 else None
+        sent = sender.sent.get(int(counter)) if counter >= 0 else None
         if sent is None:
             bad += 1
             continue
@@ -175,9 +143,8 @@ def table(rows: list[Row]) -> str:
         "|---|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        lat = np.array(r.latencies_ms) if r.latencies_ms else np.array([np.nan])
         out.append(
-            f"| {r.path} | {np.median(lat):.1f} | {np.percentile(lat, 95):.1f} | {r.frames / r.seconds:.1f} "
+            f"| {r.path} | {median_p95(r.latencies_ms)} | {r.frames / r.seconds:.1f} "
             f"| {r.frames} | {r.unreadable} |"
         )
     return "\n".join(out)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,37 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.latency import CounterSender, median_p95
 from server.pipeline.source import RtspSource
-from sim.rtsp import RtspServer, pattern_frame, read_counter
-
-
-class Sender:
-    """Pushes counter frames at the server's fps and remembers when each counter went out."""
-
-    def __init__(self, server: RtspServer) -> None:
-        self.server = server
-        self.sent: dict[int, float] = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        period = 1.0 / self.server.fps
-        start = time.monotonic()
-        i = 0
-        while not self._stop.is_set():
-            image = pattern_frame(i, self.server.width, self.server.height)
-            self.sent[i % 65536] = time.monotonic()
-            self.server.push(image)
-            i += 1
-            self._stop.wait(max(0.0, start + i * period - time.monotonic()))
-
-    def __enter__(self) -> Sender:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
+from sim.rtsp import RtspServer, read_counter
 
 
 @dataclass
@@ -66,7 +37,7 @@ class Result:
     first_frame_age_ms: float
 
 
-def measure(url: str, sender: Sender, *, low_latency: bool, seconds: float, warmup_s: float) -> Result:
+def measure(url: str, sender: CounterSender, *, low_latency: bool, seconds: float, warmup_s: float) -> Result:
     """Read url for warmup_s + seconds; latencies of the frames after the warm-up."""
     opened = time.monotonic()
     latencies: list[float] = []
@@ -105,9 +76,8 @@ def table(results: list[Result], size: str, fps: float) -> str:
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results:
-        lat = np.array(r.latencies_ms) if r.latencies_ms else np.array([np.nan])
         rows.append(
-            f"| {r.name} | {np.median(lat):.1f} | {np.percentile(lat, 95):.1f} | {r.fps:.1f} | {r.frames} "
+            f"| {r.name} | {median_p95(r.latencies_ms)} | {r.fps:.1f} | {r.frames} "
             f"| {r.unreadable} | {r.first_frame_s:.2f} | {r.first_frame_age_ms:.0f} |"
         )
     return "\n".join(rows)
@@ -121,7 +91,10 @@ def main() -> int:
     args = parser.parse_args()
     width, height = (int(v) for v in args.size.lower().split("x"))
     results = []
-    with RtspServer(width=width, height=height, fps=args.fps, port=0) as server, Sender(server) as sender:
+    with (
+        RtspServer(width=width, height=height, fps=args.fps, port=0) as server,
+        CounterSender(server) as sender,
+    ):
         for low_latency in (True, False):
             results.append(
                 measure(server.url, sender, low_latency=low_latency, seconds=args.seconds, warmup_s=1.0)

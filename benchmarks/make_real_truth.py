@@ -50,6 +50,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from server.pipeline.track import iou
+from server.pipeline.types import Box
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from real_footage import TRUTH_FILE, data_dir, read_image, read_video, sha256, write_sheets
@@ -103,10 +106,7 @@ def dark_bottle(rgb: np.ndarray) -> list[int] | None:
 
 
 def _iou(a: list[float], b: list[float]) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
-    return ix * iy / u if u > 0 else 0.0
+    return iou(Box(*a), Box(*b))
 
 
 def vtest_blobs(frames: list[np.ndarray]) -> list[list[list[int]]]:

@@ -23,7 +23,8 @@ import sys
 import time
 from pathlib import Path
 
-from server.commands.output import one_line, say
+from server.commands.output import say
+from server.pipeline.errors import one_line
 
 MODALITIES = ("box", "template", "click")
 

@@ -21,8 +21,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from server.commands.output import one_line, say
-from server.pipeline.errors import PipelineError
+from server.commands.output import say
+from server.pipeline.errors import PipelineError, one_line
 
 
 class BadInputError(ValueError):

@@ -11,8 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from server.commands.output import one_line
-from server.pipeline.errors import ModelError
+from server.pipeline.errors import ModelError, one_line
 from server.pipeline.model_install import install_models
 from server.pipeline.models import (
     INT8_FILES,

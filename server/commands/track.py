@@ -27,8 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from server.commands.output import one_line
-from server.pipeline.errors import PipelineError, QueryError
+from server.pipeline.errors import PipelineError, QueryError, one_line
 
 
 class _AppendQuery(argparse.Action):

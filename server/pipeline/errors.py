@@ -1,6 +1,17 @@
 """Errors the pipeline raises. Each message is one clear line a user can act on."""
 
 
+def one_line(exc: BaseException | str, *, typed: bool = False) -> str:
+    """An exception (or a message) as one line: its text with line breaks folded, else its type's name.
+
+    typed: "Type: text", for an error nobody raised on purpose (its type says what failed).
+    """
+    text = " ".join(str(exc).split())
+    if isinstance(exc, str) or not (typed or not text):
+        return text
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 class PipelineError(Exception):
     """Base class of every error the vision pipeline raises on purpose."""
 

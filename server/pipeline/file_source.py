@@ -8,8 +8,8 @@ from typing import Any
 
 import av
 
-from server.pipeline.errors import SourceError
-from server.pipeline.source_stats import CloseOnExit, FrameCounter, SourceStats, one_line
+from server.pipeline.errors import SourceError, one_line
+from server.pipeline.source_stats import CloseOnExit, FrameCounter, SourceStats
 from server.pipeline.types import Frame
 
 

@@ -14,7 +14,7 @@ import time
 import av
 import numpy as np
 
-from server.pipeline.errors import SourceError
+from server.pipeline.errors import SourceError, one_line
 from server.pipeline.file_source import FileSource
 from server.pipeline.priority import name_this_thread
 from server.pipeline.source_stats import (
@@ -23,7 +23,6 @@ from server.pipeline.source_stats import (
     FrameCounter,
     FrameSource,
     SourceStats,
-    one_line,
 )
 from server.pipeline.types import Frame
 

@@ -85,11 +85,6 @@ class FrameCounter:
         return None if self.last_monotonic is None else now - self.last_monotonic
 
 
-def one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
-
-
 class CloseOnExit:
     """`with source:` closes it at the end (a subclass defines `close()`)."""
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from server.pipeline.calibration import Calibration
+from server.pipeline.errors import one_line
 from server.pipeline.priority import lower_this_thread, name_this_thread
 from server.pipeline.quickfind import appearance_crop
 from server.pipeline.track import BoxTracker
@@ -175,12 +176,6 @@ class Result:
     error: str | None = None
 
 
-def one_line(exc: BaseException) -> str:
-    """'ExcType: first line of the message'."""
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
-
-
 class Worker:
     """One daemon thread running jobs from a single slot (a new job replaces a pending one; no backlog)."""
 
@@ -251,7 +246,9 @@ class Worker:
                 result = self._run(job)
             except Exception as exc:  # a worker failure must never kill the session
                 log.exception("tracking worker failed on a %s job", job.kind)
-                result = Result(job.kind, job.generation, job.frame.index, 0.0, error=one_line(exc))
+                result = Result(
+                    job.kind, job.generation, job.frame.index, 0.0, error=one_line(exc, typed=True)
+                )
             result.worker_ms = (time.perf_counter() - t0) * 1e3
             self.results.append(result)
             with self._cond:

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import skimage.data
 
+from server.pipeline.track import iou
 from server.pipeline.types import Box
 from server.settings import VisionSettings
 from tests.pipeline import opencv_data, scenes
@@ -43,10 +44,7 @@ def _run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedP
 
 
 def _iou(a: Box, b: list[float]) -> float:
-    ix = max(0.0, min(a.x1, b[2]) - max(a.x0, b[0]))
-    iy = max(0.0, min(a.y1, b[3]) - max(a.y0, b[1]))
-    inter = ix * iy
-    return inter / (a.area + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+    return iou(a, Box(*b))
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from server.pipeline.track import iou
+from server.pipeline.types import Box
 from sim.camera import DronePose, PinholeCamera, Renderer, clip_polygon, polygon_area
 from sim.scenario import CameraSpec, Scenario, load_scenario
 from sim.world import World
@@ -25,10 +27,7 @@ def _renderer(name: str, **camera: object) -> Renderer:
 
 
 def _iou(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+    return iou(Box(*a), Box(*b))
 
 
 def _detect(image: np.ndarray, tag_id: int) -> tuple[float, float, float, float] | None:

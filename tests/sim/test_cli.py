@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 
 from mavudp.link import free_udp_port
+from server.pipeline.track import iou
+from server.pipeline.types import Box
 from sim.cli import main, run_loop
 from sim.scenario import load_scenario
 from sim.truth import TruthPublisher
@@ -133,10 +135,7 @@ def _tag_box(image: np.ndarray, tag_id: int) -> tuple[float, ...] | None:
 
 
 def _iou(a: tuple[float, ...], b: list[float]) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+    return iou(Box(*a), Box(*b))
 
 
 @pytest.mark.slow

@@ -24,6 +24,9 @@ from typing import Any
 import httpx
 from playwright.sync_api import expect
 
+from server.pipeline.track import iou as box_iou
+from server.pipeline.types import Box
+
 CANVAS_RECT_JS = """() => {
   const c = document.querySelector('[data-testid="video"]');
   const r = c.getBoundingClientRect();
@@ -34,13 +37,7 @@ CANVAS_RECT_JS = """() => {
 
 def iou(a: list[float] | None, b: list[float] | None) -> float | None:
     """Intersection over union of two XYXY pixel boxes; None when either is missing."""
-    if not a or not b:
-        return None
-    w = min(a[2], b[2]) - max(a[0], b[0])
-    h = min(a[3], b[3]) - max(a[1], b[1])
-    inter = max(0.0, w) * max(0.0, h)
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
+    return box_iou(Box(*a), Box(*b)) if a and b else None
 
 
 def frame_to_css(rect: dict[str, float], x: float, y: float) -> tuple[float, float]:
