@@ -207,13 +207,16 @@ class Scene3D:
         self.sends += 1
 
     def _send_trails(self) -> None:
-        """Send a trail only when it has points viser has not seen."""
+        """Send a trail only when it changed since viser last saw it; an emptied trail is hidden."""
         handles = {"drone": self._drone_trail, "target": self._target_trail, "estimate": self._estimate_trail}
         for which, handle in handles.items():
+            if self._appended[which] == self._sent_appended[which]:
+                continue
             trail = self._trails[which]
-            if trail and self._appended[which] != self._sent_appended[which]:
+            handle.visible = bool(trail)
+            if trail:
                 handle.points = _segments(np.asarray(trail))
-                self._sent_appended[which] = self._appended[which]
+            self._sent_appended[which] = self._appended[which]
 
     def replay(self, drone_ned: np.ndarray, target_ned: np.ndarray | None) -> None:
         """Show a recorded run: (N, 3) NED drone and (M, 3) NED target trajectories."""

@@ -82,6 +82,8 @@ def test_scene_serves_and_updates():
         recorded = np.array([(0.0, 0.0, -1.0), (0.0, 1.0, -2.0), (0.0, 2.0, -3.0)])
         scene.replay(recorded, None)
         np.testing.assert_allclose(scene._drone_trail.points, _enu_polyline(recorded))
+        assert scene._drone_trail.visible
+        assert not scene._target_trail.visible  # a run without a target: the live target trail goes
     finally:
         scene.stop()
 
