@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,8 +26,8 @@ from typing import Any
 
 import yaml
 
-from mavudp.link import free_udp_port
-from server.evaluation.runner import end_process
+from server.evaluation.sim_process import SimProcess as SharedSim
+from server.evaluation.sim_process import end_process, free_tcp_port
 from server.settings import Settings
 from sim.scenario import load_scenario
 
@@ -36,15 +35,8 @@ REPO = Path(__file__).resolve().parents[1]
 FAST_PARAMS = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 2.0, "MPC_Z_V_AUTO_DN": 2.0, "COM_DISARM_LAND": 0.5}
 
 
-class SimProcessError(RuntimeError):
-    """tar-sim did not come up (its stderr tail is in the message)."""
-
-
-def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that was free a moment ago (bind port 0, read it, close)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind((host, 0))
-        return int(sock.getsockname()[1])
+class GcsProcessError(RuntimeError):
+    """tar-gcs serve did not come up (its output's tail is in the message)."""
 
 
 def fast_scenario(
@@ -70,7 +62,8 @@ def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
 
 
 class SimProcess:
-    """One `tar-sim` process; `start()` may be called again after `stop()` and reuses the same ports.
+    """One `tar-sim` on ports chosen once (server.evaluation.sim_process.SimProcess, the shared starter),
+    running the scenario with FAST_PARAMS; `start()` may be called again after `stop()` or `kill()`.
 
     Args:
         scenario: a scenario name (configs/scenarios/) or YAML path.
@@ -93,86 +86,45 @@ class SimProcess:
         frames_log: Path | None = None,
     ) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="tar-sim-")
-        self.frames_log = frames_log
         self.scenario_path = fast_scenario(scenario, Path(self._tmp.name), params, overrides)
-        self.fps = fps
-        self.truth_file = truth_file
-        self.rtsp_port = free_tcp_port()
-        self.mavlink_port = free_udp_port()
-        self.truth_port = free_udp_port()
-        self.proc: subprocess.Popen[str] | None = None
-        self.stdout: list[str] = []
-        self._stderr: list[str] = []
+        self.child = SharedSim(str(self.scenario_path), fps=fps, truth_path=truth_file, frames_log=frames_log)
 
     @property
     def rtsp_url(self) -> str:
-        return f"rtsp://127.0.0.1:{self.rtsp_port}/live"
+        return self.child.endpoints.video_url
 
     @property
     def mavlink_url(self) -> str:
         """The GCS's MAVSDK URL (it listens; the simulator sends)."""
-        return f"udpin://127.0.0.1:{self.mavlink_port}"
+        return self.child.endpoints.mavlink_url
 
     @property
     def truth_url(self) -> str:
-        return f"udp://127.0.0.1:{self.truth_port}"
+        return self.child.endpoints.truth_url
 
-    def command(self) -> list[str]:
-        return [
-            sys.executable, "-c", "import sys; from sim.cli import main; sys.exit(main())",
-            "--scenario", str(self.scenario_path), "--mavlink", f"udpout:127.0.0.1:{self.mavlink_port}",
-            "--rtsp-port", str(self.rtsp_port), "--truth-udp", f"127.0.0.1:{self.truth_port}",
-            "--fps", str(self.fps),
-            *(["--truth", str(self.truth_file)] if self.truth_file is not None else []),
-            *(["--frames-log", str(self.frames_log)] if self.frames_log is not None else []),
-        ]  # fmt: skip
-
-    def start(self, timeout_s: float = 30.0) -> SimProcess:
-        """Start tar-sim; wait until it printed its truth line (every part is up). Raises SimProcessError."""
-        if self.running:
-            return self
-        self.stdout, self._stderr = [], []
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen(
-            self.command(), cwd=REPO, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE
-        )
-        ready = threading.Event()
-        threading.Thread(target=self._pump, args=(self.proc.stdout, self.stdout, ready), daemon=True).start()
-        threading.Thread(target=self._pump, args=(self.proc.stderr, self._stderr, None), daemon=True).start()
-        deadline = time.monotonic() + timeout_s
-        while not ready.wait(0.1):
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.stop()
-                raise SimProcessError(f"tar-sim did not start: {self.stderr_tail()}")
-        return self
-
-    @staticmethod
-    def _pump(stream: Any, into: list[str], ready: threading.Event | None) -> None:
-        for line in stream:
-            into.append(line.rstrip("\n"))
-            if ready is not None and line.startswith("truth: "):
-                ready.set()
-
-    def stderr_tail(self, lines: int = 8) -> str:
-        return " | ".join(self._stderr[-lines:]) or "(no stderr)"
+    @property
+    def proc(self) -> subprocess.Popen[str] | None:
+        return self.child.proc
 
     @property
     def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
+        return self.child.running
+
+    def start(self, timeout_s: float = 30.0) -> SimProcess:
+        """Start tar-sim and wait until every part is up. Raises SimStartError."""
+        self.child.start(timeout_s)
+        return self
+
+    def stderr_tail(self, lines: int = 8) -> str:
+        return self.child.last_words(lines)
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
-        """SIGTERM, wait, then SIGKILL; returns the exit code (None if it was not started)."""
-        proc, self.proc = self.proc, None
-        if proc is None:
-            return None
-        return end_process(proc, signal.SIGTERM, timeout_s)
+        """SIGTERM, wait, then SIGKILL; returns the exit code (None if it was not running)."""
+        return self.child.stop(timeout_s)
 
     def kill(self) -> None:
         """SIGKILL: the abrupt loss of video, link and truth at once."""
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5.0)
-        self.proc = None
+        self.child.kill()
 
     def gcs_settings(self, runs_dir: Path, **sections: dict[str, Any]) -> Settings:
         """Settings for a GCS talking to this simulator (takeoff 6 m; sections override, e.g. flight={})."""
@@ -194,7 +146,7 @@ class SimProcess:
         return path
 
     def close(self) -> None:
-        self.stop()
+        self.child.close()
         self._tmp.cleanup()
 
     def __enter__(self) -> SimProcess:
@@ -236,7 +188,7 @@ class GcsProcess:
         return ["tar-gcs", "tar-token." + self.token.encode().hex()]
 
     def start(self, timeout_s: float = 60.0) -> GcsProcess:
-        """Start the server; raise SimProcessError (with its output) when /api/status does not answer."""
+        """Start the server; raise GcsProcessError (with its output) when /api/status does not answer."""
         import httpx
 
         cmd = [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main())", "serve",
@@ -258,7 +210,7 @@ class GcsProcess:
             time.sleep(0.2)
         tail = " | ".join(self.output[-10:])
         self.stop()
-        raise SimProcessError(f"tar-gcs serve did not answer on {self.url}: {tail}")
+        raise GcsProcessError(f"tar-gcs serve did not answer on {self.url}: {tail}")
 
     def stop(self, timeout_s: float = 20.0) -> int | None:
         """SIGINT (uvicorn's graceful shutdown: the lifespan stops the mission), then SIGKILL."""

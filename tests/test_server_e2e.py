@@ -24,8 +24,10 @@ import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from mavudp.link import free_udp_port
 from server.evaluation.records import load_run
-from tests.sim_process import GcsProcess, SimProcess, free_tcp_port, free_udp_port
+from server.evaluation.sim_process import free_tcp_port
+from tests.sim_process import GcsProcess, SimProcess
 
 pytestmark = pytest.mark.slow
 

@@ -1,9 +1,6 @@
-"""Headless flights: the simulator as a child process, and the steps `tar-gcs fly` and `tar-gcs eval` share.
+"""Headless flights: the steps `tar-gcs fly` and `tar-gcs eval` share.
 
-`SimProcess` starts `tar-sim` (python -m sim.cli) on free ports (MAVLink and truth UDP, RTSP port 0), reads
-its endpoints from its start-up lines and stops it with SIGTERM (then SIGKILL) on exit, errors and Ctrl-C.
-The child runs in its own session (a Ctrl-C reaches only the GCS, which lands first and then stops the
-simulator) and, on Linux, gets SIGTERM when the GCS process dies (PR_SET_PDEATHSIG), so none is left behind.
+The simulator runs as a child process: server.evaluation.sim_process.SimProcess.
 
 The flight steps drive a started server.mission.Mission through its public actions: wait until the link,
 video (and truth) are up, take off, give the query and wait for `tracking`, engage and follow, STOP
@@ -16,151 +13,18 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import signal
-import subprocess
-import sys
-import threading
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
-from mavudp.link import free_udp_port
+from server.evaluation.errors import EvalError, FollowEndedError
 from server.flight.offboard import SessionState
 from server.flight.types import FlightError, NedVelocityCommand
 from server.pipeline.errors import PipelineError
 from server.pipeline.types import Query, TrackStatus
 
 Progress = Callable[[str], None]
-
-
-class EvalError(RuntimeError):
-    """The simulator or a flight step failed. The message is one clear line."""
-
-
-class FollowEndedError(EvalError):
-    """The follow ended before its duration (watchdog, geofence, link, takeover); the vehicle is in Hold.
-
-    Attributes:
-        folder: the run folder recorded up to then (it can still be scored).
-    """
-
-    def __init__(self, message: str, folder: Path) -> None:
-        super().__init__(message)
-        self.folder = folder
-
-
-def end_process(proc: subprocess.Popen, sig: int, timeout_s: float) -> int | None:
-    """Send `sig` to a running child, wait up to timeout_s, then SIGKILL; returns its exit code."""
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5.0)
-    return proc.returncode
-
-
-@dataclass(frozen=True)
-class SimEndpoints:
-    """How the GCS reaches a running simulator: RTSP URL, MAVSDK URL, truth URL (udp://HOST:PORT)."""
-
-    video_url: str
-    mavlink_url: str
-    truth_url: str
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    with contextlib.suppress(Exception):
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
-class SimProcess:
-    """`tar-sim --scenario NAME` as a child process on free ports.
-
-    Args:
-        scenario: scenario name (configs/scenarios) or YAML path.
-        log_path: file that gets the simulator's stdout and stderr (default: discarded).
-        fps: render and truth rate, Hz.
-        camera: tar-sim's camera: "sensor" (a real camera's effects, its default) or "clean".
-        truth_path: tar-sim also writes every frame's truth record here (JSONL, from its first frame: the
-            query phase too, which the run record, started at engage, does not hold).
-        template_path: tar-sim writes a picture of its target here before it starts (`--template`: the
-            texture rotated and rescaled, not a frame crop), for a template query.
-    """
-
-    def __init__(
-        self, scenario: str, *, log_path: Path | None = None, fps: float = 30.0, camera: str = "sensor",
-        truth_path: Path | None = None, template_path: Path | None = None,
-    ) -> None:  # fmt: skip
-        self.scenario, self.log_path, self.fps, self.camera = scenario, log_path, fps, camera
-        self.truth_path, self.template_path = truth_path, template_path
-        self.proc: subprocess.Popen[str] | None = None
-        self.lines: list[str] = []
-        self._log: IO[str] | None = None
-        self._reader: threading.Thread | None = None
-
-    def start(self, timeout_s: float = 40.0) -> SimEndpoints:
-        """Start the simulator and wait for its endpoints. Raises EvalError when it fails or hangs."""
-        mav, truth = free_udp_port(), free_udp_port()
-        cmd = [sys.executable, "-m", "sim.cli", "--scenario", self.scenario, "--fps", f"{self.fps:g}",
-               "--mavlink", f"udpout:127.0.0.1:{mav}", "--rtsp-port", "0",
-               "--truth-udp", f"127.0.0.1:{truth}", "--camera", self.camera]  # fmt: skip
-        if self.truth_path is not None:
-            cmd += ["--truth", str(self.truth_path)]
-        if self.template_path is not None:
-            cmd += ["--template", str(self.template_path)]
-        if self.log_path is not None:
-            self.log_path.parent.mkdir(parents=True, exist_ok=True)
-            self._log = open(self.log_path, "w", encoding="utf-8")  # noqa: SIM115 (closed in stop())
-        preexec = _die_with_parent if sys.platform.startswith("linux") else None
-        self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=self._log or subprocess.DEVNULL, text=True,
-            start_new_session=True, preexec_fn=preexec,
-        )  # fmt: skip
-        self._reader = threading.Thread(target=self._read, name="tar-sim-stdout", daemon=True)
-        self._reader.start()
-        deadline = time.monotonic() + timeout_s
-        while not any(line.startswith("truth:") for line in self.lines):
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                why = f"exited with {self.proc.returncode}" if self.proc.poll() is not None else "hung"
-                last = next((ln for ln in reversed(self.lines) if ln.strip()), "")
-                self.stop()
-                raise EvalError(f"tar-sim {why} while starting scenario {self.scenario!r}: {last}".strip())
-            time.sleep(0.05)
-        video = next(ln.split(": ", 1)[1] for ln in self.lines if ln.startswith("video:"))
-        return SimEndpoints(video.strip(), f"udpin://127.0.0.1:{mav}", f"udp://127.0.0.1:{truth}")
-
-    def _read(self) -> None:
-        assert self.proc is not None
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-            if self._log is not None and not self._log.closed:
-                self._log.write(line)
-                self._log.flush()
-
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        """SIGTERM, wait, SIGKILL if needed. Idempotent. Returns the exit code (None if never started)."""
-        proc = self.proc
-        if proc is None:
-            return None
-        end_process(proc, signal.SIGTERM, timeout_s)
-        if self._reader is not None:
-            self._reader.join(2.0)
-        if self._log is not None:
-            self._log.close()
-        return proc.returncode
-
-    def __enter__(self) -> SimProcess:
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        self.stop()
 
 
 # ---------------------------------------------------------------------------------------- flight steps

@@ -32,6 +32,7 @@ import yaml
 
 from server.evaluation import runner
 from server.evaluation.report import CENSOR_VISIBLE_S, write_report
+from server.evaluation.sim_process import SimEndpoints, SimProcess
 from server.eventlog import add_handler, level_from_env
 from server.pipeline.types import Box, Click, Query, Template
 
@@ -127,7 +128,7 @@ def read_template(path: Path) -> Template:
     """The template picture tar-sim wrote (`--template`, sim/template.py) as a Template query.
 
     Raises:
-        runner.EvalError: the file is missing or not a picture.
+        EvalError: the file is missing or not a picture.
     """
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
@@ -150,7 +151,7 @@ def truth_query(
 
 
 # ---------------------------------------------------------------------------------------- one run
-def eval_settings(ep: runner.SimEndpoints, scenario: dict[str, Any], runs_dir: Path, config: str | None):
+def eval_settings(ep: SimEndpoints, scenario: dict[str, Any], runs_dir: Path, config: str | None):
     """Settings for the GCS against this simulator (camera tilt from the scenario, EVAL_FLIGHT)."""
     from server.settings import load_settings
 
@@ -212,7 +213,7 @@ async def run_case(
     template_path = out_dir / "template.png" if wants_template else None  # tar-sim writes it
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
     t0 = time.time()
-    sim_process = runner.SimProcess(
+    sim_process = SimProcess(
         scenario, log_path=out_dir / "sim.log", camera=camera, truth_path=out_dir / "sim_truth.jsonl",
         template_path=template_path,
     )  # fmt: skip
