@@ -204,7 +204,7 @@ def image_status(
     else:
         w, h = frame_size
         cx, cy = (box.x0 + box.x1) / 2.0, (box.y0 + box.y1) / 2.0
-        radius = max(box.x1 - box.x0, box.y1 - box.y0) / 2.0 / w
+        radius = max(box.width, box.height) / 2.0 / w
         vals = [cx / w, cy / h, radius, box.x0 / w, box.y0 / h, box.x1 / w, box.y1 / h]
     shown = mode if status != mav.CAMERA_TRACKING_STATUS_FLAGS_IDLE else mav.CAMERA_TRACKING_MODE_NONE
     return mav.MAVLink_camera_tracking_image_status_message(

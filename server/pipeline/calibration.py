@@ -188,7 +188,7 @@ def negative_boxes(box: Box, width: int, height: int, seed: int, away: int = 8) 
     Returns:
         Boxes at least half inside the frame, clipped to it.
     """
-    bw, bh = max(box.x1 - box.x0, 2.0), max(box.y1 - box.y0, 2.0)
+    bw, bh = max(box.width, 2.0), max(box.height, 2.0)
     cx, cy = box.center
     centres = [
         (cx + RING_OFFSET * bw * dx, cy + RING_OFFSET * bh * dy)
@@ -213,7 +213,7 @@ def negative_boxes(box: Box, width: int, height: int, seed: int, away: int = 8) 
     for x, y in centres:
         b = Box(x - bw / 2, y - bh / 2, x + bw / 2, y + bh / 2)
         c = b.clipped(width, height)
-        if c.x1 - c.x0 >= 2 and c.y1 - c.y0 >= 2 and c.area >= 0.5 * b.area:
+        if c.width >= 2 and c.height >= 2 and c.area >= 0.5 * b.area:
             out.append(c)
     return out
 

@@ -27,7 +27,7 @@ def size_consistent(
 ) -> bool:
     """Whether `box`'s area is within ratio_max (either way) of any reference (w, h) (True without one) and
     at most `max_area_px`."""
-    area = max(box.x1 - box.x0, 1.0) * max(box.y1 - box.y0, 1.0)
+    area = max(box.width, 1.0) * max(box.height, 1.0)
     if area > max_area_px:
         return False
     if not size_refs:

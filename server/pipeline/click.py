@@ -48,7 +48,7 @@ def click_mask(segmenter: Any, emb: Any, x: float, y: float, width: int, height:
         prompt = _square(x, y, CLICK_BOX_FRAC * short, width, height)
         inside = _prompted(segmenter, emb, x, y, prompt, width, height)
         return inside if inside is not None else Mask(prompt.mask(width, height), 0.0)
-    side = max(box.x1 - box.x0, box.y1 - box.y0)
+    side = max(box.width, box.height)
     if side < CLICK_SMALL_FRAC * short:
         prompt = _square(x, y, CLICK_GROW * side, width, height)
         whole = _prompted(segmenter, emb, x, y, prompt, width, height)

@@ -173,7 +173,7 @@ class Detector:
         if self.segmenter is None:
             return None
         clipped = box.clipped(frame.width, frame.height)
-        if clipped.x1 - clipped.x0 < 1 or clipped.y1 - clipped.y0 < 1:
+        if clipped.width < 1 or clipped.height < 1:
             return None
         return self.segmenter.box(self._embedding(frame), clipped)
 

@@ -209,7 +209,7 @@ class GeometryMatcher:
         quad = cv2.perspectiveTransform(corners[None].astype(np.float32), hom)[0].astype(np.float32)
         lo, hi = quad.min(axis=0), quad.max(axis=0)
         box = Box(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])).clipped(fw, fh)
-        if box.x1 - box.x0 < 1 or box.y1 - box.y0 < 1:
+        if box.width < 1 or box.height < 1:
             return None
         p_lo, p_hi = inl_dst.min(axis=0) / scale, inl_dst.max(axis=0) / scale
         part = Box(x0 + float(p_lo[0]), y0 + float(p_lo[1]), x0 + float(p_hi[0]), y0 + float(p_hi[1]))

@@ -236,7 +236,7 @@ def background_z(detector: Detector, frame: Frame, box: Box, query: np.ndarray) 
     Returns:
         The z-score, or None with fewer than MIN_WINDOWS windows (the box leaves too little frame).
     """
-    w, h = box.x1 - box.x0, box.y1 - box.y0
+    w, h = box.width, box.height
     xs = _steps(frame.width, w)
     ys = _steps(frame.height, h)
     wins = [Box(x, y, x + w, y + h) for y in ys for x in xs]

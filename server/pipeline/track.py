@@ -196,7 +196,7 @@ class BoxTracker:
         """
         h, w = image.shape[:2]
         b = box.clipped(w, h)
-        if b.x1 - b.x0 < 2 or b.y1 - b.y0 < 2:
+        if b.width < 2 or b.height < 2:
             raise TrackerError(f"cannot track an empty box {box.as_list()} in a {w}x{h} frame")
         self._offset = (0.0, 0.0)
         if self._ego is not None:
@@ -243,7 +243,7 @@ class BoxTracker:
         clipped = raw.clipped(w, h)
         self.failure = self._implausible(raw, clipped)
         ok = self.failure is None
-        if clipped.x1 - clipped.x0 < 1 or clipped.y1 - clipped.y0 < 1:
+        if clipped.width < 1 or clipped.height < 1:
             self.failure = "box left the frame"
             return False, None
         self._box = clipped
@@ -264,7 +264,7 @@ class BoxTracker:
 
     def _set_scale(self, w: int, h: int, b: Box) -> None:
         """Choose the frame scale for box b in a w x h frame (CSRT: nudged to an FFT-friendly grid)."""
-        s0 = min(1.0, self.max_side_px / max(b.x1 - b.x0, b.y1 - b.y0))
+        s0 = min(1.0, self.max_side_px / max(b.width, b.height))
         steps = 16 if self.kind == "csrt" else 1
         for k in range(steps):
             self._apply_scale(w, h, s0 * (1.0 - _MAX_SHRINK * k / max(1, steps - 1)))
@@ -280,7 +280,7 @@ class BoxTracker:
 
     def _implausible(self, raw: Box, clipped: Box) -> str | None:
         """Why a box is not a track (one line), None when it is plausible."""
-        bw, bh = raw.x1 - raw.x0, raw.y1 - raw.y0
+        bw, bh = raw.width, raw.height
         if bw < self.min_side_px or bh < self.min_side_px:
             return f"box side under {self.min_side_px:g} px"
         if max(bw / bh, bh / bw) > self.max_aspect:
@@ -290,7 +290,7 @@ class BoxTracker:
         return None
 
     def _maybe_rescale(self, image: np.ndarray, box: Box) -> None:
-        side = max(box.x1 - box.x0, box.y1 - box.y0) * self._scale
+        side = max(box.width, box.height) * self._scale
         if side > 2 * self.max_side_px or (self._scale < 1.0 and side < self.max_side_px / 2):
             self.init(image, box)
 
@@ -354,7 +354,7 @@ class BoxTracker:
 def _window_outside(b: Box, w: int, h: int, padding: float = CSRT_PADDING) -> float:
     """How far (px) the box's search window (padding/2 box sides beyond each edge) reaches out of a
     w x h frame, 0 when inside."""
-    px, py = 0.5 * padding * (b.x1 - b.x0), 0.5 * padding * (b.y1 - b.y0)
+    px, py = 0.5 * padding * b.width, 0.5 * padding * b.height
     return max(0.0, px - b.x0, py - b.y0, b.x1 + px - w, b.y1 + py - h)
 
 

@@ -68,7 +68,7 @@ class Box:
         vals = (self.x0, self.y0, self.x1, self.y1)
         if not all(np.isfinite(v) for v in vals):
             raise QueryError(f"box {list(vals)} has a non-finite coordinate")
-        if self.x1 - self.x0 < 2 or self.y1 - self.y0 < 2:
+        if self.width < 2 or self.height < 2:
             raise QueryError(f"box {list(vals)} is empty (needs x1 > x0 and y1 > y0, at least 2 px)")
         if self.x1 <= 0 or self.y1 <= 0 or self.x0 >= width or self.y0 >= height:
             raise QueryError(f"box {list(vals)} lies outside the {width}x{height} frame")
@@ -84,7 +84,7 @@ class Box:
 
     def grown(self, frac: float) -> Box:
         """The box grown by `frac` of its width/height on each side (negative: shrunk), same centre."""
-        dx, dy = frac * (self.x1 - self.x0), frac * (self.y1 - self.y0)
+        dx, dy = frac * self.width, frac * self.height
         return Box(self.x0 - dx, self.y0 - dy, self.x1 + dx, self.y1 + dy)
 
     def mask(self, width: int, height: int) -> np.ndarray:
@@ -96,12 +96,22 @@ class Box:
         return m
 
     @property
+    def width(self) -> float:
+        """x1 - x0, px (negative for an inverted box; `area` counts it as empty)."""
+        return self.x1 - self.x0
+
+    @property
+    def height(self) -> float:
+        """y1 - y0, px."""
+        return self.y1 - self.y0
+
+    @property
     def center(self) -> tuple[float, float]:
         return ((self.x0 + self.x1) / 2.0, (self.y0 + self.y1) / 2.0)
 
     @property
     def area(self) -> float:
-        return max(0.0, self.x1 - self.x0) * max(0.0, self.y1 - self.y0)
+        return max(0.0, self.width) * max(0.0, self.height)
 
 
 @dataclass(frozen=True)
