@@ -7,11 +7,12 @@ from typing import Any
 from fastapi import APIRouter
 
 from server.api.deps import MissionDep
+from server.api.status_model import StatusResponse
 
 router = APIRouter(tags=["status"])
 
 
-@router.get("/api/status")
+@router.get("/api/status", response_model=StatusResponse)
 async def get_status(mission: MissionDep) -> dict[str, Any]:
     """The latest state snapshot: `vehicle`, `track`, `stream`, `offboard`, `viser_url` ..."""
     return mission.snapshot()

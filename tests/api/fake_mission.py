@@ -32,18 +32,31 @@ class FakeMission:
         self.stopped = True
 
     def snapshot(self) -> dict[str, Any]:
+        """A whole snapshot as the real one has it (server.api.status_model.StatusResponse)."""
         return {
+            "t": 0.0,
             "vehicle": {
-                "connected": True,
-                "armed": False,
-                "flight_mode": "HOLD",
-                "in_air": False,
-                "position_ned": [0.0, 0.0, 0.0],
-                "battery": 99.0,
+                "connected": True, "armed": False, "flight_mode": "HOLD", "in_air": False,
+                "position_ned": [0.0, 0.0, 0.0], "velocity_ned_m_s": [0.0, 0.0, 0.0], "yaw_deg": 0.0,
+                "relative_alt_m": 0.0, "battery": 99.0, "gps_fix": "FIX_3D", "gps_satellites": 10,
+                "health_ok": True, "local_position_ok": True, "error": None,
             },
-            "track": {"state": "idle", "box": None, "score": None},
-            "stream": {"fps": 30.0, "latency_ms": 40.0, "connected": True, "width": 640, "height": 480},
-        }
+            "track": {
+                "state": "idle", "box": None, "score": None, "frame": None, "phase": "idle", "phase_s": None,
+                "settings": None, "redetections": 0, "outline": None, "latency_ms": {}, "error": None,
+                "models_ready": True,
+            },
+            "stream": {
+                "connected": True, "stale": False, "fps": 30.0, "latency_ms": 40.0, "dropped": 0,
+                "reconnects": 0, "age_s": 0.03, "error": None, "width": 640, "height": 480,
+            },
+            "offboard": {
+                "engaged": False, "state": "idle", "reason": None, "perception": "pipeline",
+                "command": {"forward_m_s": 0.0, "right_m_s": 0.0, "down_m_s": 0.0, "yawspeed_deg_s": 0.0},
+            },
+            "truth": None, "target_ground": None, "dtw": None, "run": {"id": None, "recording": False},
+            "viser_url": None, "events": [],
+        }  # fmt: skip
 
     async def set_target(self, query: Query, frame: int | None = None) -> None:
         if isinstance(query, Click | Box):
