@@ -94,7 +94,9 @@ class ResultsMixin:
             self._last_good = r.box  # the re-find's place and the search's size reference
             self._drop_tracker()
             self._confidence = None
-            if trusted and self._appearance is None:  # a click's object, as on its frame: the anchor
+            # A click's object as on its frame is the anchor (the operator's own view of the target, as a
+            # box's is); a picture's placement is a detection no check has verified yet: it has none.
+            if r.evidence == "operator" and self._appearance is None:
                 self._appearance = r.crop
             self._refind_stale(r, frame)
             return False
