@@ -28,9 +28,11 @@ $(VENV)/.numba-warm: $(STAMP) server/evaluation/dtw_numba.py
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 test: setup
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 	$(VENV)/bin/pytest
 
 run: setup
