@@ -27,23 +27,23 @@ class VisionSettings(Section):
     """Detection, tracking and re-detection."""
 
     redetect: RedetectLevel = RedetectLevel.AUTO
-    tracker: str = Field("csrt", pattern=r"^(csrt|kcf|medianflow|mosse)$")
+    tracker: str = Field(default="csrt", pattern=r"^(csrt|kcf|medianflow|mosse)$")
     proposals: str = "guided"
-    tau_frames: int = Field(10, ge=1, le=10_000)
-    memory_size: int = Field(32, ge=1, le=1024)
+    tau_frames: int = Field(default=10, ge=1, le=10_000)
+    memory_size: int = Field(default=32, ge=1, le=1024)
     # Detection's least similarity (acquisition from a template, `tar-gcs detect`). Block-9 DINO features
     # (pipeline/models.py): a picture of the object ~0.6 to it in a frame, other objects <= 0.4.
-    similarity_threshold: float = Field(0.5, ge=-1.0, le=1.0)
-    margin: float = Field(0.02, ge=0.0, le=1.0)
-    tracker_max_side_px: int = Field(64, ge=16, le=4096)
+    similarity_threshold: float = Field(default=0.5, ge=-1.0, le=1.0)
+    margin: float = Field(default=0.02, ge=0.0, le=1.0)
+    tracker_max_side_px: int = Field(default=64, ge=16, le=4096)
     # Take the camera's own jumps out of the fast path's tracker (server/pipeline/egomotion.py).
     tracker_stabilise: bool = True
     # Probabilities that a box holds the target, calibrated per target against negatives from its own
     # frames (server/pipeline/calibration.py; the meaning of each: server/pipeline/policy.py TrackPolicy).
-    loss_confidence: float = Field(0.5, gt=0.0, lt=1.0)
-    accept_confidence: float = Field(0.9, gt=0.0, lt=1.0)
-    floor_similarity: float = Field(0.3, ge=-1.0, le=1.0)
-    loss_checks: int = Field(2, ge=1, le=100)
+    loss_confidence: float = Field(default=0.5, gt=0.0, lt=1.0)
+    accept_confidence: float = Field(default=0.9, gt=0.0, lt=1.0)
+    floor_similarity: float = Field(default=0.3, ge=-1.0, le=1.0)
+    loss_checks: int = Field(default=2, ge=1, le=100)
     # A passed check refits the tracked box to SAM's mask of its object (TrackPolicy.refit_box). Off until
     # the paper suite has run with it: it adds a SAM embedding to every check.
     refit_box: bool = False
@@ -73,15 +73,15 @@ class ServerSettings(Section):
     """
 
     host: str = "127.0.0.1"
-    port: int = Field(8000, ge=1, le=65535)
+    port: int = Field(default=8000, ge=1, le=65535)
     viser_host: str = "127.0.0.1"
-    viser_port: int = Field(8081, ge=1, le=65535)
+    viser_port: int = Field(default=8081, ge=1, le=65535)
     token: str | None = None
     runs_dir: Path = Path("runs")
-    template_max_mpx: float = Field(40.0, gt=0.0, le=100.0)
-    max_video_clients: int = Field(8, ge=1, le=100)
-    fast_path_priority: int = Field(10, ge=0, le=20)
-    fast_path_realtime: int = Field(10, ge=0, le=99)
+    template_max_mpx: float = Field(default=40.0, gt=0.0, le=100.0)
+    max_video_clients: int = Field(default=8, ge=1, le=100)
+    fast_path_priority: int = Field(default=10, ge=0, le=20)
+    fast_path_realtime: int = Field(default=10, ge=0, le=99)
 
     @field_validator("viser_host")
     @classmethod
@@ -99,7 +99,7 @@ class ConnectionSettings(Section):
     # vehicle on the network needs its interface's address or udpin://0.0.0.0:14540, set per config.
     mavlink_url: str = "udpin://127.0.0.1:14540"
     truth_url: str | None = None
-    connect_timeout_s: float = Field(10.0, gt=0.0, le=120.0)
+    connect_timeout_s: float = Field(default=10.0, gt=0.0, le=120.0)
 
 
 class QgcSettings(Section):
@@ -117,7 +117,7 @@ class QgcSettings(Section):
 
     enabled: bool = False
     mavlink_url: str = "udpout:127.0.0.1:14550"
-    system_id: int = Field(1, ge=1, le=255)
+    system_id: int = Field(default=1, ge=1, le=255)
     video_uri: str | None = None
 
     @field_validator("mavlink_url")

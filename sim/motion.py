@@ -37,17 +37,17 @@ class MotionSpec(BaseModel):
 
     kind: MotionKind = "static"
     center: tuple[float, float] = (0.0, 0.0)
-    speed_m_s: float = Field(0.5, ge=0.0, le=20.0)
+    speed_m_s: float = Field(default=0.5, ge=0.0, le=20.0)
     heading_deg: float = 0.0
-    length_m: float = Field(10.0, gt=0.0, le=10_000.0)
-    amplitude_m: float = Field(2.0, ge=0.0, le=1_000.0)
-    wavelength_m: float = Field(8.0, gt=0.0, le=10_000.0)
-    radius_m: float = Field(3.0, gt=0.0, le=1_000.0)
-    go_s: float = Field(4.0, gt=0.0, le=3_600.0)
-    stop_s: float = Field(2.0, ge=0.0, le=3_600.0)
+    length_m: float = Field(default=10.0, gt=0.0, le=10_000.0)
+    amplitude_m: float = Field(default=2.0, ge=0.0, le=1_000.0)
+    wavelength_m: float = Field(default=8.0, gt=0.0, le=10_000.0)
+    radius_m: float = Field(default=3.0, gt=0.0, le=1_000.0)
+    go_s: float = Field(default=4.0, gt=0.0, le=3_600.0)
+    stop_s: float = Field(default=2.0, ge=0.0, le=3_600.0)
     phase_s: float = 0.0
     points: tuple[tuple[float, float], ...] = ()
-    accel_m_s2: float = Field(1.5, gt=0.0, le=50.0)
+    accel_m_s2: float = Field(default=1.5, gt=0.0, le=50.0)
 
     @model_validator(mode="after")
     def _polyline_points(self) -> MotionSpec:

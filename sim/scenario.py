@@ -31,8 +31,8 @@ class GroundSpec(_Spec):
     """The ground plane: a photographic texture tiled over a square of side `extent_m` centred on 0."""
 
     texture: GroundTexture = "grass"
-    tile_m: float = Field(4.0, gt=0.1, le=100.0)
-    extent_m: float = Field(100.0, gt=1.0, le=5_000.0)
+    tile_m: float = Field(default=4.0, gt=0.1, le=100.0)
+    extent_m: float = Field(default=100.0, gt=1.0, le=5_000.0)
     tint: tuple[float, float, float] | None = None
     outside_rgb: tuple[int, int, int] = (96, 88, 78)
 
@@ -46,13 +46,13 @@ class ElementSpec(_Spec):
     """
 
     kind: Literal["apriltag", "photo"] = "apriltag"
-    tag_id: int = Field(0, ge=0, le=586)
+    tag_id: int = Field(default=0, ge=0, le=586)
     photo: PhotoName = "coffee"
-    size_m: float = Field(0.6, gt=0.01, le=50.0)
+    size_m: float = Field(default=0.6, gt=0.01, le=50.0)
     motion: MotionSpec = Field(default_factory=MotionSpec)
     face_motion: bool = False
     yaw_deg: float = 0.0
-    hue_shift_deg: float = Field(0.0, ge=-180.0, le=180.0)
+    hue_shift_deg: float = Field(default=0.0, ge=-180.0, le=180.0)
 
 
 class OccluderSpec(_Spec):
@@ -65,13 +65,13 @@ class OccluderSpec(_Spec):
     """
 
     size_m: tuple[float, float] = (1.5, 1.5)
-    height_m: float = Field(2.0, gt=0.0, le=200.0)
+    height_m: float = Field(default=2.0, gt=0.0, le=200.0)
     texture: Literal["brick", "gravel", "grass", "plain"] = "brick"
     anchor: Literal["line_of_sight", "target"] = "line_of_sight"
-    start_s: float = Field(5.0, ge=0.0)
-    period_s: float = Field(15.0, ge=0.0)
-    sweep_s: float = Field(4.0, gt=0.0)
-    travel_m: float = Field(4.0, ge=0.0, le=1_000.0)
+    start_s: float = Field(default=5.0, ge=0.0)
+    period_s: float = Field(default=15.0, ge=0.0)
+    sweep_s: float = Field(default=4.0, gt=0.0)
+    travel_m: float = Field(default=4.0, ge=0.0, le=1_000.0)
     direction_deg: float = 90.0
 
     @model_validator(mode="after")
@@ -98,19 +98,19 @@ class SensorSpec(_Spec):
     `seed` seeds the noise (tar-sim --seed adds to it).
     """
 
-    exposure_ref_s: float = Field(0.004, gt=0.0, le=0.1)
-    exposure_max_s: float = Field(0.02, gt=0.0, le=0.2)
-    gain_max: float = Field(8.0, ge=1.0, le=64.0)
-    ae_target: float = Field(0.36, gt=0.05, lt=0.95)
-    ae_tau_s: float = Field(0.4, ge=0.0, le=10.0)
+    exposure_ref_s: float = Field(default=0.004, gt=0.0, le=0.1)
+    exposure_max_s: float = Field(default=0.02, gt=0.0, le=0.2)
+    gain_max: float = Field(default=8.0, ge=1.0, le=64.0)
+    ae_target: float = Field(default=0.36, gt=0.05, lt=0.95)
+    ae_tau_s: float = Field(default=0.4, ge=0.0, le=10.0)
     motion_blur: bool = True
-    readout_s: float = Field(0.025, ge=0.0, le=0.1)
-    full_well_e: float = Field(4000.0, gt=10.0, le=1e6)
-    read_noise_e: float = Field(4.0, ge=0.0, le=1000.0)
-    vignetting: float = Field(0.3, ge=0.0, lt=1.0)
-    distortion_k1: float = Field(0.0, ge=-0.3, le=0.3)
-    distortion_k2: float = Field(0.0, ge=-0.3, le=0.3)
-    seed: int = Field(0, ge=0)
+    readout_s: float = Field(default=0.025, ge=0.0, le=0.1)
+    full_well_e: float = Field(default=4000.0, gt=10.0, le=1e6)
+    read_noise_e: float = Field(default=4.0, ge=0.0, le=1000.0)
+    vignetting: float = Field(default=0.3, ge=0.0, lt=1.0)
+    distortion_k1: float = Field(default=0.0, ge=-0.3, le=0.3)
+    distortion_k2: float = Field(default=0.0, ge=-0.3, le=0.3)
+    seed: int = Field(default=0, ge=0)
 
     @model_validator(mode="after")
     def _exposures(self) -> SensorSpec:
@@ -131,16 +131,16 @@ class CameraSpec(_Spec):
     projected area is inside the image and not covered by an occluder.
     """
 
-    width: int = Field(640, ge=32, le=4096)
-    height: int = Field(480, ge=32, le=4096)
-    hfov_deg: float = Field(70.0, gt=5.0, lt=170.0)
-    tilt_deg: float = Field(-90.0, ge=-90.0, le=30.0)
+    width: int = Field(default=640, ge=32, le=4096)
+    height: int = Field(default=480, ge=32, le=4096)
+    hfov_deg: float = Field(default=70.0, gt=5.0, lt=170.0)
+    tilt_deg: float = Field(default=-90.0, ge=-90.0, le=30.0)
     grayscale: bool = False
-    noise_std: float = Field(2.0, ge=0.0, le=50.0)
+    noise_std: float = Field(default=2.0, ge=0.0, le=50.0)
     motion_blur: bool = False
-    exposure_s: float = Field(0.01, ge=0.0, le=0.2)
-    mount_down_m: float = Field(-0.1, ge=-2.0, le=2.0)
-    visible_min_fraction: float = Field(0.5, gt=0.0, le=1.0)
+    exposure_s: float = Field(default=0.01, ge=0.0, le=0.2)
+    mount_down_m: float = Field(default=-0.1, ge=-2.0, le=2.0)
+    visible_min_fraction: float = Field(default=0.5, gt=0.0, le=1.0)
     sky_rgb: tuple[int, int, int] = (186, 204, 222)
     sensor: SensorSpec = Field(default_factory=SensorSpec)
 
@@ -156,13 +156,13 @@ class CloudSpec(_Spec):
     `period_m` that tiles the ground, drifting at `speed_m_s` towards bearing `direction_deg`; under a
     cloud's centre the light falls to `brightness` of full sun."""
 
-    count: int = Field(6, ge=1, le=64)
-    size_m: float = Field(2.0, gt=0.1, le=100.0)
-    period_m: float = Field(30.0, gt=1.0, le=1000.0)
-    speed_m_s: float = Field(0.6, ge=0.0, le=30.0)
+    count: int = Field(default=6, ge=1, le=64)
+    size_m: float = Field(default=2.0, gt=0.1, le=100.0)
+    period_m: float = Field(default=30.0, gt=1.0, le=1000.0)
+    speed_m_s: float = Field(default=0.6, ge=0.0, le=30.0)
     direction_deg: float = 45.0
-    brightness: float = Field(0.4, ge=0.0, le=1.0)
-    seed: int = Field(0, ge=0)
+    brightness: float = Field(default=0.4, ge=0.0, le=1.0)
+    seed: int = Field(default=0, ge=0)
 
 
 class ShadeSpec(_Spec):
@@ -172,10 +172,10 @@ class ShadeSpec(_Spec):
 
     center: tuple[float, float] = (0.0, 0.0)
     direction_deg: float = 90.0
-    travel_m: float = Field(8.0, ge=0.0, le=1000.0)
-    speed_m_s: float = Field(0.5, ge=0.0, le=30.0)
-    softness_m: float = Field(0.4, gt=0.0, le=100.0)
-    brightness: float = Field(0.4, ge=0.0, le=1.0)
+    travel_m: float = Field(default=8.0, ge=0.0, le=1000.0)
+    speed_m_s: float = Field(default=0.5, ge=0.0, le=30.0)
+    softness_m: float = Field(default=0.4, gt=0.0, le=100.0)
+    brightness: float = Field(default=0.4, ge=0.0, le=1.0)
 
 
 class LightingSpec(_Spec):
@@ -184,7 +184,7 @@ class LightingSpec(_Spec):
 
     clouds: CloudSpec | None = None
     shade: ShadeSpec | None = None
-    min_brightness: float = Field(0.4, ge=0.0, le=1.0)
+    min_brightness: float = Field(default=0.4, ge=0.0, le=1.0)
 
 
 class WindSpec(_Spec):
@@ -192,9 +192,9 @@ class WindSpec(_Spec):
     `gust_std_m_s` per horizontal axis (a quarter vertically) with correlation time `gust_tau_s`."""
 
     mean_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_std_m_s: float = Field(1.0, ge=0.0, le=20.0)
-    gust_tau_s: float = Field(2.0, gt=0.0, le=600.0)
-    seed: int = Field(0, ge=0)
+    gust_std_m_s: float = Field(default=1.0, ge=0.0, le=20.0)
+    gust_tau_s: float = Field(default=2.0, gt=0.0, le=600.0)
+    seed: int = Field(default=0, ge=0)
 
 
 class VehicleStartSpec(_Spec):
@@ -204,8 +204,8 @@ class VehicleStartSpec(_Spec):
     simulated vehicle by name (e.g. MIS_TAKEOFF_ALT); `wind` (None: still air) blows on it.
     """
 
-    home_lat_deg: float = Field(47.397742, ge=-90.0, le=90.0)
-    home_lon_deg: float = Field(8.545594, ge=-180.0, le=180.0)
+    home_lat_deg: float = Field(default=47.397742, ge=-90.0, le=90.0)
+    home_lon_deg: float = Field(default=8.545594, ge=-180.0, le=180.0)
     home_alt_m: float = 488.0
     params: dict[str, float] = Field(default_factory=dict)
     wind: WindSpec | None = None

@@ -21,7 +21,7 @@ class ClickBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
     x: FiniteFloat = Field(description="pixel column in the camera frame")
     y: FiniteFloat = Field(description="pixel row in the camera frame")
-    frame: FrameIndex | None = Field(None, description=FRAME_DOC)
+    frame: FrameIndex | None = Field(default=None, description=FRAME_DOC)
 
 
 class BoxBody(BaseModel):
@@ -29,7 +29,7 @@ class BoxBody(BaseModel):
     box: Annotated[
         list[FiniteFloat], Field(min_length=4, max_length=4, description="[x0, y0, x1, y1] pixels")
     ]
-    frame: FrameIndex | None = Field(None, description=FRAME_DOC)
+    frame: FrameIndex | None = Field(default=None, description=FRAME_DOC)
 
 
 class ActionResult(BaseModel):

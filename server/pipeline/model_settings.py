@@ -29,11 +29,11 @@ class ModelSettings(BaseModel):
     dino_path: Path | None = None
     sam_encoder_path: Path | None = None
     sam_decoder_path: Path | None = None
-    threads: int | None = Field(None, ge=1, le=64)
+    threads: int | None = Field(default=None, ge=1, le=64)
     # How much nicer than the fast path the model threads run (Linux; server/pipeline/priority.py). Off by
     # default: measured (benchmarks/bench_load.py, docs/benchmarks.md), +5 did not raise the fast path's rate
     # (30 fps either way) and made model jobs 1.5x slower alone and 10x slower beside other busy programs.
-    nice: int = Field(0, ge=0, le=19)
-    dino_short_side_px: int = Field(336, ge=112, le=1008, multiple_of=14)
+    nice: int = Field(default=0, ge=0, le=19)
+    dino_short_side_px: int = Field(default=336, ge=112, le=1008, multiple_of=14)
     precision: Literal["int8", "fp32"] = "int8"
     process: bool = True
