@@ -8,16 +8,13 @@ path's thread.
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING
 
 from server.pipeline.policy import Phase
 from server.pipeline.quickfind import appearance_crop
+from server.pipeline.session_state import SessionState
 from server.pipeline.track import BoxTracker
 from server.pipeline.types import Box, Frame, RedetectLevel
 from server.pipeline.worker import Job, catch_up
-
-if TYPE_CHECKING:
-    from server.pipeline.session import TrackSession
 
 log = logging.getLogger("server.pipeline.session")
 
@@ -27,10 +24,10 @@ to now on the fast path; from further back the acquisition's catch-up carries it
 path never holds for more than ~15 tracker steps."""
 
 
-class QueriesMixin:
+class QueriesMixin(SessionState):
     """Starts, clears and drops targets (see the module docstring)."""
 
-    def _take_commands(self: TrackSession, frame: Frame) -> None:
+    def _take_commands(self, frame: Frame) -> None:
         with self._lock:
             pending, self._pending, at = self._pending, None, self._pending_at
             clear, self._clear_pending = self._clear_pending, False
@@ -53,6 +50,7 @@ class QueriesMixin:
             if tracker is None:  # too far back, a break or a tracker failure: the acquisition carries it
                 self._transition(Phase.ACQUIRING, f"{why}: tracked forward from there", frame)
             else:
+                assert tracker.box is not None  # _carry returns only a tracker that holds a box
                 self._start_tracker(frame, tracker.box, tracker)
                 self._confidence, job.catch_up = 1.0, False
                 done = "tracked forward to now" if lag else "tracking from the frame it was drawn on"
@@ -61,7 +59,7 @@ class QueriesMixin:
             self._transition(Phase.ACQUIRING, f"{type(first).__name__.lower()} query", frame)
         self._worker.submit(job)
 
-    def _carry(self: TrackSession, given: Frame, box: Box, frame: Frame) -> BoxTracker | None:
+    def _carry(self, given: Frame, box: Box, frame: Frame) -> BoxTracker | None:
         """A tracker started at `box` on the buffered frame `given` (this frame or an older one) and stepped
         to this one, on the fast path: the operator's box is tracked at once, not after the models. It
         holds the fast path for one tracker step per one or two frames of the backlog (at most
@@ -69,7 +67,7 @@ class QueriesMixin:
         tracker, _ = catch_up(self._new_tracker(), given, box, self._frames, self.catchup_steps, leave=0)
         return tracker if tracker is not None and tracker.box is not None else None
 
-    def _given_on(self: TrackSession, at: int | None, frame: Frame) -> Frame:
+    def _given_on(self, at: int | None, frame: Frame) -> Frame:
         """The buffered frame a query was given on, or `frame` (none given, it is this one, or it can no
         longer be reached continuously: then the query applies to the present frame)."""
         if at is None or at >= frame.index:
@@ -80,7 +78,7 @@ class QueriesMixin:
             return frame
         return given
 
-    def _take_lost(self: TrackSession, frame: Frame) -> None:
+    def _take_lost(self, frame: Frame) -> None:
         with self._lock:
             reason, self._lost_reason = self._lost_reason, None
         if reason is None:
@@ -99,7 +97,7 @@ class QueriesMixin:
         self._box, self._lost_frames = None, 0
         self._transition(Phase.LOST, f"track dropped: {reason}", frame)
 
-    def _await_acquisition(self: TrackSession, reason: str, frame: Frame) -> None:
+    def _await_acquisition(self, reason: str, frame: Frame) -> None:
         """A box query's tracker failed before its descriptors came: drop it, keep the acquisition in flight
         (same generation), which then searches the fresh frames."""
         self._tracker, self._box = None, None

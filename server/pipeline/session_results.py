@@ -8,26 +8,23 @@ file readable. Runs on the fast path's thread, like the rest of the session's st
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from server.pipeline.calibration import stands_out
 from server.pipeline.policy import TRACKED, Phase
 from server.pipeline.quickfind import refind_near
+from server.pipeline.session_state import SessionState
 from server.pipeline.types import Frame, Mask, RedetectLevel
 from server.pipeline.worker import Result
-
-if TYPE_CHECKING:
-    from server.pipeline.session import TrackSession
 
 log = logging.getLogger("server.pipeline.session")
 
 
-class ResultsMixin:
+class ResultsMixin(SessionState):
     """Applies finished jobs (see the module docstring)."""
 
-    def _apply_results(self: TrackSession, frame: Frame) -> Mask | None:
+    def _apply_results(self, frame: Frame) -> Mask | None:
         mask = None
         while self._worker.results:
             r = self._worker.results.popleft()
@@ -51,7 +48,7 @@ class ResultsMixin:
             mask = r.mask if adopted and r.mask is not None else mask
         return mask
 
-    def _on_acquired(self: TrackSession, r: Result, frame: Frame) -> bool:
+    def _on_acquired(self, r: Result, frame: Frame) -> bool:
         if r.box is None and r.original is None:
             self._reset_target()
             self._error = "acquisition found no object for the query"
@@ -100,7 +97,7 @@ class ResultsMixin:
             return False
         return self._adopt(r, frame)
 
-    def _refind_stale(self: TrackSession, r: Result, frame: Frame) -> None:
+    def _refind_stale(self, r: Result, frame: Frame) -> None:
         """An acquisition that could not be carried to now (its frame left the buffer, or a break): the
         target is looked for where it was, first, by its anchor beside the acquired box on this frame
         (quickfind.refind_near, no models); the tracker started there is the operator's target only once
@@ -119,13 +116,13 @@ class ResultsMixin:
         self.memory.mark(frame.index)
         self._transition(Phase.CONFIRMING, f"{stale}: re-found beside its box (ncc {hit[0]:.2f})", frame)
 
-    def _learn(self: TrackSession, r: Result) -> None:
+    def _learn(self, r: Result) -> None:
         """The hardest negatives of the acquisition's frame as look-alikes. Its own box is no positive: the
         memory was made from it, so it scores itself near 1 (0.99 live), far above any later view."""
         for sim, desc in r.hard:
             self.scores.add_distractor(desc, sim)
 
-    def _adopt(self: TrackSession, r: Result, frame: Frame) -> bool:
+    def _adopt(self, r: Result, frame: Frame) -> bool:
         """Take over a caught-up tracker (acquisition, search, check correction); never one across a gap."""
         assert r.tracker is not None
         new, ok, box = r.tracker, True, r.tracker.box
@@ -156,7 +153,7 @@ class ResultsMixin:
         self.memory.mark(frame.index)
         return True
 
-    def _on_check(self: TrackSession, r: Result, frame: Frame) -> bool:
+    def _on_check(self, r: Result, frame: Frame) -> bool:
         """Apply a check. Returns True when it re-centred the tracker on a detection."""
         if self._phase not in TRACKED or r.descriptor is None or r.score is None:
             return False
@@ -193,7 +190,7 @@ class ResultsMixin:
             self._lose(why, frame)
         return False
 
-    def _pass_check(self: TrackSession, r: Result, conf: float, frame: Frame) -> None:
+    def _pass_check(self, r: Result, conf: float, frame: Frame) -> None:
         assert r.descriptor is not None
         assert r.score is not None
         self._fails, self._confidence = 0, conf
