@@ -38,7 +38,9 @@ SMALL_MASK_PATCHES = 0.25
 class Model(Protocol):
     """What the describer needs of an ONNX model (runtime.OnnxModel provides it)."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
+
     inputs: tuple[TensorSpec, ...]
     outputs: tuple[TensorSpec, ...]
 
@@ -149,13 +151,12 @@ def check_dino(model: Model) -> _Interface:
     found = ", ".join(s.describe() for s in model.inputs) or "no inputs"
     named = [s for s in model.inputs if s.name in INPUT_NAMES]
     spec = named[0] if named else (model.inputs[0] if len(model.inputs) == 1 else None)
-    ok = spec is not None and len(spec.shape) == 4 and spec.fixed(1) in (3, None) and "float" in spec.dtype
-    if not ok:
+    if spec is None or not (len(spec.shape) == 4 and spec.fixed(1) in (3, None) and "float" in spec.dtype):
         raise ModelError(
             f"{model.name}: expected input 'input_image' or 'pixel_values' (1,3,H,W), found {found}"
         )
     fh, fw = spec.fixed(2), spec.fixed(3)
-    if (fh is None) != (fw is None) or (fh and (fh % PATCH_PX or fw % PATCH_PX)):
+    if (fh is None) != (fw is None) or (fh and fw is not None and (fh % PATCH_PX or fw % PATCH_PX)):
         raise ModelError(f"{model.name}: input {spec.describe()} needs H, W both dynamic or multiples of 14")
     tokens = [o for o in model.outputs if o.name in TOKEN_OUTPUT_NAMES and len(o.shape) == 3]
     tokens = tokens or [o for o in model.outputs if len(o.shape) == 3 and o.fixed(2)]

@@ -18,7 +18,7 @@ import time
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -297,8 +297,9 @@ class Detector:
         descs = np.stack([unit(feats.pool(m.mask)) for m in masks])
         scored = prop.assign(descs, queries, cont > self.same_object)
         self.last_timings_ms["score"] = (time.perf_counter() - t1) * 1e3
-        return [
-            Detection(masks[s.region].box(), masks[s.region], s.score, s.query, s.runner_up) for s in scored
+        return [  # every mask kept has area > 0 (above): its box() is never None
+            Detection(cast(Box, masks[s.region].box()), masks[s.region], s.score, s.query, s.runner_up)
+            for s in scored
         ]
 
     def _guided(self, frame: Frame, queries: np.ndarray) -> list[Mask]:

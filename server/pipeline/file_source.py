@@ -43,10 +43,11 @@ class FileSource(CloseOnExit):
         self._count = FrameCounter()
         self._error: str | None = None
         self.eof = False
-        if self._peek() is None:
+        first = self._peek()
+        if first is None:
             self._container.close()
             raise SourceError(f"cannot read video file {self.path}: no decodable video frame")
-        self._t0 = self._frame_time(self._pending[1], 0)
+        self._t0 = self._frame_time(first[1], 0)
 
     def _frame_time(self, frame: Any, index: int) -> float:
         return float(frame.time) if frame.time is not None else index / self.frame_rate

@@ -110,9 +110,9 @@ class GeometryMatcher:
         self.accept = float(accept)
         self._detectors: dict[str, cv2.Feature2D] = {}
         if has_sift and method in ("auto", "sift"):
-            self._detectors["sift"] = cv2.SIFT_create(nfeatures=self.max_keypoints)
+            self._detectors["sift"] = cv2.SIFT.create(nfeatures=self.max_keypoints)
         if method in ("auto", "orb") or not has_sift:
-            self._detectors["orb"] = cv2.ORB_create(nfeatures=self.max_keypoints)
+            self._detectors["orb"] = cv2.ORB.create(nfeatures=self.max_keypoints)
         self._current = "sift" if "sift" in self._detectors else "orb"
         self._slow_sift = 0  # SIFT frame extractions in a row over their budget
 
@@ -149,7 +149,7 @@ class GeometryMatcher:
         _check_image(image, "template")
         t0 = time.perf_counter()
         h, w = image.shape[:2]
-        corners = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
+        corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], dtype=np.float32)
         m8 = None
         if mask is not None:
             if mask.shape != (h, w):
@@ -234,7 +234,7 @@ class GeometryMatcher:
             if mask8 is not None:
                 mask8 = cv2.resize(mask8, size, interpolation=cv2.INTER_NEAREST)
         kps, desc = self._detectors[method].detectAndCompute(grey, mask8)
-        pts = np.float32([k.pt for k in kps]).reshape(-1, 2) / s
+        pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2) / s
         return KeySet(method, pts, desc if len(kps) else None)
 
     def _fit(
@@ -270,7 +270,7 @@ class GeometryMatcher:
         if k < 5:
             return None
         lo, hi = src[inl].min(axis=0), src[inl].max(axis=0)
-        support = np.float32([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+        support = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], dtype=np.float32)
         # Inliers on a line fix only part of a homography: they must span some of the object's area.
         hull = cv2.contourArea(cv2.convexHull(src[inl].astype(np.float32)))
         if hull < 0.01 * _signed_area(template.corners_xy.astype(np.float64)):

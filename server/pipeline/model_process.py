@@ -119,9 +119,10 @@ class ModelProcess:
             self._seq += 1
             seq = self._seq
             where = self._put_frame(job.frame)
-            wire = dataclasses.replace(
-                job, frame=None, cancelled=None, geometry=True if job.geometry is not None else None
-            )
+            # The wire copy leaves out the frame (it goes through shared memory) and the event; the child
+            # puts both back before the job runs.
+            geometry = True if job.geometry is not None else None
+            wire = dataclasses.replace(job, frame=None, cancelled=None, geometry=geometry)  # type: ignore[arg-type]
             live = {a: getattr(self, a) for a in LIVE_ATTRS}
             try:
                 self._conn.send(("job", seq, wire, where, policy, live))

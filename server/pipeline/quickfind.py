@@ -166,7 +166,7 @@ def quick_find(
         if tried is not None:
             tried.append(f"({x:.0f},{y:.0f}) ncc {ncc:.2f} match {score:.2f}")
         if score >= accept:
-            return QuickHit(box, score, ncc)
+            return QuickHit(box, score, ncc)  # type: ignore[arg-type]  # not weak: box is not None
     return None
 
 

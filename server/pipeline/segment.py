@@ -38,7 +38,9 @@ LABEL_BG, LABEL_FG, LABEL_BOX_TL, LABEL_BOX_BR, LABEL_PAD = 0, 1, 2, 3, -1
 class Model(Protocol):
     """What the segmenter needs of an ONNX model (runtime.OnnxModel provides it)."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
+
     inputs: tuple[TensorSpec, ...]
     outputs: tuple[TensorSpec, ...]
 

@@ -186,7 +186,7 @@ class TemplateFinder:
         region = self.detector.describe_region(frame, geo.box)
         sim = float(np.max(query.encoding.queries() @ region.descriptor))
         mask = region.mask if region.mask is not None and region.box is not None else None
-        if mask is not None and iou(region.box, geo.box) < 0.5:  # type: ignore[arg-type]
+        if mask is not None and iou(region.box, geo.box) < 0.5:
             mask = None  # SAM segmented something else in the box (a part, a neighbour): no mask
         return TemplateAnswer(
             geo.box, geo.confidence, "geometry", reason + f"; {geo.extent} projected", mask, sim, geo

@@ -17,7 +17,7 @@ so `init` lowers the scale by up to 15% until the grid side is a product of 2, 3
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -46,11 +46,15 @@ _MAX_SHRINK = 0.15  # the most `init` lowers the scale to reach an FFT-friendly 
 
 
 CsrtOptions = Mapping[str, float | int | bool]
-"""Overrides of cv2.TrackerCSRT_Params fields by name (e.g. {"number_of_scales": 17}), for benchmarks."""
+"""Overrides of cv2.TrackerCSRT.Params fields by name (e.g. {"number_of_scales": 17}), for benchmarks."""
 
 
-def _csrt_params(colour: bool, options: CsrtOptions | None = None) -> object:
-    params = cv2.TrackerCSRT_Params()
+CvTracker = cv2.Tracker | cv2.legacy.Tracker
+"""An OpenCV tracker: CSRT and KCF (cv2.Tracker), MedianFlow and MOSSE (cv2.legacy.Tracker)."""
+
+
+def _csrt_params(colour: bool, options: CsrtOptions | None = None) -> cv2.TrackerCSRT.Params:
+    params = cv2.TrackerCSRT.Params()
     params.use_segmentation = False
     params.use_color_names = colour
     params.padding = CSRT_PADDING
@@ -65,11 +69,11 @@ def _csrt_params(colour: bool, options: CsrtOptions | None = None) -> object:
 
 # opencv-contrib 5.x: CSRT and KCF live in the main namespace, MedianFlow and MOSSE only in cv2.legacy.
 # A factory takes whether the frame has colour and the CSRT overrides (other kinds ignore them).
-_FACTORIES: dict[str, Callable[[bool, CsrtOptions | None], object]] = {
+_FACTORIES: dict[str, Callable[[bool, CsrtOptions | None], CvTracker]] = {
     "csrt": lambda colour, options: cv2.TrackerCSRT.create(_csrt_params(colour, options)),
     "kcf": lambda colour, options: cv2.TrackerKCF.create(),
-    "medianflow": lambda colour, options: cv2.legacy.TrackerMedianFlow_create(),
-    "mosse": lambda colour, options: cv2.legacy.TrackerMOSSE_create(),
+    "medianflow": lambda colour, options: cv2.legacy.TrackerMedianFlow.create(),
+    "mosse": lambda colour, options: cv2.legacy.TrackerMOSSE.create(),
 }
 TRACKER_KINDS = tuple(_FACTORIES)
 DEFAULT_MAX_SIDE_PX = {"csrt": 64, "kcf": 96, "medianflow": 96, "mosse": 96}
@@ -163,7 +167,7 @@ class BoxTracker:
         # stabilise: the target's grey patch in the view and its top-left x, y there
         self._patch: tuple[np.ndarray, int, int] | None = None
         self._inits = 0
-        self._tracker: object | None = None
+        self._tracker: CvTracker | None = None
         self._scale = 1.0
         self._size = (0, 0)  # (w, h) px of the frame the tracker sees
         self._sx = self._sy = 1.0  # exact per-axis factors of that frame (rounded sizes)
@@ -334,7 +338,9 @@ class BoxTracker:
             interp = cv2.INTER_LINEAR if self._scale > 0.5 else cv2.INTER_AREA
             view = cv2.resize(image, self._size, interpolation=interp)
         if self._offset != (0.0, 0.0):
-            m = np.float32([[1, 0, -self._offset[0] * self._sx], [0, 1, -self._offset[1] * self._sy]])
+            m = np.array(
+                [[1, 0, -self._offset[0] * self._sx], [0, 1, -self._offset[1] * self._sy]], dtype=np.float32
+            )
             view = cv2.warpAffine(view, m, self._size, borderMode=cv2.BORDER_REPLICATE)
         return view
 
@@ -345,7 +351,7 @@ class BoxTracker:
         x1, y1 = round(b.x1 * self._sx), round(b.y1 * self._sy)
         return x0, y0, max(2, x1 - x0), max(2, y1 - y0)
 
-    def _from_rect(self, rect: tuple[float, float, float, float]) -> Box:
+    def _from_rect(self, rect: Sequence[float]) -> Box:
         x, y, w, h = (float(v) for v in rect)
         box = Box(x / self._sx, y / self._sy, (x + w) / self._sx, (y + h) / self._sy)
         return self._shifted(box, 1.0)

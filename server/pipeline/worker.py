@@ -240,6 +240,7 @@ class Worker:
                 if self._stop:
                     return
                 job, self._slot, self._busy = self._slot, None, True
+                assert job is not None  # the wait ends on a job or a stop, and a stop returned
                 self._running = job
             t0 = time.perf_counter()
             try:
