@@ -67,7 +67,7 @@ class FollowController:
             return None
         f = self._settings.flight
         size = (out.frame.width, out.frame.height)
-        xyxy = tuple(box.as_list())
+        xyxy = box.as_tuple()
         stamp = out.frame.received_monotonic
         attitude = (tel.roll_deg, tel.pitch_deg) if f.attitude_compensation else None
         cmd = self._servo.update(xyxy, size, stamp, tel.relative_alt_m, attitude)

@@ -13,6 +13,7 @@ import contextlib
 import logging
 import time
 from collections import deque
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -280,11 +281,11 @@ class Mission:
         """The state every subscriber gets (see server.mission_state.snapshot)."""
         return snapshot(self)
 
-    async def states(self):  # type: ignore[no-untyped-def]
+    async def states(self) -> AsyncIterator[dict[str, Any]]:
         async for snap in self.state_hub.subscribe():
             yield snap
 
-    async def frames(self):  # type: ignore[no-untyped-def]
+    async def frames(self) -> AsyncIterator[tuple[dict[str, Any], bytes]]:
         async for item in self.video_hub.subscribe():
             yield item
 

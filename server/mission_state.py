@@ -128,7 +128,7 @@ class RunTracker:
                 row["target_d"])  # fmt: skip
         if all(isinstance(v, int | float) and math.isfinite(v) for v in vals):
             with self._lock:
-                self._truth.append(vals)  # type: ignore[arg-type]
+                self._truth.append(vals)
 
     def record_telemetry(self, tel: Telemetry) -> None:
         rec = self.recorder

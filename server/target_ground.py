@@ -59,7 +59,7 @@ class TargetGround:
         drone = (p.north_m, p.east_m, p.down_m)
         if not all(math.isfinite(v) for v in (*attitude, *drone)):
             return None
-        f, size, box = self.flight, (out.frame.width, out.frame.height), tuple(tr.box.as_list())
+        f, size, box = self.flight, (out.frame.width, out.frame.height), tr.box.as_tuple()
         with self._lock:
             before = self.tracker.latest
             est = self.tracker.update(

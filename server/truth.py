@@ -57,7 +57,7 @@ class TruthReceiver(asyncio.DatagramProtocol):
         host, port = parse_udp_url(url)
         loop = asyncio.get_running_loop()
         transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=(host, port))
-        self._transport = transport  # type: ignore[assignment]
+        self._transport = transport
 
     def close(self) -> None:
         if self._transport is not None:

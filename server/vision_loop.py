@@ -216,7 +216,8 @@ class VisionLoop:
         frames/s across the stretch; frames this loop skipped while busy were still received and counted
         in Frame.index, so one slow update here is not a break).
         """
-        stats = self.source.stats() if hasattr(self.source, "stats") else None
+        src = self.source
+        stats = src.stats() if src is not None and hasattr(src, "stats") else None
         reconnects = stats.reconnects if stats is not None else 0
         prev, self._prev = self._prev, (frame.index, frame.received_monotonic, reconnects)
         if prev is None or self.session is None:

@@ -319,7 +319,7 @@ class Renderer:
             return
         tw, th = quad.texture.size
         scale = 0.5 * (np.linalg.norm(uv[1] - uv[0]) / tw + np.linalg.norm(uv[3] - uv[0]) / th)
-        level = quad.texture.level_for(scale)
+        level = quad.texture.level_for(float(scale))
         tex = quad.texture.levels[level]
         lh, lw = tex.shape[:2]
         src = np.array([[-0.5, -0.5], [lw - 0.5, -0.5], [lw - 0.5, lh - 0.5], [-0.5, lh - 0.5]], np.float32)

@@ -118,7 +118,7 @@ class SimVehicle:
             raise SimVehicleError(f"bad parameter override: {exc}") from None
         self.mavlink_url, self.home, self.physics_hz, self.seed = mavlink_url, home, physics_hz, seed
         if wind is not None and not isinstance(wind, dynamics.WindGusts):
-            wind = dynamics.WindGusts(tuple(wind), seed=seed)
+            wind = dynamics.WindGusts(tuple(wind), seed=seed)  # type: ignore[arg-type]  # 3 floats, as typed
         self._wind_model = wind
         self.realtime = int(realtime)
         self._lock = threading.RLock()

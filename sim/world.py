@@ -185,6 +185,7 @@ class World:
     def _occluder_texture(self, spec: OccluderSpec) -> Texture:
         w_m, l_m = spec.size_m
         px = (max(8, round(96 * w_m)), max(8, round(96 * l_m)))
+        img: np.ndarray
         if spec.texture == "plain":
             img = np.full((px[1], px[0], 3), 70, np.uint8)
         else:

@@ -8,7 +8,7 @@ and so is the key of an unknown field (`extra_forbidden`: the client's own key i
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from fastapi import Request
@@ -42,7 +42,9 @@ def responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {code: {"model": ErrorBody, "description": _WHY[code]} for code in codes}
 
 
-def clean_errors(errors: Iterable[dict[str, Any]], prefix: Sequence[str | int] = ()) -> list[dict[str, Any]]:
+def clean_errors(
+    errors: Iterable[Mapping[str, Any]], prefix: Sequence[str | int] = ()
+) -> list[dict[str, Any]]:
     """FastAPI/pydantic error dicts -> [{loc, msg, type}] without the input, ctx or client-chosen keys."""
     out: list[dict[str, Any]] = []
     for e in errors:

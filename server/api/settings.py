@@ -55,7 +55,7 @@ def _patch_of(section: type[BaseModel]) -> type[BaseModel]:
     for name, field in section.model_fields.items():
         info = copy.copy(field)
         info.default = None
-        kind = field.annotation
+        kind: Any = field.annotation  # a type expression, made stricter and optional below
         if kind in (bool, int, float):  # JSON's own type only: no `false` taken for 0.0, no "2" for 2
             kind = Annotated[kind, Strict()]
         fields[name] = (kind | None, info)

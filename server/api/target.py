@@ -44,8 +44,8 @@ async def _apply(
         await mission.set_target(query, frame)
     except QueryError as exc:
         stream = mission.snapshot().get("stream") or {}
-        frame = (stream.get("width"), stream.get("height"))
-        raise invalid(_query_problem(query, frame)) from exc
+        size = (stream.get("width"), stream.get("height"))
+        raise invalid(_query_problem(query, size)) from exc
     except PipelineError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     return ActionResult(action=what, detail="query queued; watch track.state")

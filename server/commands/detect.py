@@ -67,7 +67,7 @@ def _detect(args: argparse.Namespace) -> dict:
 
     settings = load_settings(args.config)
     image = read_image(args.image, "image")
-    query = None
+    query: Click | Box | Template
     if args.click is not None:
         x, y = parse_numbers(args.click, 2, "--click")
         query = Click(x, y)

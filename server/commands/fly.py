@@ -127,7 +127,9 @@ async def _fly(settings: Any, query: Any, duration_s: float) -> int:
                 mission, say, truth=False, timeout_s=settings.connection.connect_timeout_s * 3
             )
             if isinstance(query, Box | Click):
-                query.validate(*mission.vision.frame_size)
+                size = mission.vision.frame_size
+                assert size is not None  # wait_ready returns once the first frame has come
+                query.validate(*size)
         except (runner.EvalError, PipelineError) as exc:
             raise BadInputError(str(exc)) from None
         try:

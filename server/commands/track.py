@@ -20,20 +20,23 @@ import contextlib
 import json
 import sys
 import time
-from collections import Counter
+from collections import defaultdict
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from server.pipeline.errors import PipelineError, QueryError, one_line
 
+if TYPE_CHECKING:
+    from server.pipeline.types import Query
+
 
 class _AppendQuery(argparse.Action):
     """Keeps --click/--box/--template in the order given, as (kind, text)."""
 
-    def __call__(self, parser, namespace, values, option_string=None) -> None:  # type: ignore[override]
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
         items = list(getattr(namespace, self.dest, None) or [])
         items.append((option_string.lstrip("-"), values))
         setattr(namespace, self.dest, items)
@@ -73,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _queries(args: argparse.Namespace, max_pixels: int) -> list[tuple[str, Any]]:
+def _queries(args: argparse.Namespace, max_pixels: int) -> list[Query]:
     from server.commands.detect import parse_numbers
     from server.pictures import read_picture_file
     from server.pipeline.types import Box, Click, Template
@@ -82,7 +85,7 @@ def _queries(args: argparse.Namespace, max_pixels: int) -> list[tuple[str, Any]]
         raise QueryError("give at least one query: --click X,Y, --box X0,Y0,X1,Y1 or --template IMAGE")
     if args.max_frames is not None and args.max_frames < 1:
         raise ValueError(f"--max-frames must be >= 1 (got {args.max_frames})")
-    out: list[Any] = []
+    out: list[Query] = []
     for kind, text in args.queries:
         if kind == "click":
             out.append(Click(*parse_numbers(text, 2, "--click")))
@@ -137,7 +140,7 @@ def _loop(
     """Feed frames to the session until the end, --max-frames or Ctrl-C; time per state in source s."""
     from server.pipeline.types import TrackStatus
 
-    in_state: Counter[str] = Counter()
+    in_state: defaultdict[str, float] = defaultdict(float)
     frames, last, state, frame = 0, None, None, first
     t_first = first.t
     try:

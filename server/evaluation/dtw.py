@@ -162,7 +162,7 @@ def _check_pair(a: np.ndarray, b: np.ndarray, backend: str) -> tuple[np.ndarray,
     if a2.shape[1] != b2.shape[1]:
         raise DTWInputError(f"a has d={a2.shape[1]} but b has d={b2.shape[1]}; both must be (n, d)")
     if backend == "numba":
-        return np.require(a2, requirements="CW"), np.require(b2, requirements="CW")  # one compiled type
+        return np.require(a2, requirements=("C", "W")), np.require(b2, requirements=("C", "W"))  # one type
     if a2.shape[1] == 1:
         return a2[:, 0], b2[:, 0]
     if a2.shape[1] == 2:
@@ -241,7 +241,9 @@ def _run_numba(a, b, w: int | None, limits: np.ndarray, keep: bool, cols: tuple 
     """_run on the compiled kernels; a and b are (n, d) float64."""
     n, m = len(a), len(b)
     bands = (*_band_offsets(n, m, w), *(cols or (np.zeros(n), np.full(n, m - 1))))
-    distance, path, full = _numba_kernels().run(a, b, bands, limits, keep, _MAX_KEPT_BYTES)
+    kernels = _numba_kernels()
+    assert kernels is not None  # _check_backend chose "numba" only with the kernels importable
+    distance, path, full = kernels.run(a, b, bands, limits, keep, _MAX_KEPT_BYTES)
     if full:
         raise _too_big(n, m, _MAX_KEPT_BYTES // 10**6)
     return distance, path

@@ -82,6 +82,9 @@ class Box:
     def as_list(self) -> list[float]:
         return [float(self.x0), float(self.y0), float(self.x1), float(self.y1)]
 
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return float(self.x0), float(self.y0), float(self.x1), float(self.y1)
+
     def grown(self, frac: float) -> Box:
         """The box grown by `frac` of its width/height on each side (negative: shrunk), same centre."""
         dx, dy = frac * (self.x1 - self.x0), frac * (self.y1 - self.y0)
