@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from server.flight.geofence import Geofence
 from server.flight.offboard import FlightEvent, Limits, OffboardSession
@@ -14,8 +15,14 @@ from server.pipeline.session import TrackSession
 from server.pipeline.source import FrameSource, open_source
 from server.settings import Settings
 
+if TYPE_CHECKING:
+    from server.pipeline.detector_like import DetectorLike
+    from server.pipeline.model_process import ModelProcess
 
-def build_track_session(settings: Settings, detector: object | None = None) -> TrackSession:
+
+def build_track_session(
+    settings: Settings, detector: DetectorLike | ModelProcess | None = None
+) -> TrackSession:
     """A TrackSession on the real models: `detector` when given, else loaded in their own process
     (`models.process`) or here. Raises ModelError."""
     built = detector is None  # a model process built here is the session's to close

@@ -7,11 +7,10 @@ Pixels: XYXY, x right, y down, on the job's frame.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from server.pipeline.calibration import negative_boxes, stands_out
+from server.pipeline.detector_like import DetectorLike
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.types import Box, Frame
 from server.pipeline.worker import Job
@@ -37,7 +36,7 @@ def size_consistent(
 
 
 def negatives(
-    detector: Any, frame: Frame, box: Box, query: np.ndarray, hard_above: float = float("inf")
+    detector: DetectorLike, frame: Frame, box: Box, query: np.ndarray, hard_above: float = float("inf")
 ) -> tuple[np.ndarray, list[tuple[float, np.ndarray]]]:
     """The calibration's negatives of the target at `box`: similarities (N,) of calibration.negative_boxes
     to `query` (Detector.match_in_box, as the target is scored), and, of the HARD_NEGATIVES highest, those
@@ -50,7 +49,7 @@ def negatives(
     return sims, [(float(sims[i]), detector.describe_box(frame, boxes[i])) for i in hardest]
 
 
-def acceptable(job: Job, detector: Any, box: Box, score: float, tried: list[str]) -> bool:
+def acceptable(job: Job, detector: DetectorLike, box: Box, score: float, tried: list[str]) -> bool:
     """Size and distractor tests of a search candidate whose similarity `score` reached job.accept."""
     where = [round(v) for v in box.as_list()]
     if not size_consistent(box, job.size_refs, job.size_ratio_max, job.max_area_px):

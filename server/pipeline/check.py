@@ -17,12 +17,12 @@ Pixels: XYXY, x right, y down, on the job's frame.
 from __future__ import annotations
 
 import logging
-from typing import Any
 
 import numpy as np
 
 from server.pipeline.calibration import stands_out
 from server.pipeline.candidates import acceptable, negatives
+from server.pipeline.detector_like import DetectorLike
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
 from server.pipeline.track import iou
@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 REFIT_IOU = 0.5  # a refit's box overlapping the tracked box this much is the same object (the usual match)
 
 
-def _appearance_drift(job: Job, detector: Any, own: float, policy: TrackPolicy) -> QuickHit | None:
+def _appearance_drift(job: Job, detector: DetectorLike, own: float, policy: TrackPolicy) -> QuickHit | None:
     """Where quickfind places the anchor clearly away from the tracked box, when that box (anchor
     correlation `own`) lost the target's look; None when it did not, or the anchor is nowhere better.
 
@@ -60,7 +60,7 @@ def _appearance_drift(job: Job, detector: Any, own: float, policy: TrackPolicy) 
 
 
 def _quick_elsewhere(
-    job: Job, detector: Any, own: float, score: float, policy: TrackPolicy
+    job: Job, detector: DetectorLike, own: float, score: float, policy: TrackPolicy
 ) -> QuickHit | None:
     """Where the anchor sits at a DINO peak away from the tracked box, when it fits there clearly better
     than in the box (anchor correlation `own`, DINO match `score`), by policy.drift_margin on both; else None.
@@ -106,7 +106,7 @@ def _box_holds(job: Job, result: Result, policy: TrackPolicy) -> bool:
     return True
 
 
-def _refit(job: Job, detector: Any, result: Result, policy: TrackPolicy) -> Result:
+def _refit(job: Job, detector: DetectorLike, result: Result, policy: TrackPolicy) -> Result:
     """`result` with the tracked box refitted to SAM's mask of the object in it (TrackPolicy.refit_box) when
     that mask's box is the same object (IoU >= REFIT_IOU with the tracked box) and holds the target as
     surely as a re-detection must (confidence >= policy.accept_confidence); else `result` as it
@@ -147,7 +147,7 @@ def _recentre(result: Result, box: Box, mask: Mask | None, score: float) -> Resu
     return result
 
 
-def run_check(job: Job, detector: Any, policy: TrackPolicy) -> Result:
+def run_check(job: Job, detector: DetectorLike, policy: TrackPolicy) -> Result:
     """The check (`_check`); then, with policy.refit_box, a box that passes it and was not moved is refitted
     to its object's mask (`_refit`)."""
     result = _check(job, detector, policy)
@@ -156,7 +156,7 @@ def run_check(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     return result
 
 
-def _check(job: Job, detector: Any, policy: TrackPolicy) -> Result:
+def _check(job: Job, detector: DetectorLike, policy: TrackPolicy) -> Result:
     """DINO-describe the tracked box (no SAM); look for the object elsewhere when the similarity map says so.
 
     The check costs one DINO pass. With `job.drift` (auto level), when the similarity map to it peaks

@@ -22,6 +22,7 @@ import numpy as np
 from server.pipeline.calibration import SIGMA_FLOOR
 from server.pipeline.candidates import acceptable, negatives, size_consistent
 from server.pipeline.check import run_check
+from server.pipeline.detector_like import DetectorLike
 from server.pipeline.geometry import GeoMatch
 from server.pipeline.memory import unit_mean
 from server.pipeline.policy import TrackPolicy
@@ -32,7 +33,7 @@ from server.pipeline.worker import Job, JobCancelledError, Result, checkpoint
 log = logging.getLogger(__name__)
 
 
-def run_job(job: Job, detector: Any, policy: TrackPolicy | None = None) -> Result:
+def run_job(job: Job, detector: DetectorLike, policy: TrackPolicy | None = None) -> Result:
     """Run one job with the detector (no tracker: a found box comes back with Result.follow set).
 
     Args:
@@ -48,7 +49,7 @@ def run_job(job: Job, detector: Any, policy: TrackPolicy | None = None) -> Resul
         return Result(job.kind, job.generation, job.frame.index, 0.0)
 
 
-def _run(job: Job, detector: Any, policy: TrackPolicy) -> Result:
+def _run(job: Job, detector: DetectorLike, policy: TrackPolicy) -> Result:
     checkpoint(job)
     if job.kind == "check":
         return run_check(job, detector, policy)
@@ -57,7 +58,7 @@ def _run(job: Job, detector: Any, policy: TrackPolicy) -> Result:
     return result
 
 
-def _pace_geometry(job: Job, detector: Any) -> None:
+def _pace_geometry(job: Job, detector: DetectorLike) -> None:
     """Tell the job's keypoint matcher what DINO's pass on a frame costs now: its SIFT budget follows it
     (GeometryMatcher.pace), so a busy machine, which slows both, does not turn SIFT off."""
     ms = getattr(detector, "last_timings_ms", {}).get("features")
@@ -65,7 +66,7 @@ def _pace_geometry(job: Job, detector: Any) -> None:
         job.geometry.pace(ms)
 
 
-def _search(job: Job, detector: Any) -> Result:
+def _search(job: Job, detector: DetectorLike) -> Result:
     """Re-detection: quickfind with the anchor first (no SAM), then, on a full pass, the detector.
 
     A candidate is taken when its size is plausible (size_consistent), its similarity reaches `job.accept`
@@ -140,7 +141,7 @@ def _template_features(job: Job, encodings: list[Any]) -> tuple[Any, ...]:
     )
 
 
-def _acquire(job: Job, detector: Any) -> Result:
+def _acquire(job: Job, detector: DetectorLike) -> Result:
     """Encode the queries on the job's frame; the first click/box gives the region, else detection.
 
     Besides the descriptors, the result carries the calibration's first samples on this frame: the found
@@ -156,9 +157,10 @@ def _acquire(job: Job, detector: Any) -> Result:
     located = [(i, e) for i, e in enumerate(encodings) if e.box is not None]
     geo = None if located else _geometric(job, templates)
     evidence = "operator" if located else "appearance"
+    box: Box  # every branch that goes on sets it
     if located:
         chosen, enc = located[0]
-        box, mask, score, original, region = enc.box, enc.mask, 1.0, enc.descriptor, None
+        box, mask, score, original, region = enc.box, enc.mask, 1.0, enc.descriptor, None  # type: ignore[assignment]  # located: a box
     elif geo is not None:  # a template's keypoints placed it: a probability, whatever DINO says
         chosen, box, mask, score, evidence = 0, geo.box, None, geo.confidence, "geometry"
         log.debug("acquisition of frame %d: a template's keypoints place it at %s (%d inliers, %s)",

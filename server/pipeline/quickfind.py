@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import cv2
 import numpy as np
 
+from server.pipeline.detector_like import DetectorLike
 from server.pipeline.track import iou
 from server.pipeline.types import Box, Frame
 
@@ -124,7 +124,7 @@ def ncc_at(image: np.ndarray, box: Box, appearance: np.ndarray, slack_px: int = 
 
 
 def quick_find(
-    detector: Any,
+    detector: DetectorLike,
     frame: Frame,
     query: np.ndarray,
     appearance: np.ndarray,
@@ -162,11 +162,11 @@ def quick_find(
             if tried is not None:
                 tried.append(f"({x:.0f},{y:.0f}) ncc {ncc:.2f}{'' if weak else ' (the tracked box)'}")
             continue
-        score = float(detector.match_in_box(frame, query, box))
+        score = float(detector.match_in_box(frame, query, box))  # type: ignore[arg-type]  # not weak: a box
         if tried is not None:
             tried.append(f"({x:.0f},{y:.0f}) ncc {ncc:.2f} match {score:.2f}")
         if score >= accept:
-            return QuickHit(box, score, ncc)  # type: ignore[arg-type]  # not weak: box is not None
+            return QuickHit(box, score, ncc)  # type: ignore[arg-type]  # not weak: a box
     return None
 
 

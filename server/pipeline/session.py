@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from server.pipeline.calibration import Calibration, ScoreModel
+from server.pipeline.detector_like import DetectorLike
 from server.pipeline.geometry import GeometryMatcher
 from server.pipeline.jobs import run_job
 from server.pipeline.memory import DescriptorMemory
@@ -60,7 +61,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
 
     def __init__(
         self,
-        detector: Any,
+        detector: DetectorLike | ModelProcess,
         *,
         redetect: RedetectLevel | str = RedetectLevel.AUTO,
         tracker: str = "csrt",
