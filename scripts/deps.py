@@ -129,7 +129,7 @@ LAYERS: tuple[Layer, ...] = (
         "eval-runs",
         5,
         "gcs",
-        tuple(f"{EVAL}.{m}" for m in ("runner", "suite", "hard")),
+        tuple(f"{EVAL}.{m}" for m in ("runner", "suite", "hard", "mission_like")),
         "evaluation orchestration: drives a Mission against tar-sim",
     ),
     Layer("api", 5, "gcs", ("server.api",), "FastAPI routers, thin, over the mission"),

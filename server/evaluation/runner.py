@@ -24,13 +24,17 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING
 
 from mavudp.link import free_udp_port
+from server.evaluation.mission_like import MissionLike
 from server.flight.offboard import SessionState
 from server.flight.types import FlightError, NedVelocityCommand
 from server.pipeline.errors import PipelineError
 from server.pipeline.types import Query, TrackStatus
+
+if TYPE_CHECKING:
+    from server.flight.vehicle import Vehicle
 
 Progress = Callable[[str], None]
 
@@ -173,7 +177,9 @@ async def wait_for(pred: Callable[[], bool], timeout_s: float, what: str, poll_s
         await asyncio.sleep(poll_s)
 
 
-async def wait_ready(mission: Any, progress: Progress, *, truth: bool, timeout_s: float = 60.0) -> None:
+async def wait_ready(
+    mission: MissionLike, progress: Progress, *, truth: bool, timeout_s: float = 60.0
+) -> None:
     """Wait for the vehicle link + health, the first video frame, the models (pipeline) and truth."""
     tel = mission.vehicle.telemetry
     await wait_for(lambda: tel().connected and tel().health_ok, timeout_s, "the vehicle link and health")
@@ -184,11 +190,12 @@ async def wait_ready(mission: Any, progress: Progress, *, truth: bool, timeout_s
             raise EvalError(mission.vision.model_error)
     if truth:
         await wait_for(lambda: mission.truth.count > 0, timeout_s, "the truth stream")
+    assert mission.vision.frame_size is not None  # waited for above
     w, h = mission.vision.frame_size
     progress(f"ready: vehicle connected, video {w}x{h}" + (", truth stream up" if truth else ""))
 
 
-async def take_off(mission: Any, progress: Progress, timeout_s: float = 60.0) -> None:
+async def take_off(mission: MissionLike, progress: Progress, timeout_s: float = 60.0) -> None:
     """Arm and take off to settings.flight.takeoff_alt_m; return once near it."""
     alt = mission.settings.flight.takeoff_alt_m
     await mission.flight("arm")
@@ -199,7 +206,7 @@ async def take_off(mission: Any, progress: Progress, timeout_s: float = 60.0) ->
     progress(f"airborne at {tel().relative_alt_m:.1f} m")
 
 
-async def give_query(mission: Any, query: Query, timeout_s: float = 30.0) -> None:
+async def give_query(mission: MissionLike, query: Query, timeout_s: float = 30.0) -> None:
     """Hand the query to the mission, retrying while the models load. Raises QueryError on a bad query."""
     deadline = time.monotonic() + timeout_s
     while True:
@@ -212,7 +219,7 @@ async def give_query(mission: Any, query: Query, timeout_s: float = 30.0) -> Non
             await asyncio.sleep(0.2)
 
 
-def is_tracking(mission: Any) -> bool:
+def is_tracking(mission: MissionLike) -> bool:
     out = mission.latest
     return bool(out and out.track and out.track.state is TrackStatus.TRACKING)
 
@@ -221,7 +228,7 @@ class SteadyTracking:
     """Polled: True once the mission has tracked the target without a break for hold_s (as an operator
     waits before engaging: a fresh tracker can still drop a target it locked a few frames ago)."""
 
-    def __init__(self, mission: Any, hold_s: float = 1.0) -> None:
+    def __init__(self, mission: MissionLike, hold_s: float = 1.0) -> None:
         self.mission, self.hold_s = mission, hold_s
         self._since: float | None = None
 
@@ -231,7 +238,7 @@ class SteadyTracking:
         return self._since is not None and now - self._since >= self.hold_s
 
 
-async def wait_steady_tracking(mission: Any, hold_s: float = 1.0, timeout_s: float = 30.0) -> None:
+async def wait_steady_tracking(mission: MissionLike, hold_s: float = 1.0, timeout_s: float = 30.0) -> None:
     """Wait until SteadyTracking(mission, hold_s) holds.
 
     Raises:
@@ -246,7 +253,7 @@ async def wait_steady_tracking(mission: Any, hold_s: float = 1.0, timeout_s: flo
     raise EvalError(f"tracking did not hold for {hold_s:g} s within {timeout_s:g} s")
 
 
-async def follow(mission: Any, duration_s: float, progress: Progress, every_s: float = 5.0) -> Path:
+async def follow(mission: MissionLike, duration_s: float, progress: Progress, every_s: float = 5.0) -> Path:
     """Wait for steady tracking, engage, follow for duration_s, then STOP (Hold). Returns the run folder.
 
     Raises:
@@ -272,7 +279,7 @@ async def follow(mission: Any, duration_s: float, progress: Progress, every_s: f
     return folder
 
 
-def _status_line(mission: Any, elapsed: float) -> str:
+def _status_line(mission: MissionLike, elapsed: float) -> str:
     snap = mission.snapshot()
     tr, dtw = snap["track"], snap.get("dtw") or {}
     line = f"t+{elapsed:4.0f} s  track {tr['state']:<11} redetections {tr['redetections']}"
@@ -285,7 +292,7 @@ def _status_line(mission: Any, elapsed: float) -> str:
     return line
 
 
-async def land(mission: Any, progress: Progress, timeout_s: float = 90.0) -> None:
+async def land(mission: MissionLike, progress: Progress, timeout_s: float = 90.0) -> None:
     """Land (leaving offboard first) and wait until the vehicle disarms."""
     tel = mission.vehicle.telemetry
     with contextlib.suppress(FlightError):
@@ -297,7 +304,7 @@ async def land(mission: Any, progress: Progress, timeout_s: float = 90.0) -> Non
     progress("landed and disarmed")
 
 
-async def land_safely(mission: Any, progress: Progress) -> None:
+async def land_safely(mission: MissionLike, progress: Progress) -> None:
     """After a failure: land if airborne; never raises (logs what failed through progress)."""
     try:
         if mission.vehicle.telemetry().armed:
@@ -308,7 +315,7 @@ async def land_safely(mission: Any, progress: Progress) -> None:
 
 # ---------------------------------------------------------------------------------------- approach (eval)
 async def approach(
-    mission: Any, step: Callable[[], Awaitable[bool]], timeout_s: float = 90.0, *, gain: float = 0.8
+    mission: MissionLike, step: Callable[[], Awaitable[bool]], timeout_s: float = 90.0, *, gain: float = 0.8
 ) -> None:
     """Fly over the target on the truth stream (NED velocity, offboard) until `await step()` is True.
 
@@ -345,7 +352,7 @@ async def approach(
     await _settle(v, yaw)
 
 
-async def _settle(v: Any, yaw: float, speed_m_s: float = 0.15, timeout_s: float = 3.0) -> None:
+async def _settle(v: Vehicle, yaw: float, speed_m_s: float = 0.15, timeout_s: float = 3.0) -> None:
     """Brake to a hover (an operator engages from a hover; braking tilts the unstabilised camera)."""
     await v.set_velocity_ned(NedVelocityCommand(yaw_deg=yaw))
     for _ in range(int(timeout_s / 0.05)):

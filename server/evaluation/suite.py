@@ -31,6 +31,7 @@ import cv2
 import yaml
 
 from server.evaluation import runner
+from server.evaluation.mission_like import MissionLike
 from server.evaluation.report import CENSOR_VISIBLE_S, write_report
 from server.eventlog import add_handler, level_from_env
 from server.pipeline.types import Box, Click, Query, Template
@@ -167,7 +168,9 @@ def eval_settings(ep: runner.SimEndpoints, scenario: dict[str, Any], runs_dir: P
     )
 
 
-async def _fly_case(mission: Any, modality: str, template: Query | None, duration_s: float, say) -> Path:
+async def _fly_case(
+    mission: MissionLike, modality: str, template: Query | None, duration_s: float, say: runner.Progress
+) -> Path:
     oracle = mission.perception == "oracle"
     await runner.wait_ready(mission, say, truth=True)
     await runner.take_off(mission, say)
@@ -175,11 +178,13 @@ async def _fly_case(mission: Any, modality: str, template: Query | None, duratio
     steady = runner.SteadyTracking(mission)  # keep flying over the target until the track holds
 
     async def step() -> bool:
+        size = mission.vision.frame_size
+        assert size is not None  # set at the first frame, which wait_ready waited for; never unset
         if oracle:
             rec = mission.truth.latest
-            return truth_query(rec, "box", mission.vision.frame_size) is not None
+            return truth_query(rec, "box", size) is not None
         if not given:
-            q = template or truth_query(mission.truth.latest, modality, mission.vision.frame_size)
+            q = template or truth_query(mission.truth.latest, modality, size)
             if q is not None:
                 await runner.give_query(mission, q)
                 given.append(q)
