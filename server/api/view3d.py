@@ -26,7 +26,7 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 from websockets.typing import Subprotocol
 
-from server.api.deps import Authorized, MissionDep, same_origin
+from server.api.deps import Authorized, MissionControl, MissionDep, same_origin
 from server.api.errors import responses
 
 router = APIRouter(tags=["view3d"])
@@ -46,7 +46,7 @@ def _cookie_ok(given: str | None, token: str) -> bool:
     return given is not None and hmac.compare_digest(given.encode(), cookie_value(token).encode())
 
 
-def _upstream(mission: Any) -> str:
+def _upstream(mission: MissionControl) -> str:
     url = mission.view3d_upstream
     if not url:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "this GCS runs no 3D view")
