@@ -2,7 +2,7 @@
 
 Two paths, each measured in Debian's headless Chromium (Playwright) on the real page:
 - `sim`: an in-process RTSP server (sim.rtsp, GStreamer) pushes bar-coded counter frames
-  (`sim.rtsp.pattern_frame`) and notes the wall time of each push; the real `server.mission.Mission`
+  (`sim.pattern.pattern_frame`) and notes the wall time of each push; the real `server.mission.Mission`
   reads the stream and serves the page; the page, right after painting a frame (requestAnimationFrame),
   decodes the counter from the canvas pixels. Latency = paint wall time - push wall time (one machine,
   one clock). The split at the GCS's receipt (`capture_wall_ms` in the video header) is printed too.
@@ -31,11 +31,12 @@ from benchmarks.latency import CounterSender, median_p95
 from mavudp.link import free_udp_port
 from server.app import create_app
 from server.settings import load_settings
-from sim.rtsp import COUNTER_BITS, COUNTER_STRIP_PX, RtspServer
+from sim.pattern import COUNTER_BITS, COUNTER_STRIP_PX
+from sim.rtsp import RtspServer
 from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS, TOKEN, VIEWPORT, ServerThread, serve_scripted
 
 # Runs in the page: after each paint, read the counter strip off the canvas (same rule as
-# sim.rtsp.read_counter: 2*BITS cells across, a bit is valid when its check cell is its complement).
+# sim.pattern.read_counter: 2*BITS cells across, a bit is valid when its check cell is its complement).
 PAINT_HOOK = """
 window.tarPaints = [];
 window.tarOnPaint = (header) => {

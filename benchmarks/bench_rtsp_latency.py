@@ -1,6 +1,6 @@
 """Glass-to-glass latency of the video path: RtspServer (GStreamer) -> loopback RTSP -> RtspSource (PyAV).
 
-Each frame carries its counter as a bar code (`sim.rtsp.pattern_frame`); the sender notes when it pushed
+Each frame carries its counter as a bar code (`sim.pattern.pattern_frame`); the sender notes when it pushed
 each counter, the reader decodes the counter from the received pixels, latency = received - pushed
 (time.monotonic, one process). Compares the low-latency reader options with PyAV's defaults.
 
@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.latency import CounterSender, median_p95
 from server.pipeline.source import RtspSource
-from sim.rtsp import RtspServer, read_counter
+from sim.pattern import read_counter
+from sim.rtsp import RtspServer
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """What the latency benchmarks share: a sender of counter-coded frames that notes when each went out, and
 the median / p95 cells of a latency table (bench_rtsp_latency.py, bench_browser.py).
 
-The counter is the bar code of `sim.rtsp.pattern_frame`, read back by `sim.rtsp.read_counter` (or the
+The counter is the bar code of `sim.pattern.pattern_frame`, read back by `sim.pattern.read_counter` (or the
 page's paint hook); latency = when a frame was received or painted - when its counter was pushed.
 """
 
@@ -13,7 +13,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from sim.rtsp import COUNTER_BITS, RtspServer, pattern_frame
+from sim.pattern import COUNTER_BITS, pattern_frame
+from sim.rtsp import RtspServer
 
 
 class CounterSender:

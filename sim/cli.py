@@ -106,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def pose_from_state(state: Any) -> DronePose:
-    """A DronePose from a sim.vehicle.VehicleState (position_ned_m, yaw/roll/pitch_deg)."""
+    """A DronePose from a sim.vehicle_state.VehicleState (position_ned_m, yaw/roll/pitch_deg)."""
     n, e, d = state.position_ned_m
     return DronePose(float(n), float(e), float(d), float(state.yaw_deg), float(state.roll_deg),
                      float(state.pitch_deg))  # fmt: skip

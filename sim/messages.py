@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as mavlink2
 
 if TYPE_CHECKING:
-    from sim.vehicle import VehicleState
+    from sim.vehicle_state import VehicleState
 
 EARTH_RADIUS_M = 6378137.0
 _SENSORS = (

@@ -3,8 +3,7 @@
 `RtspServer` serves `rtsp://HOST:PORT/PATH` (H.264, low latency) through one shared pipeline
 `appsrc ! videoconvert ! x264enc tune=zerolatency speed-preset=ultrafast ! rtph264pay`, so any number of
 clients read the same stream. Frames come from Python with `push(image)`; the GLib main loop runs on the
-server's own thread. Also here: a test pattern whose top strip carries a frame counter as a bar code
-(`pattern_frame`, `read_counter`), robust to H.264 artefacts, used for latency and freshness checks.
+server's own thread. Its test pattern (the frame counter as a bar code) is sim/pattern.py.
 
 Run `python -m sim.rtsp --pattern` to serve a moving test pattern for manual checks (ffplay, VLC).
 """
@@ -13,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import functools
 import os
 import threading
 import time
@@ -23,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.pattern import serve_pattern
 from sim.priority import realtime
 
 # Element -> the Debian package that provides it.
@@ -36,8 +35,6 @@ _GI_PACKAGES = "python3-gi (or pip pygobject==3.50.2) and gir1.2-gst-rtsp-server
 _KEY_FRAME_DELAYS_MS = (150, 400)
 _CLOCK_TIME_NONE = 0xFFFFFFFFFFFFFFFF
 _PROMOTE_EVERY_MS = 500
-COUNTER_BITS = 16
-COUNTER_STRIP_PX = 24
 
 
 class RtspError(RuntimeError):
@@ -363,84 +360,6 @@ class RtspServer:
 def _frac(fps: float) -> str:
     """fps as a GStreamer fraction string (29.97 -> 2997/100)."""
     return f"{round(fps)}/1" if abs(fps - round(fps)) < 1e-6 else f"{round(fps * 100)}/100"
-
-
-def draw_counter(image: np.ndarray, value: int) -> None:
-    """Write value mod 2**16 as a bar code into the top strip of image, in place.
-
-    The strip holds 32 cells across the width: the 16 bits of the value, then their complement (a check
-    that rejects frames torn by packet loss). Cells are black or white, COUNTER_STRIP_PX tall.
-
-    Args:
-        image: HxWx3 uint8 RGB, W >= 128.
-        value: the counter (taken mod 2**16).
-    """
-    value &= (1 << COUNTER_BITS) - 1
-    bits = [(value >> i) & 1 for i in range(COUNTER_BITS)]
-    bits += [1 - b for b in bits]
-    cell = image.shape[1] // len(bits)
-    for i, bit in enumerate(bits):
-        image[:COUNTER_STRIP_PX, i * cell : (i + 1) * cell] = 255 if bit else 0
-
-
-def read_counter(image: np.ndarray) -> int | None:
-    """The value `draw_counter` wrote into image, or None when the strip does not check.
-
-    Args:
-        image: HxWx3 uint8 RGB (a decoded frame, possibly with compression artefacts).
-    """
-    n = 2 * COUNTER_BITS
-    cell = image.shape[1] // n
-    strip = image[4 : COUNTER_STRIP_PX - 4, : n * cell].mean(axis=(0, 2))
-    inner = strip.reshape(n, cell)[:, cell // 4 : cell - cell // 4].mean(axis=1)
-    bits = (inner > 127).astype(int)
-    low, check = bits[:COUNTER_BITS], bits[COUNTER_BITS:]
-    if np.any(low == check):
-        return None
-    return int(sum(int(b) << i for i, b in enumerate(low)))
-
-
-@functools.lru_cache(maxsize=4)
-def _gradient(width: int, height: int) -> np.ndarray:
-    """height x width x 3 uint8: red grows to the right, green downwards."""
-    ys, xs = np.mgrid[0:height, 0:width]
-    img = np.zeros((height, width, 3), np.uint8)
-    img[..., 0] = (xs * 255 // max(width - 1, 1)).astype(np.uint8)
-    img[..., 1] = (ys * 255 // max(height - 1, 1)).astype(np.uint8)
-    return img
-
-
-def pattern_frame(index: int, width: int = 640, height: int = 480) -> np.ndarray:
-    """A moving test pattern: colour gradient, a sliding square, and the frame counter bar code on top.
-
-    Args:
-        index: frame number (drives the motion and the bar code).
-        width: image width, px.
-        height: image height, px.
-
-    Returns:
-        height x width x 3 uint8 RGB.
-    """
-    img = _gradient(width, height).copy()
-    img[..., 2] = np.uint8((index * 4) % 256)
-    side = max(height // 6, 8)
-    x0 = (index * 6) % max(width - side, 1)
-    y0 = height // 2 - side // 2
-    img[y0 : y0 + side, x0 : x0 + side] = (255, 255, 255)
-    draw_counter(img, index)
-    return img
-
-
-def serve_pattern(server: RtspServer, *, duration_s: float | None = None) -> int:
-    """Push `pattern_frame`s into a started server at its fps; returns the number of frames pushed."""
-    period = 1.0 / server.fps
-    start = time.monotonic()
-    index = 0
-    while duration_s is None or time.monotonic() - start < duration_s:
-        server.push(pattern_frame(index, server.width, server.height))
-        index += 1
-        time.sleep(max(0.0, start + index * period - time.monotonic()))
-    return index
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,7 +11,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from types import TracebackType
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -22,6 +22,7 @@ from sim.messages import Encoder, battery_voltage_v
 from sim.modes import Commander, CommandResult, FlightMode, Setpoint
 from sim.params import ParamError, ParamStore
 from sim.priority import realtime
+from sim.vehicle_state import VehicleState
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (lat, lon deg, alt AMSL m)
 FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that forces disarming in the air
@@ -44,40 +45,6 @@ _BODY_FRAMES = (mavlink2.MAV_FRAME_BODY_NED, mavlink2.MAV_FRAME_BODY_OFFSET_NED,
 
 class SimVehicleError(Exception):
     """The simulated vehicle cannot start or was misused. The message is one clear line."""
-
-
-@dataclass(frozen=True)
-class VehicleState:
-    """A consistent snapshot of the simulated vehicle.
-
-    Attributes:
-        t_s: seconds since start (also MAVLink time_boot_ms / 1000).
-        position_ned_m / velocity_ned_m_s: local NED from home, m and m/s.
-        yaw_deg (0 = north, clockwise), yaw_rate_deg_s, roll_deg, pitch_deg: attitude.
-        armed, mode (FlightMode name, e.g. "OFFBOARD"), custom_mode (HEARTBEAT value).
-        in_air, landed_state ("ON_GROUND", "IN_AIR", "TAKEOFF", "LANDING"), landed_state_id (MAVLink).
-        battery_remaining (0..1), battery_voltage_v.
-        last_setpoint_age_s: seconds since the last offboard setpoint (inf if none).
-        wind_ned_m_s: the wind acting now, NED m/s.
-    """
-
-    t_s: float
-    position_ned_m: tuple[float, float, float]
-    velocity_ned_m_s: tuple[float, float, float]
-    yaw_deg: float
-    yaw_rate_deg_s: float
-    roll_deg: float
-    pitch_deg: float
-    armed: bool
-    mode: str
-    custom_mode: int
-    in_air: bool
-    landed_state: str
-    landed_state_id: int
-    battery_remaining: float
-    battery_voltage_v: float
-    last_setpoint_age_s: float
-    wind_ned_m_s: tuple[float, float, float]
 
 
 class SimVehicle:

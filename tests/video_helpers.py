@@ -3,7 +3,7 @@
     with rtsp_server(lambda i: pattern_frame(i)) as url:
         ...  # read url with ffprobe, PyAV, RtspSource
 
-Frames carry their index as a bar code (`sim.rtsp.read_counter`) when made by `pattern_frame`.
+Frames carry their index as a bar code (`sim.pattern.read_counter`) when made by `pattern_frame`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from pathlib import Path
 import av
 import numpy as np
 
-from sim.rtsp import RtspServer, pattern_frame
+from sim.pattern import pattern_frame
+from sim.rtsp import RtspServer
 
 FramesFn = Callable[[int], np.ndarray]
 

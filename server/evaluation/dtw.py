@@ -37,6 +37,8 @@ from types import ModuleType
 
 import numpy as np
 
+from server.evaluation.dtw_bounds import coarsen, dist, rest_lower_bound, skewed_band_dp
+
 _PRUNE_MIN_CELLS = {"numpy": 40_000, "numba": 250_000}  # below this, bounds cost more than they save
 _COARSE_LEN = 400  # the upper bound's coarse DTW has at most this many samples per sequence
 _TOL = 1e-9  # relative slack on the bounds: rounding must never prune an optimal cell
@@ -196,16 +198,6 @@ def _check_window(window: int | None) -> int | None:
     return int(window)
 
 
-def _dist(p: np.ndarray, q: np.ndarray, flat: bool) -> np.ndarray:
-    """Euclidean distances between points p and q (broadcast).
-
-    ``flat``: points are complex or real scalars (d <= 2, see _check_pair); else the last axis holds d reals.
-    """
-    if flat:
-        return np.abs(p - q)
-    return np.sqrt(np.square(p - q).sum(axis=-1))
-
-
 def _band_offsets(n: int, m: int, w: int | None) -> tuple[int, int]:
     """Allowed range [lo, hi] of j - i: the widened Sakoe-Chiba band (everything when w is None)."""
     if w is None:
@@ -220,7 +212,7 @@ def _solve(a: np.ndarray, b: np.ndarray, w: int | None, keep: bool, backend: str
         limits = np.full(n, np.inf)
     else:
         upper = _upper_bound(a, b, w, backend)
-        limits = upper * (1 + _TOL) + _TOL - _rest_lower_bound(a, b) * (1 - _TOL)
+        limits = upper * (1 + _TOL) + _TOL - rest_lower_bound(a, b) * (1 - _TOL)
     distance, path = _run(a, b, w, limits, keep, None, backend)
     if not math.isfinite(distance) and np.isfinite(limits).any():  # never with valid bounds: stay exact
         distance, path = _run(a, b, w, np.full(n, np.inf), keep, None, backend)
@@ -277,7 +269,7 @@ def _dp(a, b, w: int | None, limits: np.ndarray, keep_rows: bool, cols: tuple | 
         hi = min(phi + 1, bhi)  # columns with a diagonal or vertical move
         if lo > hi:  # only with broken bounds; the caller recomputes unpruned
             return None, math.inf
-        row = _row(np.minimum(prev[lo : hi + 1], prev[lo + 1 : hi + 2]), _dist(b[lo : hi + 1], a[i], flat))
+        row = _row(np.minimum(prev[lo : hi + 1], prev[lo + 1 : hi + 2]), dist(b[lo : hi + 1], a[i], flat))
         if row[-1] <= lim and hi < bhi:
             row = _extend(row, b[hi + 1 : bhi + 1], a[i], lim, flat)
         live = row <= lim
@@ -303,7 +295,7 @@ def _extend(row: np.ndarray, b_rest: np.ndarray, point, lim: float, flat: bool) 
     done = 0
     while row[-1] <= lim and done < len(b_rest):
         end = min(len(b_rest), done + len(row) + 8)
-        more = np.add.accumulate(_dist(b_rest[done:end], point, flat))
+        more = np.add.accumulate(dist(b_rest[done:end], point, flat))
         more += row[-1]
         row, done = np.concatenate([row, more]), end
     return row
@@ -331,7 +323,7 @@ def _upper_bound(a: np.ndarray, b: np.ndarray, w: int | None, backend: str = "nu
     """
     n, m = len(a), len(b)
     f = max(1, math.ceil(max(n, m) / _COARSE_LEN))
-    ca, cb = _coarsen(a, f), _coarsen(b, f)
+    ca, cb = coarsen(a, f), coarsen(b, f)
     _, coarse_path = _run(ca, cb, None, np.full(len(ca), np.inf), True, None, backend)
     ci, cj = np.array(coarse_path).T
     qlo, qhi = np.full(len(ca), len(cb)), np.zeros(len(ca), dtype=int)
@@ -341,62 +333,9 @@ def _upper_bound(a: np.ndarray, b: np.ndarray, w: int | None, backend: str = "nu
     col_lo = np.maximum((qlo[coarse_row] - 1) * f, 0)
     col_hi = np.minimum((qhi[coarse_row] + 2) * f - 1, m - 1)
     if w is None and backend == "numpy":
-        return _skewed_band_dp(a, b, col_lo, col_hi)
+        return skewed_band_dp(a, b, col_lo, col_hi)
     # inf when the band misses the window: then no pruning, still exact
     return _run(a, b, w, np.full(n, np.inf), False, (col_lo, col_hi), backend)[0]
-
-
-def _skewed_band_dp(a: np.ndarray, b: np.ndarray, col_lo: np.ndarray, col_hi: np.ndarray) -> float:
-    """D[n-1, m-1] over the cells col_lo[i] <= j <= col_hi[i] only (a connected, monotone band).
-
-    Costs and prefix sums of the whole band are computed at once, in skewed coordinates k = j - col_lo[i],
-    so each row is five vector operations.
-    """
-    n, m, flat = len(a), len(b), b.ndim == 1
-    width = int(np.max(col_hi - col_lo)) + 1
-    cols = col_lo[:, None] + np.arange(width)
-    outside = cols > col_hi[:, None]
-    cost = _dist(b[np.minimum(cols, m - 1)], a[:, None] if flat else a[:, None, :], flat)
-    cost[outside] = 0.0  # never on a path: those cells are set to inf below, after the chain
-    incl = np.cumsum(cost, axis=1)
-    excl = incl - cost
-    lengths = (col_hi - col_lo + 1).tolist()
-    shifts = np.diff(col_lo, prepend=0).tolist()
-    prev = np.full(2 * width + 2, np.inf)  # prev[1 + k] = D[i-1, col_lo[i-1] + k], prev[0] = D[i-1, lo - 1]
-    prev[0] = 0.0  # row -1: D[-1, -1] = 0
-    for i in range(n):
-        s = shifts[i]
-        t = np.minimum(prev[s : s + width], prev[s + 1 : s + width + 1])
-        t -= excl[i]
-        np.minimum.accumulate(t, out=t)
-        t += incl[i]
-        t[lengths[i] :] = np.inf
-        prev[0] = np.inf
-        prev[1 : width + 1] = t
-    return float(prev[m - int(col_lo[-1])])
-
-
-def _coarsen(x: np.ndarray, f: int) -> np.ndarray:
-    """Means of consecutive blocks of f samples along axis 0 (the last block may be shorter)."""
-    if f == 1:
-        return x
-    starts = np.arange(0, len(x), f)
-    counts = np.diff(np.append(starts, len(x)))
-    sums = np.add.reduceat(x, starts, axis=0)
-    return sums / (counts if x.ndim == 1 else counts[:, None])
-
-
-def _rest_lower_bound(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """R[i] = sum over rows i' > i of min_j |a[i'] - b[j]|: every later row is visited at least once."""
-    pa = np.column_stack([a.real, a.imag]) if np.iscomplexobj(a) else a.reshape(len(a), -1)
-    pb = np.column_stack([b.real, b.imag]) if np.iscomplexobj(b) else b.reshape(len(b), -1)
-    try:
-        from scipy.spatial import cKDTree  # scipy comes with scikit-image
-    except ImportError:
-        return np.zeros(len(a))  # no bound: pruning by the upper bound alone, still exact
-    nearest, _ = cKDTree(pb).query(pa)
-    rest = np.cumsum(nearest[::-1])[::-1]
-    return np.append(rest[1:], 0.0)
 
 
 def _backtrack(rows: list[tuple[int, np.ndarray]], n: int, m: int) -> list[tuple[int, int]]:

@@ -22,7 +22,7 @@ from server.pipeline.source import (
     open_source,
 )
 from server.pipeline.types import Frame
-from sim.rtsp import read_counter
+from sim.pattern import read_counter
 from tests.video_helpers import FedServer, write_test_video
 
 

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 import sim.rtsp
-from sim.rtsp import RtspError, RtspServer, draw_counter, pattern_frame, read_counter
+from sim.pattern import draw_counter, pattern_frame, read_counter
+from sim.rtsp import RtspError, RtspServer
 from tests.video_helpers import FedServer, rtsp_server
 
 
