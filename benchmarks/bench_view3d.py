@@ -70,7 +70,7 @@ class Feeder:
             t = time.monotonic() - t0
             north = -6.0 + (0.4 * t) % 12.0
             target = (north, 1.5 * math.sin(2 * math.pi * north / 6.0), 0.0)
-            self.scene.update((target[0] - 0.5, target[1], -6.0), 0.0, target, camera_tilt_deg=-90.0)
+            self.scene.update((target[0] - 0.5, target[1], -6.0), 0.0, target, camera_pitch_deg=-90.0)
 
     def __enter__(self) -> Feeder:
         self._thread.start()

@@ -74,7 +74,7 @@ class FollowController:
         view = None
         if f.keep_in_view and all(math.isfinite(a) for a in (tel.roll_deg, tel.pitch_deg)):
             view = view_accel_bounds(
-                xyxy, size, f.camera_hfov_deg, f.camera_tilt_deg, (tel.roll_deg, tel.pitch_deg)
+                xyxy, size, f.camera_hfov_deg, f.camera_pitch_deg, (tel.roll_deg, tel.pitch_deg)
             )
         self._submit(cmd, stamp, view)
         return cmd

@@ -260,7 +260,6 @@ class Mission:
         tel = self.vehicle.telemetry()
         target = (rec["target"]["n"], rec["target"]["e"], rec["target"]["d"]) if rec else None
         p = tel.position_ned
-        tilt = -(90.0 - self.settings.flight.camera_tilt_deg)
         est = self.ground.current(time.monotonic())
         estimate = (est.north_m, est.east_m, 0.0) if est is not None else None
         with contextlib.suppress(Exception):
@@ -268,7 +267,7 @@ class Mission:
                 (p.north_m, p.east_m, p.down_m),
                 tel.yaw_deg,
                 target,
-                camera_tilt_deg=tilt,
+                camera_pitch_deg=self.settings.flight.camera_pitch_deg,
                 estimate_ned=estimate,
             )
 

@@ -29,7 +29,7 @@ class TargetGround:
     query is given (any thread); read by the publish loop and the camera component (their threads).
 
     Args:
-        flight: the camera model (`camera_hfov_deg`, `camera_tilt_deg`).
+        flight: the camera model (`camera_hfov_deg`, `camera_pitch_deg`).
     """
 
     def __init__(self, flight: FlightSettings) -> None:
@@ -67,7 +67,7 @@ class TargetGround:
                 box,
                 size,
                 f.camera_hfov_deg,
-                f.camera_tilt_deg,
+                f.camera_pitch_deg,
                 *attitude,
                 drone,
             )

@@ -39,9 +39,9 @@ def body_wxyz(yaw_deg: float) -> np.ndarray:
     return vtf.SO3.from_z_radians(math.pi / 2 - math.radians(yaw_deg)).wxyz
 
 
-def camera_wxyz(tilt_deg: float) -> np.ndarray:
-    """Quaternion of an OpenCV camera in the body frame; tilt_deg 0 = forward, -90 = straight down."""
-    a = math.radians(-tilt_deg)
+def camera_wxyz(camera_pitch_deg: float) -> np.ndarray:
+    """Quaternion of an OpenCV camera in the body frame; camera_pitch_deg 0 = forward, -90 = straight down."""
+    a = math.radians(-camera_pitch_deg)
     z_c = np.array([math.cos(a), 0.0, -math.sin(a)])
     y_c = np.array([-math.sin(a), 0.0, -math.cos(a)])
     x_c = np.cross(y_c, z_c)
@@ -63,7 +63,7 @@ class Pose:
 
     drone_enu: np.ndarray
     yaw_deg: float
-    tilt_deg: float
+    camera_pitch_deg: float
     target_enu: np.ndarray | None
     estimate_enu: np.ndarray | None = None
 
@@ -78,7 +78,7 @@ class Pose:
             if a is not None and b is not None:
                 moved = moved or float(np.linalg.norm(a - b)) > move_m
         turned = abs((self.yaw_deg - other.yaw_deg + 180.0) % 360.0 - 180.0) > turn_deg
-        return moved or turned or abs(self.tilt_deg - other.tilt_deg) > turn_deg
+        return moved or turned or abs(self.camera_pitch_deg - other.camera_pitch_deg) > turn_deg
 
 
 class Scene3D:
@@ -162,7 +162,7 @@ class Scene3D:
         yaw_deg: float,
         target_ned: Sequence[float] | None = None,
         *,
-        camera_tilt_deg: float = -90.0,
+        camera_pitch_deg: float = -90.0,
         estimate_ned: Sequence[float] | None = None,
     ) -> bool:
         """Move the drone (NED m, yaw deg), the true target and the GCS's estimate of it (NED m, None =
@@ -176,7 +176,7 @@ class Scene3D:
         pose = Pose(
             ned_to_enu(drone_ned),
             float(yaw_deg),
-            float(camera_tilt_deg),
+            float(camera_pitch_deg),
             None if target_ned is None else ned_to_enu(target_ned),
             None if estimate_ned is None else ned_to_enu(estimate_ned),
         )
@@ -196,7 +196,7 @@ class Scene3D:
         with self.server.atomic():
             self._drone.position = pose.drone_enu
             self._drone.wxyz = body_wxyz(pose.yaw_deg)
-            self._camera.wxyz = camera_wxyz(pose.tilt_deg)
+            self._camera.wxyz = camera_wxyz(pose.camera_pitch_deg)
             if pose.target_enu is not None:
                 self._target.position = pose.target_enu
                 self._target.visible = True

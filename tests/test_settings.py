@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from pydantic import ValidationError
 
 from server.settings import load_settings
 
@@ -34,3 +35,14 @@ def test_good_settings_load(tmp_path: Path) -> None:
     cfg = tmp_path / "gcs.yaml"
     cfg.write_text("flight:\n  keep_in_view: false\n")
     assert load_settings(cfg).flight.keep_in_view is False
+
+
+def test_the_camera_pitch_is_one_convention_and_the_old_tilt_is_read_as_it() -> None:
+    from server.settings import Settings
+
+    assert Settings().flight.camera_pitch_deg == -90.0  # down-looking by default
+    assert Settings(flight={"camera_tilt_deg": 30.0}).flight.camera_pitch_deg == -60.0  # 30 deg from down
+    with pytest.raises(ValidationError, match="old name"):
+        Settings(flight={"camera_tilt_deg": 30.0, "camera_pitch_deg": -60.0})
+    with pytest.raises(ValidationError):
+        Settings(flight={"camera_pitch_deg": 10.0})  # above level: not a ground-looking camera

@@ -35,7 +35,7 @@ def _frame(t: float) -> Frame:
 
 def _out(t: float, target: tuple[float, float], state: TrackStatus = TrackStatus.TRACKING) -> VisionOutput:
     """A processed frame whose 20 px box is centred on the image of a ground point seen from 5 m."""
-    px = project_ground(*target, SIZE, 70.0, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, -5.0))
+    px = project_ground(*target, SIZE, 70.0, -90.0, 0.0, 0.0, 0.0, (0.0, 0.0, -5.0))
     assert px is not None
     box = Box(px[0] - 10, px[1] - 10, px[0] + 10, px[1] + 10)
     return VisionOutput(_frame(t), TrackState(frame=0, t=t, state=state, box=box, score=0.9), t, None)

@@ -153,16 +153,16 @@ def truth_query(
 
 # ---------------------------------------------------------------------------------------- one run
 def eval_settings(ep: SimEndpoints, scenario: dict[str, Any], runs_dir: Path, config: str | None):
-    """Settings for the GCS against this simulator (camera tilt from the scenario, EVAL_FLIGHT)."""
+    """Settings for the GCS against this simulator (its camera's pitch and field of view, EVAL_FLIGHT)."""
     from server.settings import load_settings
 
-    tilt = float(scenario.get("camera", {}).get("tilt_deg", -90.0))
+    pitch = float(scenario.get("camera", {}).get("tilt_deg", -90.0))  # tar-sim's tilt is the same pitch
     return load_settings(
         config,
         connection={"video_url": ep.video_url, "mavlink_url": ep.mavlink_url, "truth_url": ep.truth_url},
         flight={
             **EVAL_FLIGHT,
-            "camera_tilt_deg": min(90.0, max(0.0, 90.0 + tilt)),
+            "camera_pitch_deg": min(0.0, max(-90.0, pitch)),
             "camera_hfov_deg": float(scenario.get("camera", {}).get("hfov_deg", 70.0)),
         },
         server={"runs_dir": str(runs_dir)},

@@ -7,9 +7,10 @@ appears further ahead, the servo asks for more speed) and the follow surges and 
 image point to the image of a virtual camera with the same position and yaw but zero roll and pitch.
 
 Frames: camera OpenCV (x right, y down, z along the optical axis); body FRD; pixels x right, y down with the
-principal point at ((W-1)/2, (H-1)/2). The camera is pitched `tilt_deg` from straight down towards forward
-(0: down-looking, image up = forward; 90: forward-looking), as in server.flight.servo. Attitude: roll and
-pitch in degrees, aerospace Z-Y-X (pitch > 0 nose up, roll > 0 right wing down), yaw left out.
+principal point at ((W-1)/2, (H-1)/2). The camera's optical axis is pitched `camera_pitch_deg` from the
+body's forward axis (0: forward-looking; -90: down-looking, image up = forward), the convention of every
+camera setting of the station and of tar-sim. Attitude: roll and pitch in degrees, aerospace Z-Y-X
+(pitch > 0 nose up, roll > 0 right wing down), yaw left out.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ import math
 import numpy as np
 
 
-def body_from_camera(tilt_deg: float) -> np.ndarray:
-    """3x3 rotation of camera vectors into body FRD for a camera pitched `tilt_deg` forward from down."""
-    a = math.radians(tilt_deg)
+def body_from_camera(camera_pitch_deg: float) -> np.ndarray:
+    """3x3 rotation of camera vectors into body FRD for a camera pitched `camera_pitch_deg` (-90 = down)."""
+    a = math.radians(camera_pitch_deg + 90.0)  # the optical axis' angle from straight down
     # columns: camera x (image right) -> body right; camera y (image down) -> -(image up); optical axis
     return np.array(
         [
@@ -51,7 +52,7 @@ def level_pixel(
     y: float,
     frame_size: tuple[int, int],
     hfov_deg: float,
-    tilt_deg: float,
+    camera_pitch_deg: float,
     roll_deg: float,
     pitch_deg: float,
 ) -> tuple[float, float] | None:
@@ -61,7 +62,7 @@ def level_pixel(
         x, y: image point, pixels.
         frame_size: (W, H) pixels.
         hfov_deg: the camera's horizontal field of view, degrees.
-        tilt_deg: camera pitch from straight down towards forward, degrees.
+        camera_pitch_deg: the optical axis' pitch from the body's forward axis, degrees (-90: down).
         roll_deg, pitch_deg: the vehicle's attitude, degrees (FRD, Z-Y-X).
 
     Returns:
@@ -70,7 +71,7 @@ def level_pixel(
     """
     f, cx, cy = pinhole(frame_size, hfov_deg)
     ray = np.array([(x - cx) / f, (y - cy) / f, 1.0])
-    r_bc = body_from_camera(tilt_deg)
+    r_bc = body_from_camera(camera_pitch_deg)
     level = r_bc.T @ level_from_body(roll_deg, pitch_deg) @ r_bc @ ray
     if level[2] <= 1e-6:
         return None

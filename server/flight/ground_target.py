@@ -8,11 +8,11 @@ ground through the same projection (metres per pixel grow with range and with ob
 
 Frames: local NED (north, east, down; metres) from the vehicle's home; the ground is the plane
 down = ground_down_m (0: home's level). Body FRD. Camera OpenCV (x right, y down, z along the optical axis).
-Pixels x right, y down, principal point ((W-1)/2, (H-1)/2), as in server.flight.attitude. The camera is
-pitched `tilt_deg` from straight down towards forward (0: down-looking, image up = forward; 90: forward-
-looking) and sits at the vehicle's position (its mount offset is left out). Attitude in degrees, aerospace
-Z-Y-X as sim.camera.ned_from_body: NED from body is yaw about down (0 = north, clockwise), then pitch
-(> 0 nose up), then roll (> 0 right wing down).
+Pixels x right, y down, principal point ((W-1)/2, (H-1)/2), as in server.flight.attitude. The camera's
+optical axis is pitched `camera_pitch_deg` from the body's forward axis (-90: down-looking, image up =
+forward; 0: forward-looking) and sits at the vehicle's position (its mount offset is left out). Attitude
+in degrees, aerospace Z-Y-X as sim.camera.ned_from_body: NED from body is yaw about down (0 = north,
+clockwise), then pitch (> 0 nose up), then roll (> 0 right wing down).
 """
 
 from __future__ import annotations
@@ -30,11 +30,11 @@ _MIN_DEPTH_M = 1e-9  # m, the least depth along the optical axis of a point in f
 _START_SPEED_SIGMA_MPS = 5.0
 
 
-def ned_from_camera(tilt_deg: float, roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
+def ned_from_camera(camera_pitch_deg: float, roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     """3x3 rotation of camera (OpenCV) vectors into NED: Rz(yaw) @ Ry(pitch) @ Rx(roll) @ body_from_camera."""
     y = math.radians(yaw_deg)
     rz = np.array([[math.cos(y), -math.sin(y), 0.0], [math.sin(y), math.cos(y), 0.0], [0.0, 0.0, 1.0]])
-    return rz @ level_from_body(roll_deg, pitch_deg) @ body_from_camera(tilt_deg)
+    return rz @ level_from_body(roll_deg, pitch_deg) @ body_from_camera(camera_pitch_deg)
 
 
 def _ray_matrix(frame_size: tuple[int, int], hfov_deg: float, r_nc: np.ndarray) -> np.ndarray:
@@ -63,7 +63,7 @@ def ground_point(
     py: float,
     frame_size: tuple[int, int],
     hfov_deg: float,
-    tilt_deg: float,
+    camera_pitch_deg: float,
     roll_deg: float,
     pitch_deg: float,
     yaw_deg: float,
@@ -76,7 +76,7 @@ def ground_point(
         px, py: image point, pixels.
         frame_size: (W, H) pixels.
         hfov_deg: the camera's horizontal field of view, degrees.
-        tilt_deg: camera pitch from straight down towards forward, degrees.
+        camera_pitch_deg: the optical axis' pitch from the body's forward axis, degrees (-90: down).
         roll_deg, pitch_deg, yaw_deg: the vehicle's attitude, degrees (Z-Y-X, yaw from north clockwise).
         drone_ned: the vehicle's (camera's) (north, east, down) position, metres, local NED.
         ground_down_m: the ground plane's down coordinate, metres.
@@ -85,7 +85,7 @@ def ground_point(
         (north, east) metres, local NED; None when the ray does not point down to the plane (at or above the
         horizon, or the camera not above the ground).
     """
-    m = _ray_matrix(frame_size, hfov_deg, ned_from_camera(tilt_deg, roll_deg, pitch_deg, yaw_deg))
+    m = _ray_matrix(frame_size, hfov_deg, ned_from_camera(camera_pitch_deg, roll_deg, pitch_deg, yaw_deg))
     hit = _ground_hit(px, py, m, drone_ned, ground_down_m)
     return None if hit is None else (float(hit[0][0]), float(hit[0][1]))
 
@@ -95,7 +95,7 @@ def project_ground(
     east: float,
     frame_size: tuple[int, int],
     hfov_deg: float,
-    tilt_deg: float,
+    camera_pitch_deg: float,
     roll_deg: float,
     pitch_deg: float,
     yaw_deg: float,
@@ -110,7 +110,7 @@ def project_ground(
         (x, y) pixels (may lie outside the frame), or None when the point is behind the camera.
     """
     f, cx, cy = pinhole(frame_size, hfov_deg)
-    r_nc = ned_from_camera(tilt_deg, roll_deg, pitch_deg, yaw_deg)
+    r_nc = ned_from_camera(camera_pitch_deg, roll_deg, pitch_deg, yaw_deg)
     cam = r_nc.T @ (np.array([north, east, ground_down_m]) - np.asarray(drone_ned, np.float64))
     if not cam[2] > _MIN_DEPTH_M:
         return None
@@ -187,7 +187,7 @@ class GroundTracker:
         box: tuple[float, float, float, float] | None,
         frame_size: tuple[int, int],
         hfov_deg: float,
-        tilt_deg: float,
+        camera_pitch_deg: float,
         roll_deg: float,
         pitch_deg: float,
         yaw_deg: float,
@@ -198,8 +198,8 @@ class GroundTracker:
         Args:
             t: the frame's time, s (its receipt in the GCS; must increase between measurements).
             box: the target's XYXY box, pixels, or None when it was not seen.
-            frame_size, hfov_deg, tilt_deg, roll_deg, pitch_deg, yaw_deg, drone_ned: camera and vehicle at t,
-                as in `ground_point` (ground at down = 0).
+            frame_size, hfov_deg, camera_pitch_deg, roll_deg, pitch_deg, yaw_deg, drone_ned: camera and
+                vehicle at t, as in `ground_point` (ground at down = 0).
 
         Returns:
             The new estimate; `latest` unchanged when there is no measurement (no box, a ray that misses the
@@ -209,7 +209,7 @@ class GroundTracker:
             return self._latest  # nothing to measure (a NaN would poison the state for good)
         if self._t is not None and not t > self._t:
             return self._latest
-        m = _ray_matrix(frame_size, hfov_deg, ned_from_camera(tilt_deg, roll_deg, pitch_deg, yaw_deg))
+        m = _ray_matrix(frame_size, hfov_deg, ned_from_camera(camera_pitch_deg, roll_deg, pitch_deg, yaw_deg))
         hit = _ground_hit((box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0, m, drone_ned, 0.0)
         if hit is None:
             return self._latest

@@ -17,9 +17,10 @@ an integral with anti-windup (clamped, and frozen while the output saturates in 
 derivative of the filtered error. A deadband zeroes small errors. The error vector is smoothed online by a
 causal IIR filter (server.flight.filters) that is reset when the target is lost.
 
-Mapping to the body frame (FRD) for a camera pitched `camera_tilt_deg` from straight down towards forward
-(0 = down-looking: image up = forward, image right = right; 90 = forward-looking: image up = up):
-image right -> right, image up -> (cos a, 0, -sin a), optical axis -> (sin a, 0, cos a).
+Mapping to the body frame (FRD) for a camera whose optical axis is pitched `camera_pitch_deg` from the
+body's forward axis (-90 = down-looking: image up = forward, image right = right; 0 = forward-looking: image
+up = up); with a = camera_pitch_deg + 90, the axis' angle from straight down: image right -> right, image
+up -> (cos a, 0, -sin a), optical axis -> (sin a, 0, cos a).
 """
 
 from __future__ import annotations
@@ -55,20 +56,22 @@ def heading_deg(dx: float, dy: float, min_motion: float = 0.0) -> float:
     return -math.degrees(math.atan(dx / dy))
 
 
-def image_to_body(u_right: float, u_up: float, u_axis: float, tilt_deg: float) -> tuple[float, float, float]:
-    """Map image-plane velocity demands to body FRD for a camera pitched tilt_deg forward from straight down.
+def image_to_body(
+    u_right: float, u_up: float, u_axis: float, camera_pitch_deg: float
+) -> tuple[float, float, float]:
+    """Map image-plane velocity demands to body FRD for a camera pitched `camera_pitch_deg` (-90 = down).
 
     Args:
         u_right: demand along image right, m/s.
         u_up: demand along image up, m/s.
         u_axis: demand along the optical axis (towards the scene), m/s.
-        tilt_deg: 0 = down-looking, 90 = forward-looking.
+        camera_pitch_deg: -90 = down-looking, 0 = forward-looking.
 
     Returns:
         (forward_m_s, right_m_s, down_m_s).
     """
     # the camera's axes: x = image right, y = image down (-up), z = the optical axis
-    forward, right, down = body_from_camera(tilt_deg) @ np.array([u_right, -u_up, u_axis])
+    forward, right, down = body_from_camera(camera_pitch_deg) @ np.array([u_right, -u_up, u_axis])
     return float(forward), float(right), float(down)
 
 
@@ -88,7 +91,7 @@ class Servo:
         filter_preset: "default", "paper" or "none" (see server.flight.filters); ignored if `coefficients`.
         coefficients: explicit (b, a) for the error filter.
         fs_hz: the rate update() is called at (camera frame rate), for the filter design.
-        camera_tilt_deg: camera pitch from straight down towards forward.
+        camera_pitch_deg: the optical axis' pitch from the body's forward axis (-90: straight down).
         camera_hfov_deg: the camera's horizontal field of view (for attitude compensation).
         target_alt_m: keep this altitude (needs altitude_m in update()).
         target_size_frac: keep this apparent size sqrt(box area / frame area).
@@ -112,7 +115,7 @@ class Servo:
         filter_preset: str = "default",
         coefficients: tuple[list[float], list[float]] | None = None,
         fs_hz: float = 30.0,
-        camera_tilt_deg: float = 0.0,
+        camera_pitch_deg: float = -90.0,
         camera_hfov_deg: float = 70.0,
         target_alt_m: float | None = None,
         target_size_frac: float | None = None,
@@ -131,7 +134,7 @@ class Servo:
         self.kd = np.asarray(kd, dtype=np.float64)
         self.integral_limit = integral_limit
         self.deadband = deadband
-        self.camera_tilt_deg = camera_tilt_deg
+        self.camera_pitch_deg = camera_pitch_deg
         self.camera_hfov_deg = camera_hfov_deg
         self.target_alt_m = target_alt_m
         self.target_size_frac = target_size_frac
@@ -190,10 +193,10 @@ class Servo:
         u = self._control(filtered[:3], t)
         yaw = float(np.clip(self.yaw_k * filtered[3], -self.max_yawspeed_deg_s, self.max_yawspeed_deg_s))
         if self.target_alt_m is not None:
-            forward, right, down = image_to_body(u[0], u[1], 0.0, self.camera_tilt_deg)
+            forward, right, down = image_to_body(u[0], u[1], 0.0, self.camera_pitch_deg)
             down += u[2]
         else:
-            forward, right, down = image_to_body(u[0], u[1], u[2], self.camera_tilt_deg)
+            forward, right, down = image_to_body(u[0], u[1], u[2], self.camera_pitch_deg)
         return self.caps.clamp(VelocityCommand(forward, right, down, yaw))
 
     def _direction(
@@ -211,8 +214,8 @@ class Servo:
             raise FlightError(f"servo got a non-finite box {box} or frame size {frame_size}")
         cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
         if attitude_deg is not None and all(math.isfinite(a) for a in attitude_deg):
-            hfov, tilt = self.camera_hfov_deg, self.camera_tilt_deg
-            levelled = level_pixel(cx, cy, frame_size, hfov, tilt, *attitude_deg)
+            hfov, cam_pitch = self.camera_hfov_deg, self.camera_pitch_deg
+            levelled = level_pixel(cx, cy, frame_size, hfov, cam_pitch, *attitude_deg)
             cx, cy = levelled if levelled is not None else (cx, cy)
         d_x, d_y = cx / w - 0.5, -(cy / h - 0.5)
         self._history.append((t, cx, cy))

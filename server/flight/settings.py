@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class FlightSettings(BaseModel):
@@ -35,7 +35,9 @@ class FlightSettings(BaseModel):
     servo_yaw_k: float = Field(default=0.0, ge=0.0, le=5.0)
     servo_deadband: float = Field(default=0.01, ge=0.0, le=0.2)
     servo_filter: str = Field(default="default", pattern="^(default|paper|none)$")
-    camera_tilt_deg: float = Field(default=0.0, ge=0.0, le=90.0)
+    # The optical axis' pitch from the body's forward axis: -90 straight down (the default), 0 forward-looking
+    # (tar-sim's camera tilt_deg and the 3D view use the same convention).
+    camera_pitch_deg: float = Field(default=-90.0, ge=-90.0, le=0.0)
     camera_hfov_deg: float = Field(default=70.0, gt=5.0, lt=170.0)
     # Level the target's image position by the vehicle's roll and pitch before the servo (a body-fixed
     # camera; turn off for a stabilised gimbal): see server/flight/attitude.py.
@@ -43,6 +45,25 @@ class FlightSettings(BaseModel):
     # Cap the acceleration per direction so the tilt keeps the target's box inside a body-fixed camera's
     # frame (server/flight/view_keeping.py); turn off for a stabilised gimbal.
     keep_in_view: bool = True
+
+    @model_validator(mode="before")
+    @classmethod
+    def _tilt_is_the_old_name(cls, data: Any) -> Any:
+        """`camera_tilt_deg` (0 = down, 90 = forward), the name and convention before camera_pitch_deg, is
+        read as camera_pitch_deg = camera_tilt_deg - 90 (old configs keep working)."""
+        if not isinstance(data, dict) or "camera_tilt_deg" not in data:
+            return data
+        data = dict(data)
+        tilt = data.pop("camera_tilt_deg")
+        if "camera_pitch_deg" in data:
+            raise ValueError(
+                "give camera_pitch_deg alone: camera_tilt_deg is its old name (pitch = tilt - 90)"
+            )
+        try:
+            data["camera_pitch_deg"] = float(tilt) - 90.0
+        except (TypeError, ValueError):
+            raise ValueError("camera_tilt_deg (the old name of camera_pitch_deg) must be a number") from None
+        return data
 
     def model_post_init(self, context: Any, /) -> None:
         """Refuse an empty altitude band and a takeoff altitude outside it."""

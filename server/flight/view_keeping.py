@@ -44,7 +44,7 @@ def view_accel_bounds(
     box: tuple[float, float, float, float],
     frame_size: tuple[int, int],
     hfov_deg: float,
-    tilt_deg: float,
+    camera_pitch_deg: float,
     attitude_deg: tuple[float, float],
     *,
     pad_frac: float = 0.1,
@@ -56,7 +56,7 @@ def view_accel_bounds(
         box: the target's box XYXY, pixels, as seen at attitude_deg.
         frame_size: (W, H) pixels.
         hfov_deg: the camera's horizontal field of view, degrees.
-        tilt_deg: camera pitch from straight down towards forward, degrees.
+        camera_pitch_deg: the optical axis' pitch from the body's forward axis, degrees (-90: down).
         attitude_deg: (roll, pitch) of the vehicle when the frame was taken, degrees.
         pad_frac: margin kept between the box and the frame's border, as a fraction of the box's size.
         floor_m_s2: the smallest cap returned: a target already at the edge is still followed, slowly.
@@ -69,11 +69,11 @@ def view_accel_bounds(
     pad_x, pad_y = pad_frac * max(x1 - x0, 0.0), pad_frac * max(y1 - y0, 0.0)
     corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]], dtype=np.float64)
     roll, pitch = attitude_deg
-    rays = _level_rays(corners, frame_size, hfov_deg, tilt_deg, roll, pitch)
+    rays = _level_rays(corners, frame_size, hfov_deg, camera_pitch_deg, roll, pitch)
     limits = (pad_x, pad_y, w - pad_x, h - pad_y)
     # (sign of the change, which angle): nose down to go forward, right wing down to go right
     tilts = [
-        _largest_tilt(rays, frame_size, hfov_deg, tilt_deg, limits, roll, pitch, axis, sign)
+        _largest_tilt(rays, frame_size, hfov_deg, camera_pitch_deg, limits, roll, pitch, axis, sign)
         for axis, sign in (("pitch", -1.0), ("pitch", 1.0), ("roll", 1.0), ("roll", -1.0))
     ]
     caps = [max(floor_m_s2, GRAVITY_M_S2 * math.tan(math.radians(t))) for t in tilts]
@@ -81,12 +81,17 @@ def view_accel_bounds(
 
 
 def _level_rays(
-    px: np.ndarray, frame_size: tuple[int, int], hfov_deg: float, tilt_deg: float, roll: float, pitch: float
+    px: np.ndarray,
+    frame_size: tuple[int, int],
+    hfov_deg: float,
+    camera_pitch_deg: float,
+    roll: float,
+    pitch: float,
 ) -> np.ndarray:
     """(N, 3) rays of pixels `px` (N, 2) in the yaw-aligned level frame."""
     f, cx, cy = pinhole(frame_size, hfov_deg)
     cam = np.column_stack([(px[:, 0] - cx) / f, (px[:, 1] - cy) / f, np.ones(len(px))])
-    return (level_from_body(roll, pitch) @ body_from_camera(tilt_deg) @ cam.T).T
+    return (level_from_body(roll, pitch) @ body_from_camera(camera_pitch_deg) @ cam.T).T
 
 
 def _rotations(axis: str, angles_deg: np.ndarray, other_deg: float) -> np.ndarray:
@@ -118,7 +123,7 @@ def _largest_tilt(
     rays: np.ndarray,
     frame_size: tuple[int, int],
     hfov_deg: float,
-    tilt_deg: float,
+    camera_pitch_deg: float,
     limits: tuple[float, float, float, float],
     roll: float,
     pitch: float,
@@ -134,7 +139,7 @@ def _largest_tilt(
     current = max(0.0, sign * (pitch if axis == "pitch" else roll))
     tilts = _STEPS * MAX_TILT_DEG
     rot = _rotations(axis, sign * tilts, roll if axis == "pitch" else pitch)  # (K, 3, 3)
-    cam = np.einsum("ij,kjl,nl->kni", body_from_camera(tilt_deg).T, rot.transpose(0, 2, 1), rays)
+    cam = np.einsum("ij,kjl,nl->kni", body_from_camera(camera_pitch_deg).T, rot.transpose(0, 2, 1), rays)
     z = cam[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u, v = cx + f * cam[..., 0] / z, cy + f * cam[..., 1] / z

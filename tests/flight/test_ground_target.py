@@ -25,7 +25,7 @@ def test_ground_point_inverts_project_ground_over_attitudes() -> None:
     checked = 0
     offsets = np.linspace(-12.0, 12.0, 7)  # m, ground points around the vehicle
     poses = itertools.product((-20.0, 0.0, 20.0), (-20.0, 0.0, 20.0), (0.0, 135.0, -100.0, 270.0))
-    for (roll, pitch, yaw), tilt, height in itertools.product(poses, (0.0, 30.0, 60.0), (2.0, 7.0, 20.0)):
+    for (roll, pitch, yaw), tilt, height in itertools.product(poses, (-90.0, -60.0, -30.0), (2.0, 7.0, 20.0)):
         drone = (3.0, -2.0, -height)
         for dn, de in itertools.product(offsets, offsets):
             p = (drone[0] + dn, drone[1] + de)
@@ -40,7 +40,8 @@ def test_ground_point_inverts_project_ground_over_attitudes() -> None:
 
 
 @pytest.mark.parametrize(
-    ("frame", "hfov", "tilt"), [((640, 480), 70.0, 0.0), ((640, 480), 70.0, 30.0), ((800, 450), 90.0, 60.0)]
+    ("frame", "hfov", "tilt"),
+    [((640, 480), 70.0, -90.0), ((640, 480), 70.0, -60.0), ((800, 450), 90.0, -30.0)],
 )
 @pytest.mark.parametrize(
     "drone",
@@ -54,8 +55,8 @@ def test_ground_point_inverts_project_ground_over_attitudes() -> None:
 def test_ground_point_agrees_with_the_simulators_camera(
     frame: tuple[int, int], hfov: float, tilt: float, drone: DronePose
 ) -> None:
-    # the simulator's tilt is the optical axis' pitch from the body's forward axis (-90: straight down)
-    spec = CameraSpec(width=frame[0], height=frame[1], hfov_deg=hfov, tilt_deg=tilt - 90.0, mount_down_m=0.0)
+    # the simulator's camera tilt is the same pitch of the optical axis from the body's forward axis
+    spec = CameraSpec(width=frame[0], height=frame[1], hfov_deg=hfov, tilt_deg=tilt, mount_down_m=0.0)
     cam = PinholeCamera(spec)
     pose = cam.pose(drone)
     ned = (drone.n, drone.e, drone.d)
@@ -81,19 +82,19 @@ def test_rays_that_miss_the_ground_give_none() -> None:
     level = (0.0, 0.0, 0.0)
     drone = (0.0, 0.0, -5.0)
     # forward-looking and level: the top half looks above the horizon, the centre row along it
-    assert ground_point(320.0, 0.0, FRAME, HFOV, 90.0, *level, drone) is None
-    assert ground_point(319.5, 239.5, FRAME, HFOV, 90.0, *level, drone) is None
-    bottom = ground_point(319.5, 479.0, FRAME, HFOV, 90.0, *level, drone)
+    assert ground_point(320.0, 0.0, FRAME, HFOV, 0.0, *level, drone) is None
+    assert ground_point(319.5, 239.5, FRAME, HFOV, 0.0, *level, drone) is None
+    bottom = ground_point(319.5, 479.0, FRAME, HFOV, 0.0, *level, drone)
     assert bottom is not None
     assert bottom[0] > 5.0  # ahead (north, yaw 0), beyond the camera's height
     # down-looking but nose up 80 deg: the image's top edge looks up past the horizon
-    assert ground_point(320.0, 0.0, FRAME, HFOV, 0.0, 0.0, 80.0, 0.0, drone) is None
+    assert ground_point(320.0, 0.0, FRAME, HFOV, -90.0, 0.0, 80.0, 0.0, drone) is None
     # a camera at or below the ground sees no ground below it
-    assert ground_point(319.5, 239.5, FRAME, HFOV, 0.0, *level, (0.0, 0.0, 0.5)) is None
-    assert ground_point(319.5, 239.5, FRAME, HFOV, 0.0, *level, drone) == pytest.approx((0.0, 0.0))
+    assert ground_point(319.5, 239.5, FRAME, HFOV, -90.0, *level, (0.0, 0.0, 0.5)) is None
+    assert ground_point(319.5, 239.5, FRAME, HFOV, -90.0, *level, drone) == pytest.approx((0.0, 0.0))
     # a ground point behind a forward-looking camera has no pixel
-    assert project_ground(-3.0, 0.0, FRAME, HFOV, 90.0, *level, drone) is None
-    assert project_ground(3.0, 0.0, FRAME, HFOV, 90.0, *level, drone) is not None
+    assert project_ground(-3.0, 0.0, FRAME, HFOV, 0.0, *level, drone) is None
+    assert project_ground(3.0, 0.0, FRAME, HFOV, 0.0, *level, drone) is not None
 
 
 def test_the_measurement_noise_is_the_pixel_noise_on_the_ground() -> None:
@@ -101,13 +102,13 @@ def test_the_measurement_noise_is_the_pixel_noise_on_the_ground() -> None:
     centre = _box(319.5, 239.5)
     for height in (5.0, 20.0):
         tracker = GroundTracker(pixel_sigma=3.0)
-        est = tracker.update(0.0, centre, FRAME, HFOV, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, -height))
+        est = tracker.update(0.0, centre, FRAME, HFOV, -90.0, 0.0, 0.0, 0.0, (0.0, 0.0, -height))
         assert est is not None
         # straight down: one pixel is height / f metres on the ground
         assert est.sigma_m == pytest.approx(3.0 * height / f, rel=1e-9)
     # obliquely, at the same height, a pixel covers more ground
     oblique = GroundTracker(pixel_sigma=3.0).update(
-        0.0, centre, FRAME, HFOV, 60.0, 0.0, 0.0, 0.0, (0, 0, -5.0)
+        0.0, centre, FRAME, HFOV, -30.0, 0.0, 0.0, 0.0, (0, 0, -5.0)
     )
     assert oblique is not None
     assert oblique.sigma_m > 2.0 * 3.0 * 5.0 / f
@@ -125,10 +126,10 @@ def test_the_filter_converges_on_a_target_at_constant_velocity(seed: int) -> Non
         t = i / 30.0
         roll, pitch = 4.0 * math.sin(2.1 * t), -3.0 * math.cos(1.3 * t)  # the vehicle wobbles in hover
         truth = start + v * t
-        px = project_ground(*truth, FRAME, HFOV, 10.0, roll, pitch, 30.0, drone)
+        px = project_ground(*truth, FRAME, HFOV, -80.0, roll, pitch, 30.0, drone)
         assert px is not None
         x, y = np.asarray(px) + rng.normal(0.0, 3.0, 2)
-        est = tracker.update(t, _box(x, y), FRAME, HFOV, 10.0, roll, pitch, 30.0, drone)
+        est = tracker.update(t, _box(x, y), FRAME, HFOV, -80.0, roll, pitch, 30.0, drone)
     assert est is not None
     assert est.t == pytest.approx(5.0)
     truth = start + v * 5.0
@@ -142,9 +143,9 @@ def _feed(tracker: GroundTracker, t0: float, t1: float, v: float = 0.5) -> Groun
     """Noise-free measurements of a target moving north at v m/s, seen from 5 m down, at 30 Hz."""
     est = None
     for t in np.arange(t0, t1, 1.0 / 30.0):
-        px = project_ground(v * t, 0.0, FRAME, HFOV, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, -5.0))
+        px = project_ground(v * t, 0.0, FRAME, HFOV, -90.0, 0.0, 0.0, 0.0, (0.0, 0.0, -5.0))
         assert px is not None
-        est = tracker.update(float(t), _box(*px), FRAME, HFOV, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, -5.0))
+        est = tracker.update(float(t), _box(*px), FRAME, HFOV, -90.0, 0.0, 0.0, 0.0, (0.0, 0.0, -5.0))
     return est
 
 
@@ -167,7 +168,7 @@ def test_a_long_gap_restarts_the_filter_and_a_short_one_does_not() -> None:
 
 
 def test_no_measurement_and_old_times_leave_the_estimate_unchanged() -> None:
-    args = (FRAME, HFOV, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0, -5.0))
+    args = (FRAME, HFOV, -90.0, 0.0, 0.0, 0.0, (0.0, 0.0, -5.0))
     tracker, twin = GroundTracker(), GroundTracker()
     assert tracker.update(0.0, None, *args) is None
     assert tracker.latest is None
@@ -176,7 +177,9 @@ def test_no_measurement_and_old_times_leave_the_estimate_unchanged() -> None:
     assert first is not None
     assert tracker.update(1.5, None, *args) is first
     # a box above the horizon: the pitched-up camera's top rows see sky
-    assert tracker.update(1.6, _box(320.0, 10.0), FRAME, HFOV, 0.0, 0.0, 80.0, 0.0, (0.0, 0.0, -5.0)) is first
+    assert (
+        tracker.update(1.6, _box(320.0, 10.0), FRAME, HFOV, -90.0, 0.0, 80.0, 0.0, (0.0, 0.0, -5.0)) is first
+    )
     # times not after the last measurement are ignored, whatever they show
     assert tracker.update(1.0, _box(600.0, 400.0), *args) is first
     assert tracker.update(0.5, _box(600.0, 400.0), *args) is first

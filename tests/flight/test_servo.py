@@ -31,7 +31,7 @@ def test_p_control_is_the_papers_formula_for_a_down_looking_camera(cx: float, cy
     assert cmd.down_m_s == pytest.approx(0.0, abs=1e-12)
 
 
-@given(finite, finite, finite, st.floats(0.0, 90.0))
+@given(finite, finite, finite, st.floats(-90.0, 0.0))
 def test_image_to_body_is_a_rotation_about_the_right_axis(
     up: float, right: float, axis: float, tilt: float
 ) -> None:
@@ -43,10 +43,10 @@ def test_image_to_body_is_a_rotation_about_the_right_axis(
 @pytest.mark.parametrize(
     ("tilt", "up", "axis", "expected"),
     [
-        (0.0, 1.0, 0.0, (1.0, 0.0)),
-        (90.0, 1.0, 0.0, (0.0, -1.0)),
-        (0.0, 0.0, 1.0, (0.0, 1.0)),
-        (90.0, 0.0, 1.0, (1.0, 0.0)),
+        (-90.0, 1.0, 0.0, (1.0, 0.0)),  # down-looking: image up is forward
+        (0.0, 1.0, 0.0, (0.0, -1.0)),  # forward-looking: image up is up
+        (-90.0, 0.0, 1.0, (0.0, 1.0)),
+        (0.0, 0.0, 1.0, (1.0, 0.0)),
     ],
 )
 def test_image_to_body_axes(tilt: float, up: float, axis: float, expected: tuple[float, float]) -> None:
@@ -148,7 +148,7 @@ def test_altitude_and_size_keeping_push_along_the_right_axis() -> None:
     assert alt.update(box_at(320, 240), (W, H), 0.0, altitude_m=8.0).down_m_s == pytest.approx(1.0)  # clipped
     size = plain(target_size_frac=0.3, k_z=1.0)
     assert size.update(box_at(320, 240, half=10), (W, H), 0.0).down_m_s > 0.5  # small target: descend
-    fwd_cam = plain(target_size_frac=0.3, k_z=1.0, camera_tilt_deg=90.0)
+    fwd_cam = plain(target_size_frac=0.3, k_z=1.0, camera_pitch_deg=0.0)
     cmd = fwd_cam.update(box_at(320, 240, half=10), (W, H), 0.0)
     assert cmd.forward_m_s > 0.5  # forward camera: approach forward
     assert abs(cmd.down_m_s) < 1e-9

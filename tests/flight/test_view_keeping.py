@@ -24,13 +24,13 @@ UNBOUNDED = GRAVITY_M_S2 * math.tan(math.radians(MAX_TILT_DEG))
 def _unlevel(x: float, y: float, roll: float, pitch: float) -> tuple[float, float]:
     """Where a level camera's pixel appears when the vehicle has this attitude (down-looking): a rotation
     about one axis (the other angle 0) is undone by its opposite, so level_pixel at (-roll, -pitch)."""
-    out = level_pixel(x, y, SIZE, HFOV, 0.0, -roll, -pitch)
+    out = level_pixel(x, y, SIZE, HFOV, -90.0, -roll, -pitch)
     assert out is not None
     return out
 
 
 def test_a_centred_target_allows_the_same_acceleration_every_way() -> None:
-    b = view_accel_bounds(CENTRE, SIZE, HFOV, 0.0, (0.0, 0.0))
+    b = view_accel_bounds(CENTRE, SIZE, HFOV, -90.0, (0.0, 0.0))
     assert b.forward_m_s2 == pytest.approx(b.backward_m_s2, rel=0.05)
     assert b.right_m_s2 == pytest.approx(b.left_m_s2, rel=0.05)
     assert 2.0 < b.forward_m_s2 < UNBOUNDED  # ~24 deg of the 27.7 deg half field
@@ -40,22 +40,22 @@ def test_a_centred_target_allows_the_same_acceleration_every_way() -> None:
 def test_accelerating_towards_an_edge_target_is_capped_the_other_way_is_not(box, tight) -> None:
     """Forward acceleration pitches the nose down: a down-looking camera looks back and the image content
     moves up, so a target at the top (ahead) caps forward acceleration, one at the bottom caps braking."""
-    b = view_accel_bounds(box, SIZE, HFOV, 0.0, (0.0, 0.0))
+    b = view_accel_bounds(box, SIZE, HFOV, -90.0, (0.0, 0.0))
     other = "backward_m_s2" if tight == "forward_m_s2" else "forward_m_s2"
     assert getattr(b, tight) < 0.7
     assert getattr(b, other) > 4.0
 
 
 def test_the_floor_keeps_an_edge_target_followed() -> None:
-    b = view_accel_bounds((295.0, 0.0, 345.0, 30.0), SIZE, HFOV, 0.0, (0.0, 0.0), floor_m_s2=0.3)
+    b = view_accel_bounds((295.0, 0.0, 345.0, 30.0), SIZE, HFOV, -90.0, (0.0, 0.0), floor_m_s2=0.3)
     assert b.forward_m_s2 == pytest.approx(0.3)
 
 
 def test_the_current_tilt_is_already_in_the_image() -> None:
     """Nose up 5 deg (braking): the bottom target is seen 5 deg lower than from level, so the cap on nose up
     is 5 deg more than the margin alone gives."""
-    level = view_accel_bounds(BOTTOM, SIZE, HFOV, 0.0, (0.0, 0.0), floor_m_s2=0.0)
-    tilted = view_accel_bounds(BOTTOM, SIZE, HFOV, 0.0, (0.0, 5.0), floor_m_s2=0.0)
+    level = view_accel_bounds(BOTTOM, SIZE, HFOV, -90.0, (0.0, 0.0), floor_m_s2=0.0)
+    tilted = view_accel_bounds(BOTTOM, SIZE, HFOV, -90.0, (0.0, 5.0), floor_m_s2=0.0)
     extra = math.degrees(math.atan(tilted.backward_m_s2 / GRAVITY_M_S2)) - math.degrees(
         math.atan(level.backward_m_s2 / GRAVITY_M_S2)
     )
@@ -69,7 +69,7 @@ def test_the_current_tilt_is_already_in_the_image() -> None:
 )  # fmt: skip
 def test_at_the_cap_every_corner_stays_inside(cx: float, cy: float, side: float, axis: str) -> None:
     box = (cx - side / 2, cy - side / 2, cx + side / 2, cy + side / 2)
-    b = view_accel_bounds(box, SIZE, HFOV, 0.0, (0.0, 0.0), pad_frac=0.0, floor_m_s2=0.0)
+    b = view_accel_bounds(box, SIZE, HFOV, -90.0, (0.0, 0.0), pad_frac=0.0, floor_m_s2=0.0)
     tilt = math.degrees(math.atan(getattr(b, f"{axis}_m_s2") / GRAVITY_M_S2))
     assert _inside(box, axis, tilt, slack_px=1.5)
     if tilt < MAX_TILT_DEG - 1.0:  # the cap is the largest such tilt: 1 deg more pushes a corner out
@@ -86,8 +86,8 @@ def _inside(box: tuple[float, ...], axis: str, tilt: float, slack_px: float) -> 
 
 
 def test_a_forward_camera_does_not_cap_roll_as_a_down_camera_does() -> None:
-    down = view_accel_bounds(BOTTOM, SIZE, HFOV, 0.0, (0.0, 0.0))
-    ahead = view_accel_bounds(BOTTOM, SIZE, HFOV, 90.0, (0.0, 0.0))
+    down = view_accel_bounds(BOTTOM, SIZE, HFOV, -90.0, (0.0, 0.0))
+    ahead = view_accel_bounds(BOTTOM, SIZE, HFOV, 0.0, (0.0, 0.0))
     assert ahead.right_m_s2 >= down.right_m_s2
 
 
