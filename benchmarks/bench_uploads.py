@@ -108,7 +108,7 @@ def measure(url: str, token: str, pid: int, data: bytes) -> dict[str, float]:
 def start_server(token: str) -> tuple[subprocess.Popen[bytes], str]:
     sys.path.insert(0, str(REPO))
     from mavudp.link import free_udp_port
-    from server.evaluation.sim_process import free_tcp_port
+    from server.experiments.sim_process import free_tcp_port
 
     port = free_tcp_port()
     env = {

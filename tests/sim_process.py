@@ -26,8 +26,8 @@ from typing import Any
 
 import yaml
 
-from server.evaluation.sim_process import SimProcess as SharedSim
-from server.evaluation.sim_process import end_process, free_tcp_port
+from server.experiments.sim_process import SimProcess as SharedSim
+from server.experiments.sim_process import end_process, free_tcp_port
 from server.settings import Settings
 from sim.scenario import load_scenario
 
@@ -62,7 +62,7 @@ def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
 
 
 class SimProcess:
-    """One `tar-sim` on ports chosen once (server.evaluation.sim_process.SimProcess, the shared starter),
+    """One `tar-sim` on ports chosen once (server.experiments.sim_process.SimProcess, the shared starter),
     running the scenario with FAST_PARAMS; `start()` may be called again after `stop()` or `kill()`.
 
     Args:

@@ -33,7 +33,7 @@ CLEAN = {
     "server/flight/types.py": "import mavudp.link\n",
     "server/mission.py": "from server.settings import Box\nfrom server.flight import types\n",
     # evaluation orchestration sits above the mission
-    "server/evaluation/suite.py": "def run():\n    from server.mission import Box\n",
+    "server/experiments/suite.py": "def run():\n    from server.mission import Box\n",
     "mavudp/link.py": "",
     "sim/world.py": "from mavudp import link\n",
 }
@@ -118,13 +118,13 @@ def test_the_gcs_importing_the_simulator_fails_even_lazily(tmp_path: Path) -> No
         tmp_path,
         {
             **CLEAN,
-            "server/evaluation/suite.py": "def image():\n    from sim.world import link\n",
+            "server/experiments/suite.py": "def image():\n    from sim.world import link\n",
             "sim/vehicle.py": "import server.flight.types\n",
         },
     )
     report = deps.check(root, allowlist=())
     assert edges(report) == {
-        ("server.evaluation.suite", "sim.world", "across", "lazy"),
+        ("server.experiments.suite", "sim.world", "across", "lazy"),
         ("sim.vehicle", "server.flight.types", "across", "runtime"),
     }
     assert not report.ok
@@ -160,8 +160,8 @@ def test_a_module_in_no_layer_fails(tmp_path: Path) -> None:
     [
         ("server.evaluation.dtw", "metrics"),
         ("server.evaluation.records", "metrics"),
-        ("server.evaluation.runner", "eval-runs"),
-        ("server.evaluation.suite", "eval-runs"),
+        ("server.experiments.runner", "experiments"),
+        ("server.experiments.suite", "experiments"),
         ("server.pipeline.session", "pipeline"),
         ("server.commands.fly", "cli"),
         ("sim.world", "sim"),

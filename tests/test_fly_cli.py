@@ -12,7 +12,7 @@ import pytest
 
 from server.cli import main
 from server.evaluation.records import load_run
-from server.evaluation.sim_process import SimProcess
+from server.experiments.sim_process import SimProcess
 
 # A tag waiting at the origin (the drone's home) for 30 s, then moving 1.2 m east in 4 s and waiting again.
 SCENARIO = """

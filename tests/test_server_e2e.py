@@ -26,7 +26,7 @@ from websockets.sync.client import connect
 
 from mavudp.link import free_udp_port
 from server.evaluation.records import load_run
-from server.evaluation.sim_process import free_tcp_port
+from server.experiments.sim_process import free_tcp_port
 from tests.sim_process import GcsProcess, SimProcess
 
 pytestmark = pytest.mark.slow

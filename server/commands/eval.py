@@ -4,10 +4,10 @@
 
 One run: starts tar-sim and the mission engine (real RTSP, real MAVSDK, truth over UDP), takes off, gives
 the query, engages, follows for --duration seconds, lands, and writes DIR/summary.json, trajectory.png,
-dtw.png, the run folder (DIR/runs/<id>/), sim.log and gcs.log (see server.evaluation.suite and .report).
+dtw.png, the run folder (DIR/runs/<id>/), sim.log and gcs.log (see server.experiments.suite and .report).
 The suite runs the paper's cases into DIR/<case>/, prints a markdown table beside the paper's real-flight
 numbers and writes it to --results (default docs/results.md); `--suite hard` runs the hard scenarios
-(server.evaluation.hard) into docs/results-hard.md by default; --repeat N runs each case N times into
+(server.experiments.hard) into docs/results-hard.md by default; --repeat N runs each case N times into
 DIR/<case>/runN/ and reports its median run (runs on a loaded 2-core machine vary a lot).
 
 Exit codes: 0 done (a run that misses the goals still exits 0: the numbers are the result), 1 a run
@@ -50,7 +50,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> str | None:
-    from server.evaluation.suite import read_scenario
+    from server.experiments.suite import read_scenario
 
     if not 1 <= args.repeat <= 9:
         return f"--repeat {args.repeat} must lie within 1..9"
@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _one(args: argparse.Namespace, out: Path) -> int:
-    from server.evaluation.suite import case_for, run_case
+    from server.experiments.suite import case_for, run_case
 
     name, _ = case_for(args.scenario, args.modality, args.perception)
     try:
@@ -106,8 +106,8 @@ async def _one(args: argparse.Namespace, out: Path) -> int:
 
 
 async def _suite(args: argparse.Namespace, out: Path) -> int:
-    from server.evaluation import hard
-    from server.evaluation.suite import median_run, paper_suite, results_markdown, results_table, run_case
+    from server.experiments import hard
+    from server.experiments.suite import median_run, paper_suite, results_markdown, results_table, run_case
 
     duration, t0, rows, failed = args.duration or 40.0, time.monotonic(), [], 0
     for case in hard.hard_suite() if args.suite == "hard" else paper_suite():

@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _fly(settings: Any, query: Any, duration_s: float) -> int:
-    from server.evaluation import runner
+    from server.experiments import runner
     from server.mission import Mission
     from server.pipeline.types import Box, Click
 

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from server.cli import main
-from server.evaluation.runner import EvalError
-from server.evaluation.suite import (
+from server.experiments.runner import EvalError
+from server.experiments.suite import (
     PAPER_MEAN_DTW_M,
     Case,
     median_run,

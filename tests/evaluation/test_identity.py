@@ -1,5 +1,5 @@
 """Identity scores (server.evaluation.report.identity_scores), truth.csv's distractors cell, and the hard
-suite's cases and table (server.evaluation.hard)."""
+suite's cases and table (server.experiments.hard)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from server.evaluation.hard import GOAL_HARD_DTW_M, hard_markdown, hard_met, hard_suite, hard_table
 from server.evaluation.records import RunRecorder, distractor_cell, load_run, parse_distractor_cell
 from server.evaluation.report import identity_scores, summarize_run
+from server.experiments.hard import GOAL_HARD_DTW_M, hard_markdown, hard_met, hard_suite, hard_table
 from sim.scenario import load_scenario
 
 TARGET = [100.0, 100.0, 140.0, 140.0]

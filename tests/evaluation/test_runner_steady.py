@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from server.evaluation.runner import EvalError, wait_steady_tracking
+from server.experiments.runner import EvalError, wait_steady_tracking
 from server.pipeline.types import TrackState, TrackStatus
 
 

@@ -30,11 +30,11 @@ from typing import Any
 import cv2
 import yaml
 
-from server.evaluation import runner
-from server.evaluation.mission_like import MissionLike
 from server.evaluation.report import CENSOR_VISIBLE_S, write_report
-from server.evaluation.sim_process import SimEndpoints, SimProcess
 from server.eventlog import add_handler, level_from_env
+from server.experiments import runner
+from server.experiments.mission_like import MissionLike
+from server.experiments.sim_process import SimEndpoints, SimProcess
 from server.pipeline.types import Box, Click, Query, Template
 
 PAPER_MEAN_DTW_M: dict[str, float] = {

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import IO
 
 from mavudp.link import free_udp_port
-from server.evaluation.errors import EvalError
+from server.experiments.errors import EvalError
 
 REPO = Path(__file__).resolve().parents[2]  # holds the `sim` package the child runs
 

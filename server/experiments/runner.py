@@ -1,6 +1,6 @@
 """Headless flights: the steps `tar-gcs fly` and `tar-gcs eval` share.
 
-The simulator runs as a child process: server.evaluation.sim_process.SimProcess.
+The simulator runs as a child process: server.experiments.sim_process.SimProcess.
 
 The flight steps drive a started server.mission.Mission through its public actions: wait until the link,
 video (and truth) are up, take off, give the query and wait for `tracking`, engage and follow, STOP
@@ -18,8 +18,8 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from server.evaluation.errors import EvalError, FollowEndedError
-from server.evaluation.mission_like import MissionLike
+from server.experiments.errors import EvalError, FollowEndedError
+from server.experiments.mission_like import MissionLike
 from server.flight.offboard import SessionState
 from server.flight.types import FlightError, NedVelocityCommand
 from server.pipeline.errors import PipelineError

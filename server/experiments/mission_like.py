@@ -1,7 +1,7 @@
 """MissionLike: what the headless flights use of a mission (server.mission.Mission implements it).
 
-The flight steps (server.evaluation.runner: wait_ready, take_off, give_query, follow, land, approach) and
-the eval suite's cases (server.evaluation.suite) drive a started Mission through these members only; the
+The flight steps (server.experiments.runner: wait_ready, take_off, give_query, follow, land, approach) and
+the eval suite's cases (server.experiments.suite) drive a started Mission through these members only; the
 API's view of it is server.api.deps.MissionControl.
 """
 

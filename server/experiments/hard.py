@@ -15,7 +15,7 @@ import time
 from typing import Any
 
 from server.evaluation.report import CENSOR_VISIBLE_S
-from server.evaluation.suite import CAMERA_NOTE, EVAL_FLIGHT, Case, machine_line
+from server.experiments.suite import CAMERA_NOTE, EVAL_FLIGHT, Case, machine_line
 
 HARD_SCENARIOS = ("turtle_lookalikes", "apriltag_shadows", "turtle_fast", "turtle_long_occlusion")
 GOAL_HARD_DTW_M = 0.6  # the paper's real flights reached 0.62-0.98 m without obstruction
