@@ -274,6 +274,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mavlink: {args.mavlink}", flush=True)
         print(f"video: {rtsp.url if rtsp is not None else 'off (--no-video)'}", flush=True)
         where = "off" if truth_udp is None else f"udp://{truth_udp[0]}:{truth_udp[1]}"
+        cam = scenario.camera  # the lens a GCS needs to set itself up by (server/experiments/sim_process.py)
+        print(
+            f"lens: hfov_deg={cam.hfov_deg:g} tilt_deg={cam.tilt_deg:g} size={cam.width}x{cam.height}",
+            flush=True,
+        )
         print(f"truth: {where}" + (f", file {args.truth}" if args.truth else ""), flush=True)
         print(f"camera: {args.camera}, seed {args.seed}, H.264 {args.bitrate_kbps} kbit/s", flush=True)
         frames = run_loop(scenario, vehicle, truth, stop, fps=args.fps, video=rtsp, duration_s=args.duration,

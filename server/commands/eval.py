@@ -50,7 +50,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> str | None:
-    from server.experiments.suite import read_scenario
+    from server.experiments.suite import scenario_file
 
     if not 1 <= args.repeat <= 9:
         return f"--repeat {args.repeat} must lie within 1..9"
@@ -60,8 +60,7 @@ def _check(args: argparse.Namespace) -> str | None:
         return f"--duration {args.duration:g} must lie within 1..3600 s"
     if args.scenario:
         try:
-            if not read_scenario(args.scenario):
-                return f"scenario {args.scenario!r} is empty"
+            scenario_file(args.scenario)
         except ValueError as exc:
             return str(exc).splitlines()[0]
     if args.config and not Path(args.config).is_file():

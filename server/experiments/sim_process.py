@@ -36,11 +36,15 @@ class SimStartError(EvalError):
 
 @dataclass(frozen=True)
 class SimEndpoints:
-    """How the GCS reaches a running simulator: RTSP URL, MAVSDK URL, truth URL (udp://HOST:PORT)."""
+    """How the GCS reaches a running simulator: RTSP URL, MAVSDK URL, truth URL (udp://HOST:PORT), and
+    its camera's lens as tar-sim announced it (`lens:`): the horizontal field of view and the optical axis'
+    pitch from the body's forward axis (-90 = straight down), degrees; None before it started."""
 
     video_url: str
     mavlink_url: str
     truth_url: str
+    hfov_deg: float | None = None
+    camera_pitch_deg: float | None = None
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -100,11 +104,21 @@ class SimProcess:
 
     @property
     def endpoints(self) -> SimEndpoints:
-        """The GCS's side: RTSP URL, MAVSDK URL (the GCS listens, the simulator sends), truth URL."""
+        """The GCS's side: RTSP URL, MAVSDK URL (the GCS listens, the simulator sends), truth URL, lens."""
+        lens = dict(
+            kv.split("=", 1)
+            for ln in self.lines
+            if ln.startswith("lens: ")
+            for kv in ln[6:].split()
+            if "=" in kv
+        )
+        num = {k: float(lens[k]) for k in ("hfov_deg", "tilt_deg") if k in lens}
         return SimEndpoints(
             f"rtsp://127.0.0.1:{self.rtsp_port}/live",
             f"udpin://127.0.0.1:{self.mavlink_port}",
             f"udp://127.0.0.1:{self.truth_port}",
+            num.get("hfov_deg"),
+            num.get("tilt_deg"),  # tar-sim's camera tilt is this pitch
         )
 
     def command(self) -> list[str]:

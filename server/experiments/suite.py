@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import yaml
 
 from server.evaluation.report import CENSOR_VISIBLE_S, write_report
 from server.eventlog import add_handler, level_from_env
@@ -95,16 +94,15 @@ def case_for(scenario: str, modality: str, perception: str) -> tuple[str, Case |
 
 
 # ---------------------------------------------------------------------------------------- queries
-def read_scenario(name_or_path: str) -> dict[str, Any]:
-    """The scenario's YAML as a dict (named ones from configs/scenarios). Raises ValueError if missing."""
+def scenario_file(name_or_path: str) -> Path:
+    """The scenario's file (a name from configs/scenarios, or a path). tar-sim alone reads what is in it;
+    this only checks that there is one. Raises ValueError when there is none."""
     p = Path(name_or_path)
     if not p.suffix:
         p = Path(__file__).resolve().parents[2] / "configs" / "scenarios" / f"{name_or_path}.yaml"
-    try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ValueError(f"cannot read scenario {name_or_path!r}: {exc}") from None
-    return data if isinstance(data, dict) else {}
+    if not p.is_file():
+        raise ValueError(f"cannot read scenario {name_or_path!r}: no file {p}")
+    return p
 
 
 @contextlib.contextmanager
@@ -152,18 +150,19 @@ def truth_query(
 
 
 # ---------------------------------------------------------------------------------------- one run
-def eval_settings(ep: SimEndpoints, scenario: dict[str, Any], runs_dir: Path, config: str | None):
-    """Settings for the GCS against this simulator (its camera's pitch and field of view, EVAL_FLIGHT)."""
+def eval_settings(ep: SimEndpoints, runs_dir: Path, config: str | None):
+    """Settings for the GCS against this simulator (the lens tar-sim announced, EVAL_FLIGHT)."""
     from server.settings import load_settings
 
-    pitch = float(scenario.get("camera", {}).get("tilt_deg", -90.0))  # tar-sim's tilt is the same pitch
+    pitch = ep.camera_pitch_deg if ep.camera_pitch_deg is not None else -90.0
+    hfov = ep.hfov_deg if ep.hfov_deg is not None else 70.0
     return load_settings(
         config,
         connection={"video_url": ep.video_url, "mavlink_url": ep.mavlink_url, "truth_url": ep.truth_url},
         flight={
             **EVAL_FLIGHT,
             "camera_pitch_deg": min(0.0, max(-90.0, pitch)),
-            "camera_hfov_deg": float(scenario.get("camera", {}).get("hfov_deg", 70.0)),
+            "camera_hfov_deg": hfov,
         },
         server={"runs_dir": str(runs_dir)},
     )
@@ -213,7 +212,7 @@ async def run_case(
     """
     from server.mission import Mission
 
-    sc = read_scenario(scenario)
+    scenario_file(scenario)  # a missing one is bad input, before anything starts
     wants_template = modality == "template" and perception == "pipeline"
     template_path = out_dir / "template.png" if wants_template else None  # tar-sim writes it
     await asyncio.to_thread(out_dir.mkdir, parents=True, exist_ok=True)
@@ -226,7 +225,7 @@ async def run_case(
         ep = sim.start()
         progress(f"tar-sim up: {ep.video_url}, {ep.mavlink_url}, truth {ep.truth_url}")
         template = read_template(template_path) if template_path is not None else None
-        settings = eval_settings(ep, sc, out_dir / "runs", config)
+        settings = eval_settings(ep, out_dir / "runs", config)
         mission = Mission(settings, perception=perception, viz=False, runs_dir=out_dir / "runs")
         await mission.start()
         ended: str | None = None

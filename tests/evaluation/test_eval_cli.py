@@ -20,7 +20,6 @@ from server.experiments.suite import (
     Case,
     median_run,
     paper_suite,
-    read_scenario,
     read_template,
     results_table,
     truth_query,
@@ -72,10 +71,8 @@ def test_the_paper_suite_covers_its_cases_and_names() -> None:
     assert {"apriltag_fan_click_no", "turtle_fan_click_no"} <= set(names)
     assert any(c.perception == "oracle" for c in paper_suite())
     for c in paper_suite():
-        assert read_scenario(c.scenario)["target"]["kind"] == (
-            "apriltag" if c.target == "apriltag" else "photo"
-        )
-        assert bool(read_scenario(c.scenario).get("occluders")) == c.obstruction
+        assert load_scenario(c.scenario).target.kind == ("apriltag" if c.target == "apriltag" else "photo")
+        assert bool(load_scenario(c.scenario).occluders) == c.obstruction
 
 
 @pytest.mark.parametrize("scenario", ["apriltag_sine", "turtle_sine", "circle"])
