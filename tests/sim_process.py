@@ -35,6 +35,12 @@ REPO = Path(__file__).resolve().parents[1]
 FAST_PARAMS = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 2.0, "MPC_Z_V_AUTO_DN": 2.0, "COM_DISARM_LAND": 0.5}
 
 
+def _collect(stream: Any, into: list[str]) -> None:
+    """Append each line of a child's text stream to `into` until it closes."""
+    for line in stream:
+        into.append(line.rstrip("\n"))
+
+
 class GcsProcessError(RuntimeError):
     """tar-gcs serve did not come up (its output's tail is in the message)."""
 
@@ -101,6 +107,14 @@ class SimProcess:
     @property
     def truth_url(self) -> str:
         return self.child.endpoints.truth_url
+
+    @property
+    def truth_file(self) -> Path | None:
+        return self.child.truth_path
+
+    @property
+    def frames_log(self) -> Path | None:
+        return self.child.frames_log
 
     @property
     def proc(self) -> subprocess.Popen[str] | None:
@@ -197,9 +211,7 @@ class GcsProcess:
         self.proc = subprocess.Popen(
             cmd, cwd=REPO, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
         )
-        threading.Thread(
-            target=SimProcess._pump, args=(self.proc.stdout, self.output, None), daemon=True
-        ).start()
+        threading.Thread(target=_collect, args=(self.proc.stdout, self.output), daemon=True).start()
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and self.proc.poll() is None:
             try:
