@@ -17,7 +17,9 @@ H.264 is capped at --bitrate-kbps (x264 CBR, default 2048: a 640x480 link's budg
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import signal
 import sys
 import threading
@@ -252,7 +254,22 @@ def _start_parts(stack: ExitStack, args: argparse.Namespace, scenario: Scenario)
     return vehicle, rtsp
 
 
+def _die_with_parent() -> None:
+    """With TAR_SIM_DIE_WITH_PARENT=<pid> (server/experiments/sim_process.py), on Linux: SIGTERM to this
+    process when that parent ends (PR_SET_PDEATHSIG), and exit now if it has already."""
+    parent = os.environ.get("TAR_SIM_DIE_WITH_PARENT")
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if str(os.getppid()) != parent:
+        sys.exit(0)  # the parent ended before the request took effect
+
+
 def main(argv: list[str] | None = None) -> int:
+    _die_with_parent()
     args = build_parser().parse_args(argv)
     try:
         scenario, truth_udp = _check(args)

@@ -5,13 +5,12 @@ The ports are chosen once, when the object is made: RTSP (TCP), MAVLink and trut
 So `start()` after `stop()` or `kill()` brings the simulator back on the same endpoints, like a link or
 stream that drops and returns. `start()` waits for tar-sim's `truth:` line, which it prints once every
 part is up. The child runs in its own session, so a Ctrl-C reaches only the GCS, which lands first and
-then stops the simulator. On Linux it also gets SIGTERM when its parent dies (PR_SET_PDEATHSIG), so none
-is left behind.
+then stops the simulator. On Linux tar-sim also asks for SIGTERM when its parent dies (PR_SET_PDEATHSIG,
+sim.cli), so none is left behind.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import socket
@@ -64,13 +63,6 @@ def end_process(proc: subprocess.Popen, sig: int, timeout_s: float) -> int | Non
             proc.kill()
             proc.wait(5.0)
     return proc.returncode
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    with contextlib.suppress(Exception):
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 class SimProcess:
@@ -144,11 +136,12 @@ class SimProcess:
         if self.log_path is not None and self._log is None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self._log = open(self.log_path, "a", encoding="utf-8")  # noqa: SIM115 (closed in close())
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        preexec = _die_with_parent if sys.platform.startswith("linux") else None
+        # tar-sim asks the kernel for SIGTERM when this process dies (sim.cli); a preexec_fn doing it
+        # between fork and exec can deadlock the fork of a process with threads (a running Mission)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "TAR_SIM_DIE_WITH_PARENT": str(os.getpid())}
         self.proc = subprocess.Popen(
             self.command(), cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            start_new_session=True, preexec_fn=preexec,
+            start_new_session=True,
         )  # fmt: skip
         self._readers = [
             threading.Thread(target=self._pump, args=(stream, into), name=f"tar-sim-{n}", daemon=True)
