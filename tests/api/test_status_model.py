@@ -39,3 +39,12 @@ def test_the_openapi_document_describes_the_status(tmp_path: Path) -> None:
     ref = doc["paths"]["/api/status"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
     assert ref["$ref"].endswith("/StatusResponse")
     assert "target_ground" in doc["components"]["schemas"]["StatusResponse"]["properties"]
+
+
+def test_the_page_tests_scripted_mission_sends_the_real_shape() -> None:
+    from tests.web.scripted_mission import ScriptedMission
+
+    m = ScriptedMission(Settings())
+    StatusResponse.model_validate(m.snapshot())  # idle
+    m._target_since = 0.0  # long ago: tracking (or lost without boxes)
+    StatusResponse.model_validate(m.snapshot())

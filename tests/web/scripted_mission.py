@@ -210,17 +210,26 @@ class ScriptedMission:
 
     # ----- state -----
     def _track(self, i: int | None = None) -> dict[str, Any]:
+        idle = {"frame": None, "settings": None, "redetections": 0, "outline": None, "latency_ms": {},
+                "error": None, "models_ready": True}  # fmt: skip
         if self._target_since is None:
-            return {"state": "idle", "box": None, "score": None}
+            return {**idle, "state": "idle", "box": None, "score": None, "phase": "idle", "phase_s": None}
         since = time.monotonic() - self._target_since
         if since < self.acquire_s:
-            return {"state": "acquiring", "box": None, "score": None, "phase": "acquiring", "phase_s": since}
+            return {
+                **idle,
+                "state": "acquiring",
+                "box": None,
+                "score": None,
+                "phase": "acquiring",
+                "phase_s": since,
+            }
         i = self._index % self.loop_frames if i is None else i
         box = self.boxes[i] if self.boxes else None
         if box is None or not self.stream_up:
-            return {"state": "lost", "box": None, "score": None, "phase": "lost", "phase_s": None}
+            return {**idle, "state": "lost", "box": None, "score": None, "phase": "lost", "phase_s": None}
         return {
-            "state": "tracking", "box": box.as_list(), "score": 0.82, "outline": _outline(box),
+            **idle, "state": "tracking", "box": box.as_list(), "score": 0.82, "outline": _outline(box),
             "phase": "tracking", "phase_s": since - self.acquire_s,
         }  # fmt: skip
 
@@ -231,37 +240,39 @@ class ScriptedMission:
         return {"drone": [round(v, 3) for v in drone], "target": [round(v, 3) for v in target]}
 
     def snapshot(self) -> dict[str, Any]:
-        """The state the API and /ws/state report (same shape as the real engine's)."""
+        """The state the API and /ws/state report, in the real engine's shape (server.api.status_model)."""
         truth = self._truth()
         v = self._vehicle
         return {
             "t": time.time(),  # the GCS's clock, as the real engine's (the page estimates its offset)
             "vehicle": {
-                "connected": self.link_up,
-                "armed": v["armed"],
-                "flight_mode": v["flight_mode"] if self.link_up else None,
-                "in_air": v["in_air"],
-                "position_ned": truth["drone"],
-                "relative_alt_m": -truth["drone"][2] if v["in_air"] else 0.0,
-                "battery": 87.0,
-                "gps_fix": "3D",
+                "connected": self.link_up, "armed": v["armed"],
+                "flight_mode": v["flight_mode"] if self.link_up else "UNKNOWN", "in_air": v["in_air"],
+                "position_ned": truth["drone"], "velocity_ned_m_s": [0.0, 0.0, 0.0], "yaw_deg": 0.0,
+                "relative_alt_m": -truth["drone"][2] if v["in_air"] else 0.0, "battery": 87.0,
+                "gps_fix": "3D", "gps_satellites": 10, "health_ok": self.link_up,
                 "local_position_ok": self.link_up,
+                "error": None if self.link_up else "no heartbeat from the scripted vehicle",
             },
             "track": self._track(),
             "stream": {
-                "connected": self.stream_up,
-                "fps": self._sent_fps,
-                "latency_ms": 35.0 if self.stream_up else None,
-                "width": WIDTH,
-                "height": HEIGHT,
+                "connected": self.stream_up, "stale": not self.stream_up, "fps": self._sent_fps,
+                "latency_ms": 35.0 if self.stream_up else 0.0, "dropped": 0, "reconnects": 0,
+                "age_s": 0.03 if self.stream_up else None, "width": WIDTH, "height": HEIGHT,
                 "error": None if self.stream_up else "no frames from the scripted stream",
             },
-            "offboard": {"engaged": self._engaged, "stale": False, "reason": self.offboard_reason},
-            "truth": truth,
+            "offboard": {
+                "engaged": self._engaged, "state": "engaged" if self._engaged else "idle",
+                "reason": self.offboard_reason, "perception": "pipeline",
+                "command": {"forward_m_s": 0.0, "right_m_s": 0.0, "down_m_s": 0.0, "yawspeed_deg_s": 0.0},
+            },
+            "truth": {**truth, "visible": True, "target_box": None},
+            "target_ground": None,
             "dtw": {"mean_m": round(1.0 + 0.2 * math.sin(time.monotonic() - self._t0), 3)},
+            "run": {"id": None, "recording": self._engaged},
             "viser_url": "/view3d" if self.view3d_upstream else None,
             "events": self.events[-15:],
-        }
+        }  # fmt: skip
 
     async def states(self) -> AsyncIterator[dict[str, Any]]:
         while self._running:
