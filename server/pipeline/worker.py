@@ -146,8 +146,8 @@ class Result:
         refit: check: `box` is the tracked box refitted to SAM's mask of its object (TrackPolicy.refit_box):
             the same target, the check judged on `box_score` as usual.
         crop: check: (h, w) uint8 grey crop of the checked box (the session keeps the last one that passed
-            as the search's `appearance`); acquire: the acquired box's crop on the job's frame when the
-            catch-up could not carry it (`gap`; set by caught_up).
+            as the search's `appearance`); acquire: the operator's acquired box's crop on the job's frame
+            when the catch-up could not carry it (`gap`; set by caught_up).
         error: one line when the job raised.
     """
 
@@ -355,13 +355,14 @@ def caught_up(
 ) -> Result:
     """`result` with the tracker its box wants (Result.follow): started on the job's frame at `result.box`
     and caught up through `frames` (catch_up); `gap` when it could not be. An acquisition that could not be
-    carried comes back with the crop of its box on its frame (Result.crop): the session re-finds the target
-    with it on the present frames. Others come back as they are."""
+    carried comes back, when the operator placed its box, with that box's crop on its frame (Result.crop):
+    the session re-finds the target with it on the present frames. Others come back as they are."""
     if result.follow and result.box is not None:
         result.tracker, result.tracked_to = catch_up(
             new_tracker(), job.frame, result.box, frames, steps, job.cancelled
         )
         result.gap = result.tracker is None
-        if result.gap and result.kind == "acquire" and result.crop is None:
+        operator = result.kind == "acquire" and result.evidence == "operator"  # only its object is an anchor
+        if result.gap and operator and result.crop is None:
             result.crop = appearance_crop(job.frame.image, result.box)
     return result
