@@ -6,8 +6,18 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
+# TORCH=1 (make setup TORCH=1, make test TORCH=1) adds the optional torch extra: torch==2.13.0 (a CPU build),
+# transformers and safetensors, for Hugging Face checkpoints and text queries. Without it nothing of torch is
+# installed, and the torch tests skip.
+TORCH ?=
+TORCH_STAMP := $(if $(filter 1,$(TORCH)),$(VENV)/.torch-installed)
+
 .PHONY: setup test run lint models bench bench-data
-setup: $(STAMP) models
+setup: $(STAMP) $(TORCH_STAMP) models
+
+$(VENV)/.torch-installed: $(STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -e ".[dev,sim,torch]"
+	touch $@
 
 $(STAMP): pyproject.toml scripts/system-deps.sh
 	bash scripts/system-deps.sh

@@ -293,15 +293,16 @@ class Mission:
         """Queue a query for the next frame, given on video frame `frame` (None: the current one).
 
         Raises QueryError (bad query) or PipelineError (not ready)."""
-        if isinstance(query, Text):
+        if isinstance(query, Text) and self.settings.models.clip_dir is None:
             from server.pipeline.errors import UnsupportedQueryError
+            from server.pipeline.text_query import TEXT_UNSUPPORTED
 
-            raise UnsupportedQueryError("no text backend installed: text queries need a CLIP-like model")
+            raise UnsupportedQueryError(TEXT_UNSUPPORTED)
         size = self.vision.frame_size
+        if isinstance(query, Click | Box | Text) and size is None:
+            raise PipelineError("no video frame yet: a click, box or text query needs the live picture")
         if isinstance(query, Click | Box):
-            if size is None:
-                raise PipelineError("no video frame yet: a click or box needs the live picture")
-            query.validate(*size)
+            query.validate(*size)  # type: ignore[misc]  # size is known here
         elif isinstance(query, Template):
             query.validate()
         self.vision.set_queries([query], frame)

@@ -1,4 +1,5 @@
-"""`tar-gcs detect IMAGE (--template IMAGE | --click X,Y | --box X0,Y0,X1,Y1) [--json] [--config PATH]`.
+"""`tar-gcs detect IMAGE (--template IMAGE | --click X,Y | --box X0,Y0,X1,Y1 | --text WORDS) [--json]
+[--config PATH]`.
 
 Prints one JSON object on stdout: `{"box": [x0, y0, x1, y1] | null, "score": float, "mask_area": int}`.
 
@@ -16,6 +17,11 @@ What the fields mean:
   DINO similarity. `box` is the projected template object (also where it is partly covered) or the
   region's box; when the object is not found `box` is null, `mask_area` 0, and `score` the best similarity
   of the regions that could have been answers. Not finding the object is a result, not an error: exit 0.
+- `--text`: needs a CLIP checkpoint (`models.clip_dir`, the torch extra). SAM's regions of the whole
+  image are scored by CLIP against the words (server.pipeline.torch_backend.text states the rule); `box`
+  is the answer's mask box, `score` CLIP's probability that the region is the named object (0..1), and
+  `reason` says why when there is no answer (`box` null, `score` the best region's probability; exit 0).
+  Without `models.clip_dir` the query is refused (exit 2, the line names the setting).
 
 Without `--json` a short human-readable line also goes to stderr. Bad input (unreadable image or template,
 a click outside the image, an empty box, a bad number, a missing model, a bad config) -> one line on stderr,
@@ -41,6 +47,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     query.add_argument("--template", metavar="IMAGE", help="a picture of the object to find in IMAGE")
     query.add_argument("--click", metavar="X,Y", help="a point on the object in IMAGE, pixels")
     query.add_argument("--box", metavar="X0,Y0,X1,Y1", help="a box around the object in IMAGE, XYXY pixels")
+    query.add_argument("--text", metavar="WORDS", help='words naming it, e.g. "a red car" (CLIP)')
     parser.add_argument("--json", action="store_true", help="only the JSON object (no summary on stderr)")
     parser.add_argument("--config", metavar="PATH", help="settings YAML (default: built-in defaults + env)")
 
@@ -62,13 +69,20 @@ def run(args: argparse.Namespace) -> int:
 
 def _detect(args: argparse.Namespace) -> dict:
     from server.pictures import read_picture_file
-    from server.pipeline.types import Box, Click, Frame, Template
+    from server.pipeline.types import Box, Click, Frame, Template, Text
     from server.settings import load_settings
 
     settings = load_settings(args.config)
     image = read_image(args.image, "image")
-    query: Click | Box | Template
-    if args.click is not None:
+    query: Click | Box | Template | Text
+    if args.text is not None:
+        query = Text(args.text)
+        if settings.models.clip_dir is None:
+            from server.pipeline.errors import UnsupportedQueryError
+            from server.pipeline.text_query import TEXT_UNSUPPORTED
+
+            raise UnsupportedQueryError(TEXT_UNSUPPORTED)
+    elif args.click is not None:
         x, y = parse_numbers(args.click, 2, "--click")
         query = Click(x, y)
         query.validate(image.shape[1], image.shape[0])
@@ -84,6 +98,15 @@ def _detect(args: argparse.Namespace) -> dict:
 
     detector = build_detector(settings)
     frame = Frame(image, 0, 0.0)
+    if isinstance(query, Text):
+        from server.pipeline.text_query import TextNotFoundError
+
+        try:
+            enc = detector.encode(frame, query)
+        except TextNotFoundError as exc:  # not there: a result, not an error
+            return {**_result(None, exc.probability, 0), "reason": str(exc)}
+        area = enc.mask.area if enc.mask is not None else 0
+        return {**_result(enc.box, enc.score, area), "reason": "found"}
     if not isinstance(query, Template):
         enc = detector.encode(frame, query)
         area = enc.mask.area if enc.mask is not None else 0

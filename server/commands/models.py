@@ -1,8 +1,10 @@
-"""`tar-gcs models install|list|verify`: the model files.
+"""`tar-gcs models install|list|verify|export`: the model files.
 
 install: fetch the embedded defaults into the cache dir (fast no-op when present and verified).
 list:    show each model in use: role, state, size, path, source.
 verify:  checksum (defaults) + load + interface check of each model; exit 2 if any fails.
+export:  `--from-dir DIR [--out OUT]`: a Hugging Face DINOv2 or SAM checkpoint directory -> ONNX files the
+         default path runs, each checked against torch (needs the torch extra); prints the settings to use.
 """
 
 from __future__ import annotations
@@ -35,10 +37,16 @@ def register(parser: argparse.ArgumentParser) -> None:
         p = sub.add_parser(name, help=text, description=text)
         p.add_argument("--config", type=Path, default=None, help="settings YAML (default: env vars only)")
         p.add_argument("--dir", type=Path, default=None, help="model cache dir (overrides the settings)")
+    text = "write a Hugging Face DINOv2 or SAM checkpoint as ONNX files, checked against torch"
+    p = sub.add_parser("export", help=text, description=text)
+    p.add_argument("--from-dir", type=Path, required=True, metavar="DIR", help="a save_pretrained dir")
+    p.add_argument("--out", type=Path, default=None, metavar="OUT", help="where to write (default: DIR/onnx)")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
+        if args.action == "export":
+            return _export(args)
         settings = _settings(args)
         if args.action == "install":
             install_models(models_dir(settings), progress=lambda msg: print(msg, file=sys.stderr, flush=True))
@@ -49,6 +57,20 @@ def run(args: argparse.Namespace) -> int:
     except (ModelError, ValueError) as exc:
         print(f"tar-gcs models {args.action}: {one_line(exc)}", file=sys.stderr)
         return 2
+
+
+def _export(args: argparse.Namespace) -> int:
+    from server.pipeline.torch_backend import import_torch
+
+    import_torch()  # before anything else: without the extra, say so and nothing more
+    from server.pipeline.torch_backend.export import export_checkpoint
+
+    out = args.out if args.out is not None else Path(args.from_dir) / "onnx"
+    done = export_checkpoint(args.from_dir, out, progress=lambda msg: print(msg, file=sys.stderr, flush=True))
+    print("use them with these settings (models section):")
+    for e in done:
+        print(f"  {e.setting}: {e.path}")
+    return 0
 
 
 def _settings(args: argparse.Namespace) -> ModelSettings:

@@ -1,5 +1,5 @@
-"""`tar-gcs track SOURCE (--click X,Y | --box X0,Y0,X1,Y1 | --template IMAGE)... [--redetect LEVEL]
-[--jsonl PATH] [--out VIDEO.mp4] [--fast] [--max-frames N] [--config PATH]`.
+"""`tar-gcs track SOURCE (--click X,Y | --box X0,Y0,X1,Y1 | --template IMAGE | --text WORDS)...
+[--redetect LEVEL] [--jsonl PATH] [--out VIDEO.mp4] [--fast] [--max-frames N] [--config PATH]`.
 
 The queries (the flags repeat: several queries) apply to the first frame. A file is paced at its own rate
 like a live stream (frames dropped when processing falls behind) unless --fast (every frame, as fast as
@@ -49,6 +49,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         ("--click", "X,Y", "a point on the object in the first frame, pixels"),
         ("--box", "X0,Y0,X1,Y1", "a box around the object in the first frame, XYXY pixels"),
         ("--template", "IMAGE", "a picture of the object"),
+        ("--text", "WORDS", 'words naming the object, e.g. "a red car" (needs models.clip_dir)'),
     ):
         parser.add_argument(flag, metavar=meta, dest="queries", action=_AppendQuery, help=text)
     parser.add_argument("--redetect", choices=["auto", "operator", "tracker"], help="re-detection level")
@@ -76,13 +77,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _queries(args: argparse.Namespace, max_pixels: int) -> list[Query]:
+def _queries(args: argparse.Namespace, max_pixels: int, *, text_ok: bool = False) -> list[Query]:
     from server.commands.detect import parse_numbers
     from server.pictures import read_picture_file
-    from server.pipeline.types import Box, Click, Template
+    from server.pipeline.types import Box, Click, Template, Text
 
     if not args.queries:
-        raise QueryError("give at least one query: --click X,Y, --box X0,Y0,X1,Y1 or --template IMAGE")
+        raise QueryError(
+            "give at least one query: --click X,Y, --box X0,Y0,X1,Y1, --template IMAGE or --text WORDS"
+        )
     if args.max_frames is not None and args.max_frames < 1:
         raise ValueError(f"--max-frames must be >= 1 (got {args.max_frames})")
     out: list[Query] = []
@@ -91,6 +94,13 @@ def _queries(args: argparse.Namespace, max_pixels: int) -> list[Query]:
             out.append(Click(*parse_numbers(text, 2, "--click")))
         elif kind == "box":
             out.append(Box(*parse_numbers(text, 4, "--box")))
+        elif kind == "text":
+            if not text_ok:
+                from server.pipeline.errors import UnsupportedQueryError
+                from server.pipeline.text_query import TEXT_UNSUPPORTED
+
+                raise UnsupportedQueryError(TEXT_UNSUPPORTED)
+            out.append(Text(text))
         else:
             template = Template(read_picture_file(text, "template", max_pixels=max_pixels))
             template.validate()
@@ -108,7 +118,9 @@ def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
     started = time.monotonic()
     overrides = {"vision": {"redetect": args.redetect}} if args.redetect else {}
     settings = load_settings(args.config, **overrides)
-    queries = _queries(args, int(settings.server.template_max_mpx * 1e6))
+    queries = _queries(
+        args, int(settings.server.template_max_mpx * 1e6), text_ok=settings.models.clip_dir is not None
+    )
     source = open_source(args.source, paced=not args.fast)
     # the models first: a missing file is said before any work
     with source, build_track_session(settings) as session:

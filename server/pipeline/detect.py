@@ -28,6 +28,7 @@ from server.pipeline.describe import patch_span, unit
 from server.pipeline.encodings import Detection, QueryEncoding
 from server.pipeline.errors import QueryError, UnsupportedQueryError
 from server.pipeline.template_encode import TEMPLATE_SIDES_PX, encode_template
+from server.pipeline.text_query import TEXT_UNSUPPORTED
 from server.pipeline.types import Box, Click, Frame, Mask, Query, Template, Text
 
 if TYPE_CHECKING:
@@ -38,9 +39,6 @@ DESCRIPTOR_DIM = 384
 # describe_box trims this fraction of a tracked box from each side: the tracker's box hugs the object
 # loosely, and the trimmed core holds mostly the object's patches.
 BOX_INSET = 0.15
-TEXT_UNSUPPORTED = (
-    "no text backend installed: text queries need a CLIP-like model, none ships on this machine"
-)
 
 
 @dataclass
@@ -73,6 +71,7 @@ class Detector:
         cache_frames: int = 2,
         template_sides_px: tuple[int, ...] = TEMPLATE_SIDES_PX,
         blob_rel: float = 0.7,
+        texter: Any = None,
     ) -> None:
         """Args:
         segmenter: a Segmenter (embed, predict, point, box, everything).
@@ -91,6 +90,7 @@ class Detector:
         template_sides_px: long sides (px) at which templates are described (descriptors averaged).
         blob_rel: guided mode: the similarity blob around a peak (its box is the prompt) spans the cells
             >= blob_rel * peak.
+        texter: CLIP for text queries (torch_backend.text.TextMatcher); None refuses them.
         """
         if proposals not in PROPOSAL_MODES:
             raise ValueError(f"proposals must be one of {PROPOSAL_MODES}, got {proposals!r}")
@@ -107,6 +107,7 @@ class Detector:
         self.cache_frames = max(1, int(cache_frames))
         self.template_sides_px = tuple(int(v) for v in template_sides_px) or TEMPLATE_SIDES_PX
         self.blob_rel = float(blob_rel)
+        self.texter = texter
         self._cache: OrderedDict[tuple, _FrameCache] = OrderedDict()
         self.last_timings_ms: dict[str, float] = {}
 
@@ -121,15 +122,20 @@ class Detector:
         """Turn an operator query into a descriptor.
 
         Click/Box -> SAM prompt on `frame` -> mask -> pooled descriptor. Template -> descriptor of the
-        picture's dominant object (`frame` unused). Text -> UnsupportedQueryError.
+        picture's dominant object (`frame` unused). Text -> the whole frame's SAM regions scored by CLIP
+        (server.pipeline.text_query), the answer's mask pooled.
 
         Raises:
             QueryError: the click/box lies outside the frame, the box is empty, the template is malformed,
-                or a click hits no object.
-            UnsupportedQueryError: a Text query.
+                a click hits no object, or no region is the text's object (text_query.TextNotFoundError).
+            UnsupportedQueryError: a Text query without a CLIP checkpoint.
         """
         if isinstance(query, Text):
-            raise UnsupportedQueryError(TEXT_UNSUPPORTED)
+            if self.texter is None:
+                raise UnsupportedQueryError(TEXT_UNSUPPORTED)
+            from server.pipeline.text_query import encode_text
+
+            return encode_text(frame, query, self._everything(frame), self.texter, self._features(frame).pool)
         if isinstance(query, Template):
             return self.encode_template(query)
         if isinstance(query, Click):
@@ -375,6 +381,7 @@ def load_detector(models: ModelSettings, *, proposals: str, threshold: float, ma
         ModelError: a model file is missing or corrupt (the message names the fixing command).
     """
     from server.pipeline.models import load_describer, load_segmenter
+    from server.pipeline.torch_backend.load import text_matcher  # None without models.clip_dir
 
     return Detector(
         load_segmenter(models),
@@ -382,6 +389,7 @@ def load_detector(models: ModelSettings, *, proposals: str, threshold: float, ma
         proposals=proposals,
         threshold=threshold,
         margin=margin,
+        texter=text_matcher(models),
     )
 
 

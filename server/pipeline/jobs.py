@@ -27,7 +27,7 @@ from server.pipeline.geometry import GeoMatch
 from server.pipeline.memory import unit_mean
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import quick_find
-from server.pipeline.types import Box, Mask, Template
+from server.pipeline.types import Box, Mask, Template, Text
 from server.pipeline.worker import Job, JobCancelledError, Result, checkpoint
 
 log = logging.getLogger(__name__)
@@ -161,6 +161,8 @@ def _acquire(job: Job, detector: DetectorLike) -> Result:
     if located:
         chosen, enc = located[0]
         box, mask, score, original, region = enc.box, enc.mask, 1.0, enc.descriptor, None  # type: ignore[assignment]  # located: a box
+        if isinstance(job.queries[chosen], Text):  # CLIP found it: a probability, not the operator's word
+            score, evidence = enc.score, "text"
     elif geo is not None:  # a template's keypoints placed it: a probability, whatever DINO says
         chosen, box, mask, score, evidence = 0, geo.box, None, geo.confidence, "geometry"
         log.debug("acquisition of frame %d: a template's keypoints place it at %s (%d inliers, %s)",

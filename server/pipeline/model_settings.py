@@ -21,6 +21,13 @@ class ModelSettings(BaseModel):
     process: a tracking session (the GCS's, `tar-gcs track`'s) runs the models in a process of their own
         (server/pipeline/model_process.py), so that a model job never holds the interpreter lock the fast
         path needs; False runs them on the session's worker thread, in one process.
+    backend: "onnx" (default) runs the ONNX files above with onnxruntime; "torch" runs DINOv2 and SAM
+        checkpoints in the Hugging Face layout (`dino_dir`, `sam_dir`) with torch (the optional extra
+        `pip install -e ".[torch]"`, server/pipeline/torch_backend/).
+    device: where torch runs: "auto" (CUDA when torch sees a GPU, else the CPU), "cpu" or "cuda".
+    clip_dir, dino_dir, sam_dir: directories that `save_pretrained` wrote (config.json, model.safetensors;
+        for CLIP also the tokenizer files), loaded offline. clip_dir enables text queries (with either
+        backend); dino_dir and sam_dir are what the torch backend runs.
     """
 
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
@@ -37,3 +44,8 @@ class ModelSettings(BaseModel):
     dino_short_side_px: int = Field(default=336, ge=112, le=1008, multiple_of=14)
     precision: Literal["int8", "fp32"] = "int8"
     process: bool = True
+    backend: Literal["onnx", "torch"] = "onnx"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    clip_dir: Path | None = None
+    dino_dir: Path | None = None
+    sam_dir: Path | None = None

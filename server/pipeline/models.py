@@ -234,11 +234,16 @@ def _open(settings: ModelSettings, role: str, path: Path, user_file: bool) -> On
 
 
 def load_segmenter(settings: ModelSettings) -> Segmenter:
-    """A Segmenter on the configured (or installed default) SAM encoder + decoder.
+    """A Segmenter on the configured (or installed default) SAM encoder + decoder; with `backend: torch`
+    on the checkpoint in `models.sam_dir` (server/pipeline/torch_backend/).
 
     Raises:
         ModelError: a file is missing, corrupt or of the wrong kind (the message names the fix).
     """
+    if settings.backend == "torch":
+        from server.pipeline.torch_backend.load import sam_models
+
+        return Segmenter(*sam_models(settings))
     p = resolve_model_paths(settings)
     enc = _open(settings, "sam_encoder", p.sam_encoder, settings.sam_encoder_path is not None)
     dec = _open(settings, "sam_decoder", p.sam_decoder, settings.sam_decoder_path is not None)
@@ -246,11 +251,16 @@ def load_segmenter(settings: ModelSettings) -> Segmenter:
 
 
 def load_describer(settings: ModelSettings) -> Describer:
-    """A Describer on the configured (or installed default) DINOv2 model.
+    """A Describer on the configured (or installed default) DINOv2 model; with `backend: torch` on the
+    checkpoint in `models.dino_dir`.
 
     Raises:
         ModelError: the file is missing, corrupt or of the wrong kind (the message names the fix).
     """
+    if settings.backend == "torch":
+        from server.pipeline.torch_backend.load import dino_model
+
+        return Describer(dino_model(settings), short_side_px=settings.dino_short_side_px)
     p = resolve_model_paths(settings)
     model = _open(settings, "dino", p.dino, settings.dino_path is not None)
     return Describer(model, short_side_px=settings.dino_short_side_px)

@@ -133,7 +133,8 @@ class Template:
 
 @dataclass(frozen=True)
 class Text:
-    """A text query. No text-image backend ships here: using it raises UnsupportedQueryError."""
+    """A text query (words naming the object). Needs a CLIP checkpoint (`models.clip_dir`, the torch
+    extra; server/pipeline/text_query.py); without one it raises UnsupportedQueryError."""
 
     text: str
 

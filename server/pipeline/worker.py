@@ -139,7 +139,7 @@ class Result:
             frame (calibration.negative_boxes), scored like the target (Detector.match_in_box).
         hard: acquire/check: (similarity, box descriptor) of the hardest negatives (distractor memory).
         evidence: acquire/search: "geometry" when a template's keypoints placed the box, "operator" for a
-            click or box, else "appearance" (DINO).
+            click or box, "text" for a region CLIP found for a text query, else "appearance" (DINO).
         templates: acquire: the template queries' keypoints, for the searches (Job.templates).
         box_score: check: the tracked box's own similarity when `score` is a detection elsewhere;
             acquire: the acquired box's own similarity, scored like a check (a first positive).

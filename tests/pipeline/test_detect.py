@@ -244,7 +244,7 @@ def test_template_and_bad_queries(fake: Detector) -> None:
     assert float(enc.descriptor @ _colour_desc(np.array(RED, np.uint8))) > 0.99  # object, not background
     assert enc.queries().shape == (len(fake.template_sides_px), enc.descriptor.shape[0])  # one per scale
     f = Frame(tpl, 0, 0.0)
-    with pytest.raises(UnsupportedQueryError, match="no text backend installed"):
+    with pytest.raises(UnsupportedQueryError, match=r"models\.clip_dir"):
         fake.encode(f, Text("a red square"))
     with pytest.raises(QueryError, match="outside"):
         fake.encode(f, Click(500, 20))
@@ -353,7 +353,7 @@ def test_absent_object_gives_nothing(detector: Detector, frames: dict) -> None:
     fa, ba = frames["A"]
     q = detector.encode(fa, Click(*ba["cat"].center)).descriptor
     assert detector.detect(frames["C"][0], q) == []
-    with pytest.raises(UnsupportedQueryError, match="no text backend installed"):
+    with pytest.raises(UnsupportedQueryError, match=r"models\.clip_dir"):
         detector.encode(fa, Text("the cat"))
 
 

@@ -1,0 +1,78 @@
+"""A text query on one frame: SAM's regions of the whole frame, each crop scored by CLIP against the text
+(server/pipeline/torch_backend/text.py states the rule), the most probable region as the object or none.
+
+The answer is encoded as a click's object is (its mask pooled over DINO's features), so a text query is
+tracked, checked and re-detected as any other once found.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Protocol
+
+import numpy as np
+
+from server.pipeline.encodings import QueryEncoding
+from server.pipeline.errors import QueryError
+from server.pipeline.types import Frame, Mask, Text
+
+log = logging.getLogger(__name__)
+TEXT_UNSUPPORTED = (
+    "text queries need a CLIP checkpoint: set models.clip_dir to a Hugging Face CLIP directory "
+    '(and install the torch extra: pip install -e ".[torch]"); none ships with the station'
+)
+
+
+class TextNotFoundError(QueryError):
+    """No region of the frame is the named object (a result for `detect`, a failed acquisition for a
+    session). `probability` is the best region's, 0 when SAM proposed none."""
+
+    def __init__(self, message: str, probability: float) -> None:
+        super().__init__(message)
+        self.probability = float(probability)
+
+
+class TextScorer(Protocol):
+    """What a text query needs of CLIP (torch_backend.text.TextMatcher provides it)."""
+
+    accept: float
+
+    def score(self, text: str, crops: list[np.ndarray]) -> Any: ...
+
+
+def encode_text(
+    frame: Frame, query: Text, regions: list[Mask], scorer: TextScorer, pool: Any
+) -> QueryEncoding:
+    """The region of `regions` (frame-size masks) that CLIP finds to be `query.text`.
+
+    Args:
+        frame: the frame the regions are on.
+        query: the operator's words.
+        regions: candidate object masks (the detector's whole-frame SAM proposals).
+        scorer: CLIP (score(text, crops) -> probabilities, best).
+        pool: mask (HxW bool) -> (384,) DINO descriptor on `frame`.
+
+    Returns:
+        QueryEncoding of the region: descriptor, mask, box, score = CLIP's probability (0..1).
+
+    Raises:
+        TextNotFoundError: no region reaches the scorer's `accept` probability.
+    """
+    from server.pipeline.torch_backend.text import region_crop
+
+    boxed = [(m, b) for m in regions if (b := m.box()) is not None]
+    crops = [region_crop(frame.image, b.as_tuple()) for _, b in boxed]
+    scores = scorer.score(query.text, crops)
+    p = np.asarray(scores.probabilities, np.float32)
+    top = float(p.max()) if p.size else 0.0
+    log.debug(
+        "text %r on frame %d: %d regions, best probability %.2f", query.text, frame.index, len(crops), top
+    )
+    if scores.best is None:
+        raise TextNotFoundError(
+            f"no region of frame {frame.index} looks like {query.text!r} "
+            f"(best of {len(crops)} regions: probability {top:.2f} < {scorer.accept:.2f})",
+            top,
+        )
+    mask, box = boxed[scores.best]
+    return QueryEncoding(pool(mask.mask), Mask(mask.mask, float(p[scores.best])), box, float(p[scores.best]))

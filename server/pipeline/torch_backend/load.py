@@ -1,0 +1,99 @@
+"""The torch backend's models from settings: DINOv2 and SAM as pipeline models, CLIP as a TextMatcher."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from server.pipeline.errors import ModelError
+from server.pipeline.runtime import TensorSpec
+
+if TYPE_CHECKING:
+    from server.pipeline.model_settings import ModelSettings
+    from server.pipeline.torch_backend.text import TextMatcher
+    from server.pipeline.torch_backend.torch_model import TorchModel
+
+FLOAT = "tensor(float)"
+
+
+def _dir(settings: ModelSettings, setting: str) -> Path:
+    path = getattr(settings, setting)
+    if path is None:
+        raise ModelError(
+            f"models.backend = torch needs models.{setting}: a Hugging Face checkpoint directory"
+        )
+    return Path(path).expanduser()
+
+
+def device_of(settings: ModelSettings) -> str:
+    from server.pipeline.torch_backend.checkpoints import pick_device
+
+    return pick_device(settings.device)
+
+
+def dino_model(settings: ModelSettings) -> TorchModel:
+    """models.dino_dir's DINOv2 as a model with the embedded file's interface (modules.DinoTokens)."""
+    from server.pipeline.torch_backend.checkpoints import load_pretrained
+    from server.pipeline.torch_backend.modules import DinoTokens
+    from server.pipeline.torch_backend.torch_model import TorchModel
+
+    path, device = _dir(settings, "dino_dir"), device_of(settings)
+    module = DinoTokens(load_pretrained(path, "dino_dir", device))
+    specs = dino_specs(module.dim)
+    return TorchModel(f"{path.name}:dino", module, *specs, device=device)
+
+
+def sam_models(settings: ModelSettings) -> tuple[TorchModel, TorchModel]:
+    """models.sam_dir's SAM as (image encoder, prompt decoder) with the ONNX interfaces (modules.py)."""
+    from server.pipeline.torch_backend.checkpoints import load_pretrained
+    from server.pipeline.torch_backend.modules import SamImageEncoder, SamPromptDecoder
+    from server.pipeline.torch_backend.torch_model import TorchModel
+
+    path, device = _dir(settings, "sam_dir"), device_of(settings)
+    model = load_pretrained(path, "sam_dir", device)
+    enc_in, enc_out, dec_in, dec_out = sam_specs(model.config)
+    return (
+        TorchModel(f"{path.name}:sam-encoder", SamImageEncoder(model), enc_in, enc_out, device=device),
+        TorchModel(f"{path.name}:sam-decoder", SamPromptDecoder(model), dec_in, dec_out, device=device),
+    )
+
+
+def text_matcher(settings: ModelSettings) -> TextMatcher | None:
+    """models.clip_dir's CLIP, or None when it is not set (text queries are then refused)."""
+    if settings.clip_dir is None:
+        return None
+    from server.pipeline.torch_backend import import_torch
+    from server.pipeline.torch_backend.text import load_text_matcher
+
+    import_torch()
+    return load_text_matcher(Path(settings.clip_dir), device_of(settings))
+
+
+def dino_specs(dim: int) -> tuple[list[TensorSpec], list[TensorSpec]]:
+    return [TensorSpec("pixel_values", (1, 3, "height", "width"), FLOAT)], [
+        TensorSpec("tokens", (1, "tokens", dim), FLOAT)
+    ]
+
+
+def sam_specs(config: object) -> tuple[list[TensorSpec], ...]:
+    """(encoder inputs, encoder outputs, decoder inputs, decoder outputs) of a SamConfig's checkpoint."""
+    vision = config.vision_config  # type: ignore[attr-defined]
+    side = int(vision.image_size)
+    grid = side // int(vision.patch_size)
+    ch = int(vision.output_channels)
+    enc_in = [TensorSpec("input", (1, 3, side, side), FLOAT)]
+    enc_out = [TensorSpec("image_embeddings", (1, ch, grid, grid), FLOAT)]
+    dec_in = [
+        TensorSpec("image_embeddings", (1, ch, grid, grid), FLOAT),
+        TensorSpec("point_coords", (1, "points", 2), FLOAT),
+        TensorSpec("point_labels", (1, "points"), FLOAT),
+        TensorSpec("mask_input", (1, 1, 4 * grid, 4 * grid), FLOAT),
+        TensorSpec("has_mask_input", (1,), FLOAT),
+        TensorSpec("orig_im_size", (2,), FLOAT),
+    ]
+    dec_out = [
+        TensorSpec("masks", (1, 3, "height", "width"), FLOAT),
+        TensorSpec("iou_predictions", (1, 3), FLOAT),
+        TensorSpec("low_res_masks", (1, 3, 4 * grid, 4 * grid), FLOAT),
+    ]
+    return enc_in, enc_out, dec_in, dec_out

@@ -1,0 +1,121 @@
+"""Hugging Face DINOv2 and SAM checkpoints as torch modules with the embedded ONNX graphs' interfaces.
+
+The pipeline's Describer and Segmenter (describe.py, segment.py) take these unchanged, and export.py writes
+them as ONNX files of the same interface:
+- DinoTokens: `pixel_values` (1,3,H,W) ImageNet-normalised RGB, H and W multiples of 14 -> `tokens`
+  (1, 1+registers+h*w, D), the residual stream after block `tap` (before the final norm);
+- SamImageEncoder: `input` (1,3,1024,1024) SAM-normalised, long side resized to 1024 and zero-padded ->
+  `image_embeddings` (1,256,64,64);
+- SamPromptDecoder: SAM's ONNX decoder inputs (`image_embeddings`, `point_coords` (1,N,2) in the 1024 px
+  frame, `point_labels` (1,N): 1 fg, 0 bg, 2/3 box corners, -1 padding, `mask_input` (1,1,256,256),
+  `has_mask_input` (1,), `orig_im_size` (2,) h, w px) -> `masks` (1,3,h,w) logits at the original size,
+  `iou_predictions` (1,3), `low_res_masks` (1,3,256,256). Always SAM's three multimask outputs: the
+  Segmenter keeps the one with the highest predicted IoU.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F  # noqa: N812  (torch's own convention)
+from torch import nn
+
+# DINOv2's patch features are read after three quarters of its blocks (block 9 of ViT-S/14's 12), as from
+# the embedded ONNX file: there they tell an object from its background better than the final layer's
+# (server/pipeline/models.py says what was measured). Other depths keep the same fraction.
+DINO_TAP_FRACTION = 0.75
+SAM_SIDE_PX = 1024
+SAM_LOW_RES_PX = 256
+
+
+def dino_tap(num_layers: int) -> int:
+    """How many of a DINOv2's `num_layers` blocks run before its patch tokens are read (at least 1)."""
+    return max(1, min(num_layers, round(DINO_TAP_FRACTION * num_layers)))
+
+
+class DinoTokens(nn.Module):
+    """The first `tap` blocks of a transformers Dinov2Model (or Dinov2WithRegistersModel)."""
+
+    def __init__(self, model: Any, tap: int | None = None) -> None:
+        super().__init__()
+        layers = list(model.encoder.layer)
+        self.tap = dino_tap(len(layers)) if tap is None else int(tap)
+        self.embeddings = model.embeddings
+        self.blocks = nn.ModuleList(layers[: self.tap])
+        self.dim = int(model.config.hidden_size)
+
+    def forward(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        h = self.embeddings(pixel_values)
+        for block in self.blocks:
+            out = block(h)
+            h = out[0] if isinstance(out, tuple) else out
+        return h
+
+
+class SamImageEncoder(nn.Module):
+    """A transformers SamModel's vision encoder (ViT + neck)."""
+
+    def __init__(self, model: Any) -> None:
+        super().__init__()
+        self.vision = model.vision_encoder
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        out = self.vision(image)
+        return out.last_hidden_state if hasattr(out, "last_hidden_state") else out[0]
+
+
+class SamPromptDecoder(nn.Module):
+    """A transformers SamModel's prompt encoder + mask decoder behind SAM's ONNX decoder interface."""
+
+    def __init__(self, model: Any) -> None:
+        super().__init__()
+        self.prompt = model.prompt_encoder
+        self.decoder = model.mask_decoder
+        self.pe = model.shared_image_embedding
+        self.register_buffer("image_pe", model.get_image_wide_positional_embeddings().detach().clone())
+
+    def forward(
+        self,
+        image_embeddings: torch.Tensor,
+        point_coords: torch.Tensor,
+        point_labels: torch.Tensor,
+        mask_input: torch.Tensor,
+        has_mask_input: torch.Tensor,
+        orig_im_size: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        sparse = self._points(point_coords, point_labels)
+        has = has_mask_input.reshape(1, 1, 1, 1).to(image_embeddings.dtype)
+        no_mask = self.prompt.no_mask_embed.weight.reshape(1, -1, 1, 1)
+        if torch.jit.is_tracing() or bool(has_mask_input.any()):  # an exported graph takes either
+            dense = has * self.prompt.mask_embed(mask_input) + (1.0 - has) * no_mask
+        else:  # no mask prompt: skip embedding an empty one (eager runs only)
+            dense = no_mask.expand(-1, -1, *image_embeddings.shape[-2:])
+        masks, iou = self.decoder(
+            image_embeddings=image_embeddings,
+            image_positional_embeddings=self.image_pe,
+            sparse_prompt_embeddings=sparse,
+            dense_prompt_embeddings=dense,
+            multimask_output=True,
+        )[:2]
+        low = masks[:, 0]  # (1, 3, 256, 256): one prompt set, three candidate masks
+        return self._to_original(low, orig_im_size), iou[:, 0], low
+
+    def _points(self, coords: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """(1,N,2) px in the 1024 frame, (1,N) labels -> (1,1,N,C) sparse prompt embeddings."""
+        xy = ((coords + 0.5) / SAM_SIDE_PX)[:, None]  # pixel centres, in [0, 1]
+        emb = self.pe(xy)
+        lab = labels[:, None, :, None]
+        emb = torch.where(lab == -1, self.prompt.not_a_point_embed.weight, emb)
+        for k, table in enumerate(self.prompt.point_embed):
+            emb = emb + (lab == k).to(emb.dtype) * table.weight
+        return emb
+
+    @staticmethod
+    def _to_original(low: torch.Tensor, orig_im_size: torch.Tensor) -> torch.Tensor:
+        """Low-res logits -> the 1024 frame -> its unpadded part -> the original h x w."""
+        up = F.interpolate(low, (SAM_SIDE_PX, SAM_SIDE_PX), mode="bilinear", align_corners=False)
+        size = orig_im_size.to(torch.int64)
+        scaled = torch.floor(size.to(torch.float32) * (SAM_SIDE_PX / torch.max(size)) + 0.5).to(torch.int64)
+        up = up[..., : scaled[0], : scaled[1]]
+        return F.interpolate(up, size=(size[0], size[1]), mode="bilinear", align_corners=False)

@@ -1,0 +1,78 @@
+"""Checkpoint directories: each wrong one is refused in one line that names its setting."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from server.pipeline.errors import ModelError
+from server.pipeline.model_settings import ModelSettings
+from server.pipeline.torch_backend.checkpoints import load_pretrained, pick_device
+
+
+def test_each_kind_loads_offline(tiny_dirs: dict[str, Path]) -> None:
+    kinds = {"clip": "CLIPModel", "dino": "Dinov2Model", "sam": "SamModel"}
+    for key, cls in kinds.items():
+        model = load_pretrained(tiny_dirs[key], f"{key}_dir", "cpu")
+        assert type(model).__name__ == cls
+        assert not model.training
+
+
+def test_a_missing_directory_names_the_setting(tmp_path: Path) -> None:
+    with pytest.raises(ModelError, match=r"models\.sam_dir = .*nope is not a directory"):
+        load_pretrained(tmp_path / "nope", "sam_dir", "cpu")
+
+
+def test_a_directory_without_config_names_the_setting(tmp_path: Path) -> None:
+    with pytest.raises(ModelError, match=r"models\.dino_dir = .* has no config\.json"):
+        load_pretrained(tmp_path, "dino_dir", "cpu")
+
+
+def test_the_wrong_kind_of_checkpoint_says_what_it_holds(tiny_dirs: dict[str, Path]) -> None:
+    with pytest.raises(ModelError, match=r"models\.dino_dir = .* holds a 'clip' checkpoint, not 'dinov2'"):
+        load_pretrained(tiny_dirs["clip"], "dino_dir", "cpu")
+
+
+def test_a_directory_without_weights_is_refused(tiny_dirs: dict[str, Path], tmp_path: Path) -> None:
+    shutil.copy(tiny_dirs["sam"] / "config.json", tmp_path / "config.json")
+    with pytest.raises(ModelError, match=r"models\.sam_dir = .* has no weights"):
+        load_pretrained(tmp_path, "sam_dir", "cpu")
+
+
+def test_corrupt_weights_are_a_model_error(tiny_dirs: dict[str, Path], tmp_path: Path) -> None:
+    shutil.copy(tiny_dirs["dino"] / "config.json", tmp_path / "config.json")
+    (tmp_path / "model.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(ModelError, match=r"models\.dino_dir = .*cannot load the dinov2 checkpoint"):
+        load_pretrained(tmp_path, "dino_dir", "cpu")
+
+
+def test_an_unreadable_config_is_a_model_error(tmp_path: Path) -> None:
+    (tmp_path / "config.json").write_text("{not json")
+    with pytest.raises(ModelError, match=r"models\.clip_dir = .*config\.json is unreadable"):
+        load_pretrained(tmp_path, "clip_dir", "cpu")
+    (tmp_path / "config.json").write_text(json.dumps({"model_type": "bert"}))
+    with pytest.raises(ModelError, match=r"holds a 'bert' checkpoint, not 'clip'"):
+        load_pretrained(tmp_path, "clip_dir", "cpu")
+
+
+def test_the_device_choice() -> None:
+    import torch
+
+    assert pick_device("cpu") == "cpu"
+    assert pick_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ModelError, match=r"models\.device = cuda, but torch sees no CUDA GPU"):
+            pick_device("cuda")
+
+
+def test_the_torch_backend_needs_its_directories() -> None:
+    from server.pipeline.models import load_describer, load_segmenter
+
+    settings = ModelSettings(backend="torch")
+    with pytest.raises(ModelError, match=r"models\.backend = torch needs models\.dino_dir"):
+        load_describer(settings)
+    with pytest.raises(ModelError, match=r"models\.backend = torch needs models\.sam_dir"):
+        load_segmenter(settings)
