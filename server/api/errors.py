@@ -34,6 +34,7 @@ _WHY = {
     409: "refused in the current state (the reason in `detail`)",
     413: "request body or picture too large",
     415: "not a picture in an accepted format",
+    501: "this kind of query has no model configured (what to configure in `detail`)",
 }
 
 

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 # strict: a JSON number only (no true/false or "1" coerced to a coordinate)
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False, strict=True)]
 FrameIndex = Annotated[int, Field(ge=0, strict=True)]
+# stripped before its length is checked: "   " is refused as empty
+QueryText = Annotated[
+    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=200, strict=True)
+]
 
 
 FRAME_DOC = (
@@ -30,6 +34,14 @@ class BoxBody(BaseModel):
         list[FiniteFloat], Field(min_length=4, max_length=4, description="[x0, y0, x1, y1] pixels")
     ]
     frame: FrameIndex | None = Field(default=None, description=FRAME_DOC)
+
+
+class TextBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    text: QueryText = Field(
+        description="what the target looks like, in words (e.g. `the red car`): 1..200 characters once "
+        "leading and trailing whitespace is stripped"
+    )
 
 
 class ActionResult(BaseModel):

@@ -1,4 +1,4 @@
-"""Target selection: click, box, template upload, clear.
+"""Target selection: click, box, template upload, text, clear.
 
 A new query replaces the current one and `DELETE /api/target` forgets it; either way an acquisition still
 running on the session's worker is dropped when it finishes (its generation is stale), and it is short: a
@@ -15,10 +15,10 @@ from fastapi import APIRouter, HTTPException, Request, UploadFile, status
 
 from server.api.deps import Authorized, MissionDep
 from server.api.errors import invalid, responses
-from server.api.schemas import ActionResult, BoxBody, ClickBody
+from server.api.schemas import ActionResult, BoxBody, ClickBody, TextBody
 from server.pictures import NotAPictureError, PictureTooLargeError, read_picture
-from server.pipeline.errors import PipelineError, QueryError
-from server.pipeline.types import Box, Click, Template
+from server.pipeline.errors import PipelineError, QueryError, UnsupportedQueryError, one_line
+from server.pipeline.types import Box, Click, Query, Template, Text
 
 router = APIRouter(
     prefix="/api/target", tags=["target"], dependencies=[Authorized], responses=responses(401, 403)
@@ -27,21 +27,24 @@ router = APIRouter(
 MAX_UPLOAD_BYTES = 10 * 1024 * 1024
 
 
-def _query_problem(query: Click | Box | Template, frame: tuple[object, object]) -> str:
+def _query_problem(query: Query, frame: tuple[object, object]) -> str:
     """Why a query was refused, without its values (the pipeline's message repeats the coordinates)."""
     size = f"the {frame[0]}x{frame[1]} frame" if all(frame) else "the frame"
     if isinstance(query, Click):
         return f"the click lies outside {size}"
     if isinstance(query, Box):
         return f"the box is empty (needs x1 > x0 and y1 > y0, at least 2 px) or lies outside {size}"
+    if isinstance(query, Text):
+        return "the text cannot be used as a query: describe the target in a few plain words"
     return "the template must be an RGB picture of at least 8x8 px"
 
 
-async def _apply(
-    mission: MissionDep, query: Click | Box | Template, what: str, frame: int | None = None
-) -> ActionResult:
+async def _apply(mission: MissionDep, query: Query, what: str, frame: int | None = None) -> ActionResult:
     try:
         await mission.set_target(query, frame)
+    except UnsupportedQueryError as exc:
+        # the pipeline's message names the setting to configure and never the query itself
+        raise HTTPException(status.HTTP_501_NOT_IMPLEMENTED, one_line(exc)) from exc
     except QueryError as exc:
         stream = mission.snapshot().get("stream") or {}
         size = (stream.get("width"), stream.get("height"))
@@ -94,6 +97,14 @@ async def template(request: Request, image: UploadFile, mission: MissionDep) -> 
     max_pixels = int(mission.settings.server.template_max_mpx * 1e6)
     rgb = await read_image_upload(request, image, max_pixels)
     return await _apply(mission, Template(rgb), "template")
+
+
+@router.post("/text", responses=responses(400, 409, 501))
+async def text(body: TextBody, mission: MissionDep) -> ActionResult:
+    """Select the object that a description in words fits (`{"text": "the red car"}`, 1..200 characters
+    once stripped); 501 with what to configure when no text-image model is (`models.clip_dir`), 409 as for
+    a click."""
+    return await _apply(mission, Text(body.text), "text")
 
 
 @router.delete("")

@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 
 from server.flight.types import FlightError
-from server.pipeline.types import Box, Click, Query, Template
+from server.pipeline.errors import UnsupportedQueryError
+from server.pipeline.types import Box, Click, Query, Template, Text
 from server.settings import Settings
 
 
@@ -24,6 +25,8 @@ class FakeMission:
         self.started = False
         self.stopped = False
         self.refuse: set[str] = set()
+        # set: a Text query raises UnsupportedQueryError with this message (no text model configured)
+        self.text_unsupported: str | None = None
 
     async def start(self) -> None:
         self.started = True
@@ -63,6 +66,8 @@ class FakeMission:
             query.validate(640, 480)
         if isinstance(query, Template):
             query.validate()
+        if isinstance(query, Text) and self.text_unsupported is not None:
+            raise UnsupportedQueryError(self.text_unsupported)
         self.queries.append(query)
 
     async def clear_target(self) -> None:

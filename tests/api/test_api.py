@@ -60,6 +60,7 @@ def test_index_and_static_served(client):
     [
         ("post", "/api/target/click"),
         ("post", "/api/target/box"),
+        ("post", "/api/target/text"),
         ("delete", "/api/target"),
         ("post", "/api/flight/arm"),
         ("get", "/api/settings"),

@@ -123,6 +123,7 @@ def _assert_validation_shape(body: dict) -> None:
         ("post", "/api/target/click", {"x": 700, "y": 20}),  # the pipeline's refusal
         ("post", "/api/target/click", {"x": "SECRET-VALUE", "y": 1}),
         ("post", "/api/target/box", {"box": [10, 10, 10, 50], "SECRET-KEY": 1}),
+        ("post", "/api/target/text", {"text": "SECRET-VALUE" * 20}),  # over 200 characters
         ("put", "/api/settings", {"SECRET-KEY": {"a": 1}}),
         ("put", "/api/settings", {"flight": {"SECRET-KEY": 1}}),
         ("put", "/api/settings", {"flight": {"max_horizontal_m_s": "SECRET-VALUE"}}),
