@@ -162,6 +162,13 @@ document.body.addEventListener("drop", async (ev) => {
   form.append("image", file);
   try { await api("POST", "/api/target/template", form, true); say(`template query: ${file.name}`); } catch (_) { /* said */ }
 });
+// A text query (Enter or "find"): the GCS strips it and says why when it cannot search by words.
+$("text-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const text = $("text-query").value.trim();
+  if (!text) { say("type what the target looks like, e.g. a red car", true); return; }
+  try { await api("POST", "/api/target/text", { text }); say(`text query: ${text}`); } catch (_) { /* said */ }
+});
 $("clear-target").addEventListener("click", async () => {
   try { await api("DELETE", "/api/target"); say("target cleared"); } catch (_) { /* said */ }
 });

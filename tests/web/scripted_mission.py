@@ -3,8 +3,9 @@
 It implements `server.api.deps.MissionControl` like `tests/api/fake_mission.py`, but streams real frames
 (640x480 real-photo scenes from `tests.pipeline.scenes`, a cat going round an ellipse among distractors)
 with `capture_wall_ms` in each header, and publishes state at `state_hz`. A test can read what the page
-sent (`queries`, `actions`, `settings_puts`) and flip the vehicle link and the video stream down and up
-(`set_link`, `set_stream`) from another thread.
+sent (`queries`, `actions`, `settings_puts`), flip the vehicle link and the video stream down and up
+(`set_link`, `set_stream`) from another thread, and refuse text queries as a station without a text model
+does (`text_unsupported`).
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import cv2
 import numpy as np
 
 from server.flight.types import FlightError
-from server.pipeline.types import Box, Click, Query, Template
+from server.pipeline.errors import UnsupportedQueryError
+from server.pipeline.types import Box, Click, Query, Template, Text
 from server.settings import Settings
 from tests.pipeline import scenes
 
@@ -107,6 +109,8 @@ class ScriptedMission:
         self.actions: list[str] = []
         self.settings_puts: list[dict[str, Any]] = []
         self.refuse: set[str] = set()
+        # set: a Text query raises UnsupportedQueryError with this message (no text model configured)
+        self.text_unsupported: str | None = None
         self.events: list[dict[str, Any]] = []  # what snapshot()["events"] reports (the real engine's log)
         self.runs: list[dict[str, Any]] | None = None  # what list_runs() reports (None: its two defaults)
         self.link_up = True
@@ -153,6 +157,7 @@ class ScriptedMission:
         self.actions.clear()
         self.settings_puts.clear()
         self.refuse.clear()
+        self.text_unsupported = None
         self.events.clear()
         self.runs = None
         self.link_up = self.stream_up = True
@@ -285,6 +290,8 @@ class ScriptedMission:
             query.validate(WIDTH, HEIGHT)
         if isinstance(query, Template):
             query.validate()
+        if isinstance(query, Text) and self.text_unsupported is not None:
+            raise UnsupportedQueryError(self.text_unsupported)
         self.queries.append(query)
         self._target_since = time.monotonic()
 

@@ -7,6 +7,7 @@ Screenshots land in artifacts/web/. Every test fails on an uncaught JS error or 
 from __future__ import annotations
 
 import base64
+import itertools
 import re
 import time
 from collections.abc import Callable
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import expect
 
-from server.pipeline.types import Box, Click, Template
+from server.pipeline.types import Box, Click, Template, Text
 from tests.web.conftest import Gcs, PageErrors, screenshot, serve_scripted
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -125,6 +126,75 @@ def test_template_upload_reaches_the_mission(gcs: Gcs, page: Any) -> None:
     assert isinstance(q, Template)
     assert np.array_equal(q.image, crop)
     expect(page.get_by_test_id("message")).to_contain_text("template")
+
+
+def test_a_text_query_reaches_the_mission(gcs: Gcs, page: Any) -> None:
+    field, msg = page.get_by_test_id("text-query"), page.get_by_test_id("message")
+    field.fill("  the orange cat ")
+    page.get_by_test_id("text-find").click()
+    wait_until(lambda: gcs.mission.queries, what="a text query")
+    assert gcs.mission.queries == [Text("the orange cat")]
+    expect(msg).to_have_text("text query: the orange cat")
+    expect(msg).to_have_class("msg")
+    # Enter submits too, and a space typed in the field is a space, not STOP.
+    field.fill("")
+    field.press_sequentially("a red car")
+    field.press("Enter")
+    wait_until(lambda: len(gcs.mission.queries) == 2, what="a second text query")
+    assert gcs.mission.queries[-1] == Text("a red car")
+    expect(msg).to_have_text("text query: a red car")
+    assert gcs.mission.actions == []
+
+
+def test_a_refused_text_query_shows_the_refusal(gcs: Gcs, page: Any, page_errors: PageErrors) -> None:
+    page_errors.allow(r"status of 501")
+    refusal = "text queries need a CLIP checkpoint: set models.clip_dir to its folder"
+    gcs.mission.text_unsupported = refusal
+    page.get_by_test_id("text-query").fill("the red car")
+    page.get_by_test_id("text-query").press("Enter")
+    msg = page.get_by_test_id("message")
+    expect(msg).to_have_text(refusal)
+    expect(msg).to_have_class("msg bad")
+    expect(msg).to_have_attribute("title", refusal)  # the whole line on hover when the row cuts it
+    assert gcs.mission.queries == []
+    screenshot(page, "text-refused")
+
+
+CONTROLS_JS = """() => Object.fromEntries(
+  ["template-input", "text-query", "text-find", "clear-target", "message", "stop", "video"].map((id) => {
+    const r = document.querySelector(`[data-testid="${id}"]`).getBoundingClientRect();
+    return [id, {top: r.top, bottom: r.bottom, left: r.left, right: r.right, w: r.width, h: r.height}]; }))"""
+
+
+@pytest.mark.parametrize("viewport", [{"width": 1400, "height": 900}, {"width": 1920, "height": 1080}])
+def test_the_text_field_sits_in_the_controls_row(
+    gcs: Gcs, open_page: Callable[..., Any], viewport: dict[str, int], page_errors: PageErrors
+) -> None:
+    """One line of controls, the message on its own line under them: a long refusal moves nothing."""
+    page_errors.allow(r"status of 501")
+    gcs.mission.reset()
+    page = open_page(gcs, viewport=viewport)
+    page.wait_for_function("window.tarStats.frames >= 1", timeout=20_000)
+    before = page.evaluate(CONTROLS_JS)
+    line = [before[k] for k in ("template-input", "text-query", "text-find", "clear-target")]
+    mid = [(b["top"] + b["bottom"]) / 2 for b in line]
+    assert max(mid) - min(mid) < 8, f"the controls must stay on one line: {before}"
+    assert all(a["right"] <= b["left"] for a, b in itertools.pairwise(line)), before
+    assert before["text-query"]["w"] >= 200, before
+    msg = before["message"]
+    assert msg["top"] >= max(b["bottom"] for b in line), before
+    assert msg["w"] >= before["video"]["w"] - 2, before
+    assert msg["h"] > 10, before
+    gcs.mission.text_unsupported = "text queries need a CLIP checkpoint: set models.clip_dir " + "x" * 300
+    page.get_by_test_id("text-query").fill("the red car")
+    page.get_by_test_id("text-find").click()
+    expect(page.get_by_test_id("message")).to_contain_text("models.clip_dir")
+    after = page.evaluate(CONTROLS_JS)
+    assert after["stop"] == before["stop"], (before, after)
+    assert after["video"] == before["video"], (before, after)
+    for testid in ("text-query", "text-find", "message", "video", "stop"):
+        expect(page.get_by_test_id(testid)).to_be_in_viewport()
+    screenshot(page, f"controls-{viewport['width']}x{viewport['height']}")
 
 
 @pytest.mark.parametrize("action", DANGEROUS)
