@@ -295,6 +295,19 @@ def test_stop_holds_and_closes_the_run(gcs: GcsProcess) -> None:
     assert r.json()["summary"]["reason"] == "operator STOP"
 
 
+def test_a_text_query_without_clip_is_refused_and_changes_nothing(gcs: GcsProcess) -> None:
+    before = status(gcs)["track"]
+    r = httpx.post(
+        gcs.url + "/api/target/text", headers=gcs.headers, json={"text": "the apriltag"}, timeout=10
+    )
+    assert r.status_code == 501
+    assert "set models.clip_dir" in r.json()["detail"]
+    time.sleep(0.5)
+    after = status(gcs)["track"]
+    assert after["state"] == before["state"]
+    assert after["error"] == before["error"]
+
+
 def test_nan_in_a_json_body_is_a_422(gcs: GcsProcess) -> None:
     headers = {**gcs.headers, "Content-Type": "application/json"}
     r = httpx.post(gcs.url + "/api/target/box", headers=headers, content=b'{"box": [NaN, 1, 2, 3]}')

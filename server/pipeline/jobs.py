@@ -23,11 +23,13 @@ from server.pipeline.calibration import SIGMA_FLOOR
 from server.pipeline.candidates import acceptable, negatives, size_consistent
 from server.pipeline.check import run_check
 from server.pipeline.detector_like import DetectorLike
+from server.pipeline.encodings import QueryEncoding
 from server.pipeline.geometry import GeoMatch
 from server.pipeline.memory import unit_mean
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import quick_find
-from server.pipeline.types import Box, Mask, Template, Text
+from server.pipeline.text_query import TextNotFoundError
+from server.pipeline.types import Box, Mask, Query, Template, Text
 from server.pipeline.worker import Job, JobCancelledError, Result, checkpoint
 
 log = logging.getLogger(__name__)
@@ -130,15 +132,36 @@ def _found(kind: str, job: Job, box: Box, mask: Mask | None, score: float) -> Re
     return Result(kind, job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score, follow=True)
 
 
-def _template_features(job: Job, encodings: list[Any]) -> tuple[Any, ...]:
-    """The keypoints of the job's template queries (on their object masks), () without a matcher."""
+def _template_features(job: Job, queries: list[Any], encodings: list[Any]) -> tuple[Any, ...]:
+    """The keypoints of the template queries (on their object masks), () without a matcher."""
     if job.geometry is None:
         return ()
     return tuple(
         job.geometry.features(q.image, getattr(e, "object_mask", None))
-        for q, e in zip(job.queries, encodings, strict=True)
+        for q, e in zip(queries, encodings, strict=True)
         if isinstance(q, Template)
     )
+
+
+def _encode_all(job: Job, detector: DetectorLike) -> tuple[list[Query], list[QueryEncoding]]:
+    """(queries, encodings) on the job's frame. A text query that names nothing on it is left out when
+    other queries remain (they combine as before); alone, its TextNotFoundError is the job's answer."""
+    queries: list[Query] = []
+    encodings: list[QueryEncoding] = []
+    for q in job.queries:
+        try:
+            encodings.append(detector.encode(job.frame, q))
+            queries.append(q)
+        except TextNotFoundError as exc:
+            if len(job.queries) == 1:
+                raise
+            log.debug("acquisition of frame %d: text query left out: %s", job.frame.index, exc)
+        checkpoint(job)
+    if not queries:
+        raise TextNotFoundError(
+            f"no region of frame {job.frame.index} looks like any of the text queries", 0.0
+        )
+    return queries, encodings
 
 
 def _acquire(job: Job, detector: DetectorLike) -> Result:
@@ -148,11 +171,8 @@ def _acquire(job: Job, detector: DetectorLike) -> Result:
     box's own similarity to the memory it starts (`box_score`) and the negatives around and away from it.
     A template's best region is the answer only when it is plausible in size (job.max_area_px).
     """
-    encodings = []
-    for q in job.queries:
-        encodings.append(detector.encode(job.frame, q))
-        checkpoint(job)
-    templates = _template_features(job, encodings)
+    queries, encodings = _encode_all(job, detector)
+    templates = _template_features(job, queries, encodings)
     checkpoint(job)
     located = [(i, e) for i, e in enumerate(encodings) if e.box is not None]
     geo = None if located else _geometric(job, templates)
@@ -161,7 +181,7 @@ def _acquire(job: Job, detector: DetectorLike) -> Result:
     if located:
         chosen, enc = located[0]
         box, mask, score, original, region = enc.box, enc.mask, 1.0, enc.descriptor, None  # type: ignore[assignment]  # located: a box
-        if isinstance(job.queries[chosen], Text):  # CLIP found it: a probability, not the operator's word
+        if isinstance(queries[chosen], Text):  # CLIP found it: a probability, not the operator's word
             score, evidence = enc.score, "text"
     elif geo is not None:  # a template's keypoints placed it: a probability, whatever DINO says
         chosen, box, mask, score, evidence = 0, geo.box, None, geo.confidence, "geometry"

@@ -125,3 +125,43 @@ def test_a_text_query_is_tracked_like_a_found_object() -> None:
     tracked = [s for s in states if s.state == TrackStatus.TRACKING and s.box is not None]
     assert len(tracked) >= 30
     assert session._lock_evidence == "text"  # CLIP's region: no operator anchor is kept for it
+
+
+@dataclass
+class _NowhereDetector(FakeDetector):
+    """CLIP finds no region for any text; other queries as FakeDetector."""
+
+    def encode(self, frame: Frame, query) -> QueryEncoding:
+        if isinstance(query, Text):
+            self._enter("encode")
+            raise TextNotFoundError(f"no region of frame {frame.index} looks like {query.text!r}", 0.2)
+        return super().encode(frame, query)
+
+
+def _run_session(det: FakeDetector, queries: list, frames: list[Frame]) -> list:
+    with TrackSession(det, redetect=RedetectLevel.AUTO, tau_frames=5, loss_checks=2) as session:
+        session.set_queries(queries)
+        states = []
+        for k, frame in enumerate(frames):
+            states.append(session.update(frame))
+            if k % 3 == 0:
+                assert session.wait_worker(60.0)
+    return states
+
+
+def test_a_text_that_names_nothing_beside_a_click_leaves_the_click_to_acquire() -> None:
+    from tests.pipeline.test_session import _click
+
+    frames, truth = make_frames(30)
+    states = _run_session(_NowhereDetector(truth), [Text("a unicorn"), _click(truth[0])], frames)
+    assert states[-1].state == TrackStatus.TRACKING
+    assert states[-1].error is None
+    assert sum(s.box is not None for s in states) >= 20
+
+
+def test_a_text_alone_that_names_nothing_ends_the_acquisition_saying_so() -> None:
+    frames, truth = make_frames(15)
+    states = _run_session(_NowhereDetector(truth), [Text("a unicorn")], frames)
+    assert states[-1].state == TrackStatus.IDLE
+    assert "looks like 'a unicorn'" in (states[-1].error or "")
+    assert all(s.box is None for s in states)
