@@ -97,6 +97,13 @@ def _list(settings: ModelSettings) -> int:
         if not user[role] and settings.precision == "int8" and role in INT8_FILES:
             source = f"int8 copy of {source}"
         print(f"{role:<12} {state:<10} {size}  {path!s:<60} {source}")
+    if settings.backend == "torch" or settings.clip_dir is not None:
+        unused = " (the files above are not in use)" if settings.backend == "torch" else ""
+        print(f"checkpoint directories, backend {settings.backend}, device {settings.device}{unused}:")
+        for name in ("dino_dir", "sam_dir", "clip_dir"):
+            path = getattr(settings, name)
+            state = "-" if path is None else ("present" if Path(path).is_dir() else "missing")
+            print(f"{name:<12} {state:<10} {'':>7}  {path or '-'!s}")
     return 0
 
 
@@ -104,6 +111,9 @@ def _verify(settings: ModelSettings) -> int:
     failed = 0
     for st in verify_models(settings):
         if st.ok:
+            if st.role in ("dino", "sam", "clip") and st.path.is_dir():
+                print(f"ok    {st.role:<12} {st.path} (checkpoint directory, loads)")
+                continue
             name = default_file(st.role, settings.precision)
             kind = "user file" if st.user_file else f"default {name}, sha256 ok"
             print(f"ok    {st.role:<12} {st.path} ({kind})")

@@ -200,7 +200,19 @@ def default_file_ok(cache_dir: Path, role: str, precision: str = "fp32") -> bool
 
 
 def verify_models(settings: ModelSettings) -> list[ModelStatus]:
-    """Check each model file in use: present, checksum (defaults), and the interface its stage expects."""
+    """Check each model in use: a file's presence, checksum (defaults) and the interface its stage expects;
+    a checkpoint directory (backend torch, models.clip_dir) by loading it (role "dino", "sam", "clip")."""
+    if settings.backend == "torch" or settings.clip_dir is not None:
+        from server.pipeline.torch_backend.load import verify_checkpoints
+
+        dirs = [
+            ModelStatus(role, Path(path or "-"), True, error is None, error or "ok")
+            for role, path, error in verify_checkpoints(settings)
+        ]
+        if settings.backend == "torch":
+            return dirs
+    else:
+        dirs = []
     paths = resolve_model_paths(settings)
     checks = {"dino": check_dino, "sam_encoder": check_encoder, "sam_decoder": check_decoder}
     user = {
@@ -218,7 +230,7 @@ def verify_models(settings: ModelSettings) -> list[ModelStatus]:
             out.append(ModelStatus(role, path, user[role] is not None, False, str(exc)))
         else:
             out.append(ModelStatus(role, path, user[role] is not None, True, "ok"))
-    return out
+    return out + dirs
 
 
 def _open(settings: ModelSettings, role: str, path: Path, user_file: bool) -> OnnxModel:

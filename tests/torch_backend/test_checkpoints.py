@@ -76,3 +76,31 @@ def test_the_torch_backend_needs_its_directories() -> None:
         load_describer(settings)
     with pytest.raises(ModelError, match=r"models\.backend = torch needs models\.sam_dir"):
         load_segmenter(settings)
+
+
+@pytest.mark.slow
+def test_models_verify_loads_each_checkpoint_directory(tiny_dirs: dict[str, Path]) -> None:
+    import os
+    import subprocess
+    import sys
+
+    exe = str(Path(sys.executable).with_name("tar-gcs"))
+
+    def verify(sam: Path) -> subprocess.CompletedProcess:
+        dirs = {"DINO_DIR": tiny_dirs["dino"], "SAM_DIR": sam, "CLIP_DIR": tiny_dirs["clip"]}
+        env = {**os.environ, "TAR_GCS_MODELS__BACKEND": "torch"}
+        env.update({f"TAR_GCS_MODELS__{k}": str(v) for k, v in dirs.items()})
+        return subprocess.run([exe, "models", "verify"], capture_output=True, text=True, env=env, timeout=120)
+
+    good = verify(tiny_dirs["sam"])
+    assert good.returncode == 0, good.stderr
+    assert [line.split()[:2] for line in good.stdout.splitlines()] == [
+        ["ok", "dino"],
+        ["ok", "sam"],
+        ["ok", "clip"],
+    ]
+    bad = verify(tiny_dirs["clip"])
+    assert bad.returncode == 2
+    assert "FAIL  sam" in bad.stderr
+    assert "models.sam_dir = " in bad.stderr
+    assert "holds a 'clip' checkpoint, not 'sam'" in bad.stderr

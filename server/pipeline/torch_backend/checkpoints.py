@@ -14,7 +14,7 @@ from server.pipeline.errors import ModelError
 from server.pipeline.torch_backend import import_torch
 
 # The transformers model types each setting accepts (config.json "model_type").
-MODEL_TYPES = {"clip_dir": ("clip",), "dino_dir": ("dinov2", "dinov2_with_registers"), "sam_dir": ("sam",)}
+MODEL_TYPES = {"clip_dir": ("clip",), "dino_dir": ("dinov2",), "sam_dir": ("sam",)}
 
 
 def model_type(path: Path, setting: str) -> str:
@@ -48,22 +48,16 @@ def load_pretrained(path: Path, setting: str, device: str) -> Any:
     """
     path = Path(path).expanduser()
     kind = model_type(path, setting)
-    torch = import_torch()
+    import_torch()  # else transformers' own import error would say less
     import transformers
 
-    classes = {
-        "clip": "CLIPModel",
-        "dinov2": "Dinov2Model",
-        "dinov2_with_registers": "Dinov2WithRegistersModel",
-    }
-    cls = getattr(transformers, classes.get(kind, "SamModel"))
+    cls = getattr(transformers, {"clip": "CLIPModel", "dinov2": "Dinov2Model", "sam": "SamModel"}[kind])
     try:
         model = cls.from_pretrained(str(path), local_files_only=True)
     except Exception as exc:  # transformers and safetensors raise many kinds (e.g. SafetensorError)
         raise ModelError(
             f"models.{setting} = {path}: cannot load the {kind} checkpoint ({_first_line(exc)})"
         ) from None
-    del torch  # imported for the error message alone: transformers needs it
     return model.eval().to(device)
 
 

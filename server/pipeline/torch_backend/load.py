@@ -69,6 +69,32 @@ def text_matcher(settings: ModelSettings) -> TextMatcher | None:
     return load_text_matcher(Path(settings.clip_dir), device_of(settings))
 
 
+def verify_checkpoints(settings: ModelSettings) -> list[tuple[str, Path | None, str | None]]:
+    """(role, directory, None when it loads and has the interface its stage expects, else the one-line
+    error) for each checkpoint the settings use: dino and sam with `backend: torch`, clip when
+    `clip_dir` is set."""
+    from server.pipeline.describe import Describer
+    from server.pipeline.segment import Segmenter
+
+    checks = []
+    if settings.backend == "torch":
+        checks += [
+            ("dino", settings.dino_dir, lambda: Describer(dino_model(settings))),
+            ("sam", settings.sam_dir, lambda: Segmenter(*sam_models(settings))),
+        ]
+    if settings.clip_dir is not None:
+        checks.append(("clip", settings.clip_dir, lambda: text_matcher(settings)))
+    out: list[tuple[str, Path | None, str | None]] = []
+    for role, path, load in checks:
+        try:
+            load()
+        except ModelError as exc:
+            out.append((role, path, str(exc)))
+        else:
+            out.append((role, path, None))
+    return out
+
+
 def dino_specs(dim: int) -> tuple[list[TensorSpec], list[TensorSpec]]:
     return [TensorSpec("pixel_values", (1, 3, "height", "width"), FLOAT)], [
         TensorSpec("tokens", (1, "tokens", dim), FLOAT)

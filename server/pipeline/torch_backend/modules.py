@@ -35,7 +35,7 @@ def dino_tap(num_layers: int) -> int:
 
 
 class DinoTokens(nn.Module):
-    """The first `tap` blocks of a transformers Dinov2Model (or Dinov2WithRegistersModel)."""
+    """The first `tap` blocks of a transformers Dinov2Model."""
 
     def __init__(self, model: Any, tap: int | None = None) -> None:
         super().__init__()
