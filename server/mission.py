@@ -303,7 +303,7 @@ class Mission:
             raise PipelineError("no video frame yet: a click, box or text query needs the live picture")
         if isinstance(query, Click | Box):
             query.validate(*size)  # type: ignore[misc]  # size is known here
-        elif isinstance(query, Template):
+        elif isinstance(query, Text | Template):
             query.validate()
         self.vision.set_queries([query], frame)
         self.ground.reset()  # the new target's ground track starts afresh

@@ -167,6 +167,7 @@ $("text-form").addEventListener("submit", async (ev) => {
   ev.preventDefault();
   const text = $("text-query").value.trim();
   if (!text) { say("type what the target looks like, e.g. a red car", true); return; }
+  $("text-query").blur();  // sent: Space means STOP again (it types only while the field has the focus)
   try { await api("POST", "/api/target/text", { text }); say(`text query: ${text}`); } catch (_) { /* said */ }
 });
 $("clear-target").addEventListener("click", async () => {

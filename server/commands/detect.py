@@ -77,6 +77,7 @@ def _detect(args: argparse.Namespace) -> dict:
     query: Click | Box | Template | Text
     if args.text is not None:
         query = Text(args.text)
+        query.validate()  # before any model loads
         if settings.models.clip_dir is None:
             from server.pipeline.errors import UnsupportedQueryError
             from server.pipeline.text_query import TEXT_UNSUPPORTED

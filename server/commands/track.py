@@ -100,7 +100,9 @@ def _queries(args: argparse.Namespace, max_pixels: int, *, text_ok: bool = False
                 from server.pipeline.text_query import TEXT_UNSUPPORTED
 
                 raise UnsupportedQueryError(TEXT_UNSUPPORTED)
-            out.append(Text(text))
+            words = Text(text)
+            words.validate()  # before any model loads
+            out.append(words)
         else:
             template = Template(read_picture_file(text, "template", max_pixels=max_pixels))
             template.validate()

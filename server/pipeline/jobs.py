@@ -171,10 +171,17 @@ def _acquire(job: Job, detector: DetectorLike) -> Result:
     box's own similarity to the memory it starts (`box_score`) and the negatives around and away from it.
     A template's best region is the answer only when it is plausible in size (job.max_area_px).
     """
-    queries, encodings = _encode_all(job, detector)
+    try:
+        queries, encodings = _encode_all(job, detector)
+    except TextNotFoundError as exc:  # the words name nothing here: an answer, said as such
+        return Result("acquire", job.generation, job.frame.index, 0.0, not_found=str(exc))
     templates = _template_features(job, queries, encodings)
     checkpoint(job)
-    located = [(i, e) for i, e in enumerate(encodings) if e.box is not None]
+    # The operator's own click or box before a region CLIP found for words (a guess of a model).
+    located = sorted(
+        ((i, e) for i, e in enumerate(encodings) if e.box is not None),
+        key=lambda p: isinstance(queries[p[0]], Text),
+    )
     geo = None if located else _geometric(job, templates)
     evidence = "operator" if located else "appearance"
     box: Box  # every branch that goes on sets it

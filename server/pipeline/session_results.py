@@ -51,13 +51,15 @@ class ResultsMixin(SessionState):
     def _on_acquired(self, r: Result, frame: Frame) -> bool:
         if r.box is None and r.original is None:
             self._reset_target()
-            self._error = "acquisition found no object for the query"
+            self._error = r.not_found or "acquisition found no object for the query"
             self._transition(Phase.IDLE, self._error, frame)
             return False
         self._templates = r.templates
         self.memory.reset(r.original)
         # A picture's best DINO region (evidence "appearance") is a guess: its descriptor never joins the
         # memory (the picture's own descriptors describe the target; verified views go to box_memory).
+        # CLIP's region for words (evidence "text") is learnt from as the operator's: its own descriptor is the
+        # only description of the target there is (the memory is made from it), so no check could judge it.
         trusted = r.evidence != "appearance"
         for extra in [*r.extras, r.descriptor if trusted else None]:
             if extra is not None:

@@ -1,5 +1,6 @@
 """A text query on one frame: SAM's regions of the whole frame, each crop scored by CLIP against the text
 (server/pipeline/torch_backend/text.py states the rule), the most probable region as the object or none.
+Nothing here imports torch: the scorer comes from the caller.
 
 The answer is encoded as a click's object is (its mask pooled over DINO's features), so a text query is
 tracked, checked and re-detected as any other once found.
@@ -21,6 +22,9 @@ TEXT_UNSUPPORTED = (
     "text queries need a CLIP checkpoint: set models.clip_dir to a Hugging Face CLIP directory "
     '(and install the torch extra: pip install -e ".[torch]"); none ships with the station'
 )
+
+
+CROP_GROW = 0.1  # a region's crop: its box grown by this fraction of its size on each side (some context)
 
 
 class TextNotFoundError(QueryError):
@@ -58,8 +62,6 @@ def encode_text(
     Raises:
         TextNotFoundError: no region reaches the scorer's `accept` probability.
     """
-    from server.pipeline.torch_backend.text import region_crop
-
     boxed = [(m, b) for m in regions if (b := m.box()) is not None]
     crops = [region_crop(frame.image, b.as_tuple()) for _, b in boxed]
     scores = scorer.score(query.text, crops)
@@ -76,3 +78,13 @@ def encode_text(
         )
     mask, box = boxed[scores.best]
     return QueryEncoding(pool(mask.mask), Mask(mask.mask, float(p[scores.best])), box, float(p[scores.best]))
+
+
+def region_crop(image: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray:
+    """The XYXY px box grown by CROP_GROW on each side, clipped to the HxWx3 image (at least 1x1)."""
+    h, w = image.shape[:2]
+    x0, y0, x1, y1 = box
+    gx, gy = CROP_GROW * (x1 - x0), CROP_GROW * (y1 - y0)
+    a, b = int(max(0, np.floor(x0 - gx))), int(max(0, np.floor(y0 - gy)))
+    c, d = int(min(w, np.ceil(x1 + gx))), int(min(h, np.ceil(y1 + gy)))
+    return image[b : max(d, b + 1), a : max(c, a + 1)]

@@ -131,12 +131,26 @@ class Template:
             raise QueryError(f"template is too small ({img.shape[1]}x{img.shape[0]}; needs >= 8x8)")
 
 
+TEXT_MAX_CHARS = 200
+
+
 @dataclass(frozen=True)
 class Text:
     """A text query (words naming the object). Needs a CLIP checkpoint (`models.clip_dir`, the torch
     extra; server/pipeline/text_query.py); without one it raises UnsupportedQueryError."""
 
     text: str
+
+    def words(self) -> str:
+        """The text with its white space folded (what CLIP reads)."""
+        return " ".join(str(self.text).split())
+
+    def validate(self) -> None:
+        words = self.words()
+        if not words:
+            raise QueryError("a text query needs some words")
+        if len(words) > TEXT_MAX_CHARS:
+            raise QueryError(f"a text query is at most {TEXT_MAX_CHARS} characters (got {len(words)})")
 
 
 Query = Click | Box | Template | Text

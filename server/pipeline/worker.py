@@ -148,6 +148,8 @@ class Result:
         crop: check: (h, w) uint8 grey crop of the checked box (the session keeps the last one that passed
             as the search's `appearance`); acquire: the operator's acquired box's crop on the job's frame
             when the catch-up could not carry it (`gap`; set by caught_up).
+        not_found: acquire: why nothing was found when that is an answer, not a failure (a text query that
+            names nothing on its frame); the session goes idle saying it.
         error: one line when the job raised.
     """
 
@@ -173,6 +175,7 @@ class Result:
     box_score: float | None = None
     evidence: str = "appearance"
     templates: tuple[Any, ...] = ()
+    not_found: str | None = None
     error: str | None = None
 
 

@@ -42,7 +42,7 @@ def test_dino_features_are_the_checkpoints_hidden_state_after_three_quarters_of_
     fmap = describer.features(image)
     hin, win = describer.input_size((480, 640))
     assert fmap.grid_hw == (hin // 14, win // 14) == (8, 11)
-    assert describer.dim == 32
+    assert describer.dim == 384
     model = load_pretrained(tiny_dirs["dino"], "dino_dir", "cpu")
     import cv2
 
@@ -50,52 +50,86 @@ def test_dino_features_are_the_checkpoints_hidden_state_after_three_quarters_of_
     x = torch.from_numpy(((x - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1)[None].copy())
     with torch.no_grad():
         hidden = model(pixel_values=x, output_hidden_states=True).hidden_states[3]  # of 4 blocks, 3 run
-    want = hidden[0, 1:].reshape(8, 11, 32).numpy()
+    want = hidden[0, 1:].reshape(8, 11, 384).numpy()
     want = want / np.linalg.norm(want, axis=-1, keepdims=True)
     np.testing.assert_allclose(fmap.patches, want, atol=1e-5)
 
 
-def test_sam_box_prompt_gives_transformers_own_masks(tiny_dirs) -> None:
+def _decoder_feeds(emb, coords: np.ndarray, labels: list[int]) -> dict[str, np.ndarray]:
+    return {
+        "image_embeddings": emb.embedding,
+        "point_coords": coords.reshape(1, -1, 2).astype(np.float32),
+        "point_labels": np.array([labels], np.float32),
+        "mask_input": np.zeros((1, 1, 256, 256), np.float32),
+        "has_mask_input": np.zeros(1, np.float32),
+        "orig_im_size": np.array([480, 640], np.float32),
+    }
+
+
+def test_sam_prompts_give_transformers_own_masks_chosen_as_sams_export_does(tiny_dirs) -> None:
     segmenter = load_segmenter(_settings(tiny_dirs))
-    image = _picture()
-    emb = segmenter.embed(image)
+    emb = segmenter.embed(_picture())
     assert emb.embedding.shape == (1, 256, 64, 64)
     box = Box(150, 40, 420, 330)
     mask = segmenter.box(emb, box)
     assert mask.mask.shape == (480, 640)
     assert 0.0 <= mask.score <= 1.0
-    # transformers' own SamModel forward on the same embedding and box (in the 1024 px frame)
     model = load_pretrained(tiny_dirs["sam"], "sam_dir", "cpu")
     s = emb.scale
-    boxes = torch.tensor([[[box.x0 * s, box.y0 * s, box.x1 * s, box.y1 * s]]], dtype=torch.float32)
+    corners = np.array([[box.x0, box.y0], [box.x1, box.y1]], np.float32) * s
+    image = torch.from_numpy(emb.embedding)
+    # a box alone (2 prompt points): the best of SAM's three masks
+    ours = segmenter.decoder.run(_decoder_feeds(emb, corners, [2, 3]))
     with torch.no_grad():
-        out = model(
-            image_embeddings=torch.from_numpy(emb.embedding), input_boxes=boxes, multimask_output=True
+        ref = model(
+            image_embeddings=image,
+            input_boxes=torch.from_numpy(corners.reshape(1, 1, 4)),
+            multimask_output=True,
         )
-    ours = segmenter.decoder.run(
-        {
-            "image_embeddings": emb.embedding,
-            "point_coords": boxes.reshape(1, 2, 2).numpy(),
-            "point_labels": np.array([[2, 3]], np.float32),
-            "mask_input": np.zeros((1, 1, 256, 256), np.float32),
-            "has_mask_input": np.zeros(1, np.float32),
-            "orig_im_size": np.array([480, 640], np.float32),
-        }
-    )
-    np.testing.assert_allclose(ours[2], out.pred_masks[0].numpy(), atol=1e-4)  # low-res logits
-    np.testing.assert_allclose(ours[1], out.iou_scores[0].numpy(), atol=1e-5)
-    assert ours[0].shape == (1, 3, 480, 640)
+    best = int(ref.iou_scores[0, 0].argmax())
+    np.testing.assert_allclose(ours[2][0, 0], ref.pred_masks[0, 0, best].numpy(), atol=1e-4)  # low-res logits
+    np.testing.assert_allclose(ours[1][0, 0], float(ref.iou_scores[0, 0, best]), atol=1e-5)
+    assert ours[0].shape == (1, 1, 480, 640)
+    # a click and a background point in the box (4 prompt points): the single-mask output
+    points = np.array([[280, 180], [160, 60]], np.float32) * s
+    ours = segmenter.decoder.run(_decoder_feeds(emb, np.concatenate([points, corners]), [1, 0, 2, 3]))
+    with torch.no_grad():
+        ref = model(
+            image_embeddings=image,
+            input_points=torch.from_numpy(points.reshape(1, 1, 2, 2)),
+            input_labels=torch.tensor([[[1, 0]]]),
+            input_boxes=torch.from_numpy(corners.reshape(1, 1, 4)),
+            multimask_output=False,
+        )
+    np.testing.assert_allclose(ours[2][0, 0], ref.pred_masks[0, 0, 0].numpy(), atol=1e-4)
+    np.testing.assert_allclose(ours[1][0, 0], float(ref.iou_scores[0, 0, 0]), atol=1e-5)
 
 
 def test_the_detector_encodes_click_and_box_on_torch_models(tiny_dirs) -> None:
     detector = load_detector(_settings(tiny_dirs), proposals="guided", threshold=0.5, margin=0.02)
     frame = Frame(_picture(), 0, 0.0)
     enc = detector.encode(frame, Box(100, 50, 400, 400))
-    assert enc.descriptor.shape == (32,)
+    assert enc.descriptor.shape == (384,)
     assert np.linalg.norm(enc.descriptor) == pytest.approx(1.0, abs=1e-5)
     assert enc.box is not None
     assert enc.box.x0 >= 70  # kept inside the box grown by 10 % of its size on each side
     assert enc.box.x1 <= 430
+
+
+def test_a_box_query_is_tracked_on_the_torch_models(tiny_dirs) -> None:
+    """A whole TrackSession (acquisition, calibration, checks) on the torch DINO and SAM, in process."""
+    from server.pipeline.session import TrackSession
+    from server.pipeline.types import RedetectLevel, TrackStatus
+    from tests.pipeline.test_session import feed, make_frames
+
+    detector = load_detector(_settings(tiny_dirs), proposals="guided", threshold=0.5, margin=0.02)
+    frames, truth = make_frames(24)
+    with TrackSession(detector, redetect=RedetectLevel.OPERATOR, tau_frames=5) as session:
+        session.set_queries([truth[0]])
+        states = [s for s, _ in feed(session, frames)]
+    assert all(s.error is None for s in states), states[-1].error
+    assert states[-1].state == TrackStatus.TRACKING
+    assert sum(s.box is not None for s in states) == len(frames)  # a box is tracked from its own frame
 
 
 @pytest.mark.models

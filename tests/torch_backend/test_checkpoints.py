@@ -58,6 +58,40 @@ def test_an_unreadable_config_is_a_model_error(tmp_path: Path) -> None:
         load_pretrained(tmp_path, "clip_dir", "cpu")
 
 
+def test_a_clip_directory_without_tokenizer_files_is_refused(
+    tiny_dirs: dict[str, Path], tmp_path: Path
+) -> None:
+    from server.pipeline.torch_backend.text import load_text_matcher
+
+    for name in ("config.json", "model.safetensors"):
+        shutil.copy(tiny_dirs["clip"] / name, tmp_path / name)
+    with pytest.raises(ModelError, match=r"models\.clip_dir = .* has no tokenizer files"):
+        load_text_matcher(tmp_path, "cpu")
+
+
+def test_a_dino_of_another_width_is_refused_by_the_tracker(tmp_path: Path) -> None:
+    from server.pipeline.models import load_describer
+    from tests.torch_backend.tiny import make_dino
+
+    make_dino(tmp_path / "wide", width=96, layers=2)
+    settings = ModelSettings(backend="torch", dino_dir=tmp_path / "wide", device="cpu")
+    with pytest.raises(ModelError, match=r"a DINOv2 of width 96; the tracker's descriptors are 384-d"):
+        load_describer(settings)
+
+
+def test_a_half_precision_checkpoint_runs_in_float32(tmp_path: Path) -> None:
+    import numpy as np
+
+    from server.pipeline.models import load_describer
+    from tests.torch_backend.tiny import make_dino
+
+    make_dino(tmp_path / "half", layers=2, half=True)
+    describer = load_describer(ModelSettings(backend="torch", dino_dir=tmp_path / "half", device="cpu"))
+    fmap = describer.features(np.zeros((112, 112, 3), np.uint8))
+    assert fmap.patches.dtype == np.float32
+    assert np.isfinite(fmap.patches).all()
+
+
 def test_the_device_choice() -> None:
     import torch
 

@@ -52,14 +52,22 @@ def make_clip(path: Path, *, seed: int = 0, logit_scale: float | None = None) ->
     return path
 
 
-def make_dino(path: Path, *, seed: int = 0, layers: int = 4) -> Path:
+def make_dino(path: Path, *, seed: int = 0, layers: int = 4, width: int = 384, half: bool = False) -> Path:
+    """A DINOv2 with 14 px patches; width 384 is the tracker's descriptor size (ViT-S/14's)."""
     import torch
     from transformers import Dinov2Config, Dinov2Model
 
     torch.manual_seed(seed)
     config = Dinov2Config(
-        hidden_size=32, num_hidden_layers=layers, num_attention_heads=2, intermediate_size=64, patch_size=14
+        hidden_size=width,
+        num_hidden_layers=layers,
+        num_attention_heads=6,
+        intermediate_size=2 * width,
+        patch_size=14,
     )
+    if half:
+        Dinov2Model(config).half().save_pretrained(path)
+        return path
     Dinov2Model(config).save_pretrained(path)
     return path
 

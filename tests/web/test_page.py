@@ -144,6 +144,9 @@ def test_a_text_query_reaches_the_mission(gcs: Gcs, page: Any) -> None:
     assert gcs.mission.queries[-1] == Text("a red car")
     expect(msg).to_have_text("text query: a red car")
     assert gcs.mission.actions == []
+    # Once sent, the field lets go of the focus: Space is STOP again.
+    page.keyboard.press("Space")
+    wait_until(lambda: gcs.mission.actions == ["hold"], what="hold from Space after a text query")
 
 
 def test_a_refused_text_query_shows_the_refusal(gcs: Gcs, page: Any, page_errors: PageErrors) -> None:

@@ -6,6 +6,7 @@ names that setting and says what was found, so the operator knows which line of 
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Any
@@ -49,16 +50,28 @@ def load_pretrained(path: Path, setting: str, device: str) -> Any:
     path = Path(path).expanduser()
     kind = model_type(path, setting)
     import_torch()  # else transformers' own import error would say less
+    import torch
     import transformers
 
+    transformers.utils.logging.disable_progress_bar()  # "Loading weights" bars would fill the logs
     cls = getattr(transformers, {"clip": "CLIPModel", "dinov2": "Dinov2Model", "sam": "SamModel"}[kind])
-    try:
-        model = cls.from_pretrained(str(path), local_files_only=True)
+    try:  # float32 whatever the file holds: the pipeline feeds float32 (a half checkpoint loads as half)
+        model = cls.from_pretrained(str(path), local_files_only=True, dtype=torch.float32)
     except Exception as exc:  # transformers and safetensors raise many kinds (e.g. SafetensorError)
         raise ModelError(
             f"models.{setting} = {path}: cannot load the {kind} checkpoint ({_first_line(exc)})"
         ) from None
     return model.eval().to(device)
+
+
+def set_threads(threads: int) -> None:
+    """torch's intra-op threads for the models (runtime.model_threads: the cores less one, so the fast
+    path keeps a core, as onnxruntime's) and one inter-op thread."""
+    torch = import_torch()
+    torch.set_num_threads(max(1, int(threads)))
+    # torch allows this once per process, before any parallel work: a second call finds it set already
+    with contextlib.suppress(RuntimeError):
+        torch.set_num_interop_threads(1)
 
 
 def pick_device(device: str) -> str:

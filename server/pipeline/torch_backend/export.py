@@ -63,7 +63,11 @@ def export_checkpoint(src: Path, out: Path, progress: Progress = print) -> list[
     model = load_pretrained(src, setting, "cpu")
     progress(f"{src}: a {kind} checkpoint")
     if setting == "dino_dir":
-        return [_export_dino(DinoTokens(model), out, progress)]
+        from server.pipeline.torch_backend.load import check_descriptor_dim
+
+        module = DinoTokens(model)
+        check_descriptor_dim(module.dim, src)
+        return [_export_dino(module, out, progress)]
     return _export_sam(model, out, progress)
 
 
@@ -185,7 +189,13 @@ def _verify(
     """Run torch and onnxruntime on each feed; keep the file only when every output agrees."""
     import onnxruntime as ort
 
-    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    try:
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own kinds for a graph it cannot run
+        path.unlink(missing_ok=True)
+        raise ModelError(
+            f"{path.name}: onnxruntime cannot load the exported graph ({str(exc).splitlines()[0]})"
+        ) from None
     worst, shapes = 0.0, []
     for feed in feeds:
         with torch.inference_mode():

@@ -26,8 +26,11 @@ def _dir(settings: ModelSettings, setting: str) -> Path:
 
 
 def device_of(settings: ModelSettings) -> str:
-    from server.pipeline.torch_backend.checkpoints import pick_device
+    """The settings' torch device; torch's threads set from `models.threads` on the way."""
+    from server.pipeline.runtime import model_threads
+    from server.pipeline.torch_backend.checkpoints import pick_device, set_threads
 
+    set_threads(model_threads(settings.threads))
     return pick_device(settings.device)
 
 
@@ -39,6 +42,7 @@ def dino_model(settings: ModelSettings) -> TorchModel:
 
     path, device = _dir(settings, "dino_dir"), device_of(settings)
     module = DinoTokens(load_pretrained(path, "dino_dir", device))
+    check_descriptor_dim(module.dim, path)
     specs = dino_specs(module.dim)
     return TorchModel(f"{path.name}:dino", module, *specs, device=device)
 
@@ -95,6 +99,17 @@ def verify_checkpoints(settings: ModelSettings) -> list[tuple[str, Path | None, 
     return out
 
 
+def check_descriptor_dim(dim: int, path: Path) -> None:
+    """ModelError unless a DINOv2's features are the tracker's 384-d descriptors (ViT-S/14)."""
+    from server.pipeline.detect import DESCRIPTOR_DIM
+
+    if dim != DESCRIPTOR_DIM:
+        raise ModelError(
+            f"models.dino_dir = {path}: a DINOv2 of width {dim}; the tracker's descriptors are "
+            f"{DESCRIPTOR_DIM}-d (ViT-S/14, e.g. facebook/dinov2-small)"
+        )
+
+
 def dino_specs(dim: int) -> tuple[list[TensorSpec], list[TensorSpec]]:
     return [TensorSpec("pixel_values", (1, 3, "height", "width"), FLOAT)], [
         TensorSpec("tokens", (1, "tokens", dim), FLOAT)
@@ -118,8 +133,8 @@ def sam_specs(config: object) -> tuple[list[TensorSpec], ...]:
         TensorSpec("orig_im_size", (2,), FLOAT),
     ]
     dec_out = [
-        TensorSpec("masks", (1, 3, "height", "width"), FLOAT),
-        TensorSpec("iou_predictions", (1, 3), FLOAT),
-        TensorSpec("low_res_masks", (1, 3, 4 * grid, 4 * grid), FLOAT),
+        TensorSpec("masks", (1, 1, "height", "width"), FLOAT),
+        TensorSpec("iou_predictions", (1, 1), FLOAT),
+        TensorSpec("low_res_masks", (1, 1, 4 * grid, 4 * grid), FLOAT),
     ]
     return enc_in, enc_out, dec_in, dec_out

@@ -8,9 +8,9 @@ them as ONNX files of the same interface:
   `image_embeddings` (1,256,64,64);
 - SamPromptDecoder: SAM's ONNX decoder inputs (`image_embeddings`, `point_coords` (1,N,2) in the 1024 px
   frame, `point_labels` (1,N): 1 fg, 0 bg, 2/3 box corners, -1 padding, `mask_input` (1,1,256,256),
-  `has_mask_input` (1,), `orig_im_size` (2,) h, w px) -> `masks` (1,3,h,w) logits at the original size,
-  `iou_predictions` (1,3), `low_res_masks` (1,3,256,256). Always SAM's three multimask outputs: the
-  Segmenter keeps the one with the highest predicted IoU.
+  `has_mask_input` (1,), `orig_im_size` (2,) h, w px) -> `masks` (1,1,h,w) logits at the original size,
+  `iou_predictions` (1,1), `low_res_masks` (1,1,256,256): the one mask SAM's ONNX export chooses
+  (SamPromptDecoder.forward says how), as the embedded decoder does.
 """
 
 from __future__ import annotations
@@ -74,6 +74,7 @@ class SamPromptDecoder(nn.Module):
         self.decoder = model.mask_decoder
         self.pe = model.shared_image_embedding
         self.register_buffer("image_pe", model.get_image_wide_positional_embeddings().detach().clone())
+        self.register_buffer("reweight", torch.tensor([[1000.0, 0.0, 0.0, 0.0]]))  # select_masks' weights
 
     def forward(
         self,
@@ -91,15 +92,30 @@ class SamPromptDecoder(nn.Module):
             dense = has * self.prompt.mask_embed(mask_input) + (1.0 - has) * no_mask
         else:  # no mask prompt: skip embedding an empty one (eager runs only)
             dense = no_mask.expand(-1, -1, *image_embeddings.shape[-2:])
-        masks, iou = self.decoder(
-            image_embeddings=image_embeddings,
-            image_positional_embeddings=self.image_pe,
-            sparse_prompt_embeddings=sparse,
-            dense_prompt_embeddings=dense,
-            multimask_output=True,
-        )[:2]
-        low = masks[:, 0]  # (1, 3, 256, 256): one prompt set, three candidate masks
-        return self._to_original(low, orig_im_size), iou[:, 0], low
+
+        def decode(multimask: bool) -> tuple[torch.Tensor, torch.Tensor]:
+            masks, iou = self.decoder(
+                image_embeddings=image_embeddings,
+                image_positional_embeddings=self.image_pe,
+                sparse_prompt_embeddings=sparse,
+                dense_prompt_embeddings=dense,
+                multimask_output=multimask,
+            )[:2]
+            return masks[:, 0], iou[:, 0]  # one prompt set: (1, M, 256, 256), (1, M)
+
+        # SAM's own rule (its ONNX export's select_masks): up to 2 prompt points (a click and its padding, or
+        # a box's corners) take the best of the 3 multimask outputs, more points the single-mask output.
+        if torch.jit.is_tracing():  # both, chosen in the graph: the number of points is a dynamic axis
+            (one, one_iou), (three, three_iou) = decode(False), decode(True)
+            n = (point_labels * 0.0 + 1.0).sum(dim=1)  # (1,) the number of points, as a tensor
+            score = torch.cat([one_iou, three_iou], dim=1) + (n[:, None] - 2.5) * self.reweight
+            masks, best = torch.cat([one, three], dim=1), torch.argmax(score, dim=1)
+            iou = torch.cat([one_iou, three_iou], dim=1)
+        else:
+            masks, iou = decode(point_coords.shape[1] <= 2)
+            best = torch.argmax(iou, dim=1)
+        low = torch.gather(masks, 1, best[:, None, None, None].expand(-1, 1, *masks.shape[2:]))
+        return self._to_original(low, orig_im_size), torch.gather(iou, 1, best[:, None]), low
 
     def _points(self, coords: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         """(1,N,2) px in the 1024 frame, (1,N) labels -> (1,1,N,C) sparse prompt embeddings."""

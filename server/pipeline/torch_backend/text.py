@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 import torch
 
-from server.pipeline.errors import ModelError, QueryError
+from server.pipeline.errors import ModelError
+from server.pipeline.types import Text
 
 # What a region of a drone's or a hand-held camera's picture is when it is not the named object: the
 # alternatives of CLIP's zero-shot choice. Words for scene stuff, not objects, so that any object the
@@ -36,8 +37,6 @@ NEGATIVE_PROMPTS = (
 PROMPT = "a photo of {}"
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)  # CLIP's own normalisation, when the directory has none
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
-CROP_GROW = 0.1  # a region's crop: its box grown by this fraction of its size on each side (some context)
-MAX_TEXT_CHARS = 200
 
 
 @dataclass(frozen=True)
@@ -109,7 +108,9 @@ class TextMatcher:
 
     def score(self, text: str, crops: list[np.ndarray]) -> TextScores:
         """How probably each crop shows `text` (module docstring: the rule)."""
-        words = _clean(text)
+        query_text = Text(text)
+        query_text.validate()
+        words = query_text.words()
         if self._negatives is None:
             self._negatives = self.text_features([PROMPT.format(n) for n in NEGATIVE_PROMPTS])
         query = self.text_features([PROMPT.format(words)])
@@ -138,16 +139,6 @@ class TextMatcher:
         return ((x - self.mean) / self.std).transpose(2, 0, 1).astype(np.float32)
 
 
-def region_crop(image: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray:
-    """The XYXY px box grown by CROP_GROW on each side, clipped to the HxWx3 image (at least 1x1)."""
-    h, w = image.shape[:2]
-    x0, y0, x1, y1 = box
-    gx, gy = CROP_GROW * (x1 - x0), CROP_GROW * (y1 - y0)
-    a, b = int(max(0, np.floor(x0 - gx))), int(max(0, np.floor(y0 - gy)))
-    c, d = int(min(w, np.ceil(x1 + gx))), int(min(h, np.ceil(y1 + gy)))
-    return image[b : max(d, b + 1), a : max(c, a + 1)]
-
-
 def load_text_matcher(path: Path, device: str) -> TextMatcher:
     """The CLIP checkpoint in `path` (models.clip_dir) with its tokenizer. Raises ModelError naming the
     setting when the directory, its model type or its tokenizer files are wrong."""
@@ -155,15 +146,31 @@ def load_text_matcher(path: Path, device: str) -> TextMatcher:
 
     path = Path(path).expanduser()
     model = load_pretrained(path, "clip_dir", device)
+    where = f"models.clip_dir = {path}"
+    # Without these files transformers builds an empty tokenizer without a word of warning, and every text
+    # becomes the same unknown tokens.
+    if not (path / "tokenizer.json").is_file() and not all(
+        (path / f).is_file() for f in ("vocab.json", "merges.txt")
+    ):
+        raise ModelError(f"{where} has no tokenizer files (tokenizer.json, or vocab.json + merges.txt)")
     import transformers
 
     try:
         tokenizer = transformers.AutoTokenizer.from_pretrained(str(path), local_files_only=True)
     except Exception as exc:  # tokenizers raise many kinds for missing or broken files
         why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ModelError(f"{where}: no usable tokenizer files beside the weights ({why})") from None
+    text = model.config.text_config
+    if not 3 <= len(tokenizer) <= int(text.vocab_size):
         raise ModelError(
-            f"models.clip_dir = {path}: no usable tokenizer files beside the weights ({why})"
-        ) from None
+            f"{where}: its tokenizer has {len(tokenizer)} tokens, its text model {text.vocab_size}"
+        )
+    # CLIP pools the text at its end-of-text token (or, for configs that say 2, at the highest id).
+    if int(text.eos_token_id) != 2 and tokenizer.eos_token_id != int(text.eos_token_id):
+        raise ModelError(
+            f"{where}: the tokenizer's end-of-text id {tokenizer.eos_token_id} is not the text model's "
+            f"{text.eos_token_id}"
+        )
     mean, std, size = OPENAI_MEAN, OPENAI_STD, int(model.config.vision_config.image_size)
     pre = path / "preprocessor_config.json"
     if pre.is_file():
@@ -175,15 +182,6 @@ def load_text_matcher(path: Path, device: str) -> TextMatcher:
                 f"models.clip_dir = {path}: preprocessor_config.json is unreadable ({exc})"
             ) from None
     return TextMatcher(model, tokenizer, image_size=size, mean=mean, std=std, device=device, name=str(path))
-
-
-def _clean(text: str) -> str:
-    words = " ".join(str(text).split())
-    if not words:
-        raise QueryError("a text query needs some words")
-    if len(words) > MAX_TEXT_CHARS:
-        raise QueryError(f"a text query is at most {MAX_TEXT_CHARS} characters (got {len(words)})")
-    return words
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
