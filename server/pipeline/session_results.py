@@ -58,8 +58,8 @@ class ResultsMixin(SessionState):
         self.memory.reset(r.original)
         # A picture's best DINO region (evidence "appearance") is a guess: its descriptor never joins the
         # memory (the picture's own descriptors describe the target; verified views go to box_memory).
-        # CLIP's region for words (evidence "text") is learnt from as the operator's: its own descriptor is the
-        # only description of the target there is (the memory is made from it), so no check could judge it.
+        # CLIP's region for words (evidence "text") is learnt from as the operator's: its own descriptor is
+        # the only description of the target there is (the memory is made from it): no check could judge it.
         trusted = r.evidence != "appearance"
         for extra in [*r.extras, r.descriptor if trusted else None]:
             if extra is not None:

@@ -1,14 +1,25 @@
-"""The torch backend's tests: they run where the optional extra is installed (make test TORCH=1) and skip
-elsewhere. Their checkpoints are tiny random-weight ones made here (tests/torch_backend/tiny.py)."""
+"""The torch backend's tests: they run where the optional extra is installed (make test TORCH=1) and are not
+collected elsewhere (tests/test_torch_extra_absent.py checks what the station says without it). Their
+checkpoints are tiny random-weight ones made here (tests/torch_backend/tiny.py)."""
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import pytest
 
-pytest.importorskip("torch", reason="the torch extra is not installed (make setup TORCH=1)")
-pytest.importorskip("transformers", reason="the torch extra is not installed (make setup TORCH=1)")
+
+def _installed(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):  # a module blocked in sys.modules has no spec
+        return False
+
+
+HAVE_EXTRA = _installed("torch") and _installed("transformers")
+if not HAVE_EXTRA:  # their modules import torch at the top
+    collect_ignore_glob = ["test_*.py"]
 
 
 @pytest.fixture(scope="session")

@@ -36,11 +36,11 @@ def device_of(settings: ModelSettings) -> str:
 
 def dino_model(settings: ModelSettings) -> TorchModel:
     """models.dino_dir's DINOv2 as a model with the embedded file's interface (modules.DinoTokens)."""
+    path, device = _dir(settings, "dino_dir"), device_of(settings)  # device_of: torch is there, or why not
     from server.pipeline.torch_backend.checkpoints import load_pretrained
     from server.pipeline.torch_backend.modules import DinoTokens
     from server.pipeline.torch_backend.torch_model import TorchModel
 
-    path, device = _dir(settings, "dino_dir"), device_of(settings)
     module = DinoTokens(load_pretrained(path, "dino_dir", device))
     check_descriptor_dim(module.dim, path)
     specs = dino_specs(module.dim)
@@ -49,11 +49,11 @@ def dino_model(settings: ModelSettings) -> TorchModel:
 
 def sam_models(settings: ModelSettings) -> tuple[TorchModel, TorchModel]:
     """models.sam_dir's SAM as (image encoder, prompt decoder) with the ONNX interfaces (modules.py)."""
+    path, device = _dir(settings, "sam_dir"), device_of(settings)  # device_of: torch is there, or why not
     from server.pipeline.torch_backend.checkpoints import load_pretrained
     from server.pipeline.torch_backend.modules import SamImageEncoder, SamPromptDecoder
     from server.pipeline.torch_backend.torch_model import TorchModel
 
-    path, device = _dir(settings, "sam_dir"), device_of(settings)
     model = load_pretrained(path, "sam_dir", device)
     enc_in, enc_out, dec_in, dec_out = sam_specs(model.config)
     return (
@@ -66,11 +66,10 @@ def text_matcher(settings: ModelSettings) -> TextMatcher | None:
     """models.clip_dir's CLIP, or None when it is not set (text queries are then refused)."""
     if settings.clip_dir is None:
         return None
-    from server.pipeline.torch_backend import import_torch
+    device = device_of(settings)  # torch is there, or ModelError saying how to install it
     from server.pipeline.torch_backend.text import load_text_matcher
 
-    import_torch()
-    return load_text_matcher(Path(settings.clip_dir), device_of(settings))
+    return load_text_matcher(Path(settings.clip_dir), device)
 
 
 def verify_checkpoints(settings: ModelSettings) -> list[tuple[str, Path | None, str | None]]:
