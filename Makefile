@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 
 # TORCH=1 (make setup TORCH=1, make test TORCH=1) adds the optional torch extra: torch==2.13.0 (a CPU build),
 # transformers and safetensors, for Hugging Face checkpoints and text queries. Without it nothing of torch is
-# installed, and the torch tests skip.
+# installed, and the torch tests (tests/torch_backend/) are not collected.
 TORCH ?=
 TORCH_STAMP := $(if $(filter 1,$(TORCH)),$(VENV)/.torch-installed)
 

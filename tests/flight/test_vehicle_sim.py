@@ -61,10 +61,11 @@ def engaged_session(flight: Flight, **kw: Any) -> OffboardSession:
 
 
 def test_connect_telemetry_health_arm_takeoff(flight: Flight) -> None:
-    tel = flight.wait_for(lambda t: t.health_ok, 15.0, "health ok")
+    # Health comes through MAVSDK's telemetry and the link's liveness from the 1 Hz heartbeats: the first
+    # may arrive up to a heartbeat before the second (seen once on CI), so the test waits for both.
+    tel = flight.wait_for(lambda t: t.health_ok and t.connected, 15.0, "health ok on a live link")
     with pytest.raises(FlightError, match="offboard start refused: NO_SETPOINT_SET"):
         flight.run(flight.vehicle.start_offboard())  # MAVSDK's own error, as our FlightError
-    assert tel.connected
     assert tel.heartbeat_age_s < 3.0
     assert tel.gps_fix.startswith("FIX_3D")
     assert tel.gps_satellites > 5
