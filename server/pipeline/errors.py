@@ -12,6 +12,13 @@ def one_line(exc: BaseException | str, *, typed: bool = False) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
+def first_line(exc: BaseException) -> str:
+    """An exception's first line of text (at most 300 characters), else its type's name: for errors from
+    libraries whose messages run to many lines (onnxruntime, torch, transformers)."""
+    text = str(exc).strip().splitlines()
+    return (text[0] if text else type(exc).__name__)[:300]
+
+
 class PipelineError(Exception):
     """Base class of every error the vision pipeline raises on purpose."""
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from server.pipeline.errors import ModelError
+from server.pipeline.errors import ModelError, first_line
 from server.pipeline.priority import call_lowered
 
 FIX_HINT = "run `make setup` or `tar-gcs models install`"
@@ -87,7 +87,7 @@ class OnnxModel:
             )
         except Exception as exc:
             raise ModelError(
-                f"cannot load {self.path.name} ({_first_line(exc)}): corrupt or not ONNX; {FIX_HINT}"
+                f"cannot load {self.path.name} ({first_line(exc)}): corrupt or not ONNX; {FIX_HINT}"
             ) from exc
         self.inputs = tuple(_spec(a) for a in self._session.get_inputs())
         self.outputs = tuple(_spec(a) for a in self._session.get_outputs())
@@ -112,7 +112,7 @@ class OnnxModel:
         try:
             return list(self._session.run(None if outputs is None else list(outputs), dict(feeds)))
         except Exception as exc:
-            raise ModelError(f"{self.path.name} failed to run: {_first_line(exc)}") from exc
+            raise ModelError(f"{self.path.name} failed to run: {first_line(exc)}") from exc
 
 
 def quantize_int8(src: str | Path, dst: str | Path) -> None:
@@ -139,7 +139,7 @@ def quantize_int8(src: str | Path, dst: str | Path) -> None:
             weight_type=QuantType.QInt8,
         )  # fmt: skip
     except Exception as exc:
-        raise ModelError(f"cannot quantise {Path(src).name} to int8: {_first_line(exc)}") from exc
+        raise ModelError(f"cannot quantise {Path(src).name} to int8: {first_line(exc)}") from exc
     finally:
         quiet.setLevel(level)
 
@@ -147,8 +147,3 @@ def quantize_int8(src: str | Path, dst: str | Path) -> None:
 def _spec(arg: object) -> TensorSpec:
     shape = tuple(getattr(arg, "shape", ()) or ())
     return TensorSpec(str(getattr(arg, "name", "")), shape, str(getattr(arg, "type", "")))
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return (text[0] if text else type(exc).__name__)[:300]

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from server.pipeline.errors import ModelError
+from server.pipeline.errors import ModelError, first_line
 from server.pipeline.torch_backend import import_torch
 
 # The transformers model types each setting accepts (config.json "model_type").
@@ -59,7 +59,7 @@ def load_pretrained(path: Path, setting: str, device: str) -> Any:
         model = cls.from_pretrained(str(path), local_files_only=True, dtype=torch.float32)
     except Exception as exc:  # transformers and safetensors raise many kinds (e.g. SafetensorError)
         raise ModelError(
-            f"models.{setting} = {path}: cannot load the {kind} checkpoint ({_first_line(exc)})"
+            f"models.{setting} = {path}: cannot load the {kind} checkpoint ({first_line(exc)})"
         ) from None
     return model.eval().to(device)
 
@@ -83,8 +83,3 @@ def pick_device(device: str) -> str:
     if device == "cuda" and not has_gpu:
         raise ModelError("models.device = cuda, but torch sees no CUDA GPU (use auto or cpu)")
     return device
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from server.pipeline.errors import ModelError
+from server.pipeline.errors import ModelError, first_line
 from server.pipeline.torch_backend.checkpoints import MODEL_TYPES, load_pretrained, model_type
 from server.pipeline.torch_backend.modules import DinoTokens, SamImageEncoder, SamPromptDecoder
 
@@ -178,9 +178,7 @@ def _export(
             )
     except Exception as exc:  # the exporter raises many kinds; the checkpoint's name goes with each
         path.unlink(missing_ok=True)
-        raise ModelError(
-            f"exporting {path.name} failed: {str(exc).splitlines()[0] if str(exc) else exc!r}"
-        ) from None
+        raise ModelError(f"exporting {path.name} failed: {first_line(exc)}") from None
 
 
 def _verify(
@@ -194,7 +192,7 @@ def _verify(
     except Exception as exc:  # onnxruntime raises its own kinds for a graph it cannot run
         path.unlink(missing_ok=True)
         raise ModelError(
-            f"{path.name}: onnxruntime cannot load the exported graph ({str(exc).splitlines()[0]})"
+            f"{path.name}: onnxruntime cannot load the exported graph ({first_line(exc)})"
         ) from None
     worst, shapes = 0.0, []
     for feed in feeds:

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 import torch
 
-from server.pipeline.errors import ModelError
+from server.pipeline.errors import ModelError, first_line
 from server.pipeline.types import Text
 
 # What a region of a drone's or a hand-held camera's picture is when it is not the named object: the
@@ -158,7 +158,7 @@ def load_text_matcher(path: Path, device: str) -> TextMatcher:
     try:
         tokenizer = transformers.AutoTokenizer.from_pretrained(str(path), local_files_only=True)
     except Exception as exc:  # tokenizers raise many kinds for missing or broken files
-        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        why = first_line(exc)
         raise ModelError(f"{where}: no usable tokenizer files beside the weights ({why})") from None
     text = model.config.text_config
     if not 3 <= len(tokenizer) <= int(text.vocab_size):

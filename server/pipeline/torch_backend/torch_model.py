@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from server.pipeline.errors import ModelError
+from server.pipeline.errors import ModelError, first_line
 from server.pipeline.runtime import TensorSpec
 
 
@@ -53,9 +53,7 @@ class TorchModel:
             with torch.inference_mode():
                 result = self.module(*args)
         except (RuntimeError, ValueError, IndexError) as exc:
-            raise ModelError(
-                f"{self._name} failed to run: {str(exc).splitlines()[0] if str(exc) else exc!r}"
-            ) from None
+            raise ModelError(f"{self._name} failed to run: {first_line(exc)}") from None
         tensors = result if isinstance(result, tuple) else (result,)
         named = {s.name: t for s, t in zip(self.outputs, tensors, strict=True)}
         pick = [s.name for s in self.outputs] if outputs is None else list(outputs)
