@@ -293,11 +293,10 @@ class Mission:
         """Queue a query for the next frame, given on video frame `frame` (None: the current one).
 
         Raises QueryError (bad query) or PipelineError (not ready)."""
-        if isinstance(query, Text) and self.settings.models.clip_dir is None:
-            from server.pipeline.errors import UnsupportedQueryError
-            from server.pipeline.text_query import TEXT_UNSUPPORTED
+        if isinstance(query, Text):
+            from server.pipeline.text_query import require_text_backend
 
-            raise UnsupportedQueryError(TEXT_UNSUPPORTED)
+            require_text_backend(self.settings.models.clip_dir)
         size = self.vision.frame_size
         if isinstance(query, Click | Box | Text) and size is None:
             raise PipelineError("no video frame yet: a click, box or text query needs the live picture")

@@ -6,12 +6,14 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
+from server.pipeline.types import TEXT_MAX_CHARS
+
 # strict: a JSON number only (no true/false or "1" coerced to a coordinate)
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False, strict=True)]
 FrameIndex = Annotated[int, Field(ge=0, strict=True)]
 # stripped before its length is checked: "   " is refused as empty
 QueryText = Annotated[
-    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=200, strict=True)
+    str, StringConstraints(strip_whitespace=True, min_length=1, max_length=TEXT_MAX_CHARS, strict=True)
 ]
 
 

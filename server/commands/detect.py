@@ -78,11 +78,9 @@ def _detect(args: argparse.Namespace) -> dict:
     if args.text is not None:
         query = Text(args.text)
         query.validate()  # before any model loads
-        if settings.models.clip_dir is None:
-            from server.pipeline.errors import UnsupportedQueryError
-            from server.pipeline.text_query import TEXT_UNSUPPORTED
+        from server.pipeline.text_query import require_text_backend
 
-            raise UnsupportedQueryError(TEXT_UNSUPPORTED)
+        require_text_backend(settings.models.clip_dir)
     elif args.click is not None:
         x, y = parse_numbers(args.click, 2, "--click")
         query = Click(x, y)

@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _queries(args: argparse.Namespace, max_pixels: int, *, text_ok: bool = False) -> list[Query]:
+def _queries(args: argparse.Namespace, max_pixels: int, clip_dir: object = None) -> list[Query]:
     from server.commands.detect import parse_numbers
     from server.pictures import read_picture_file
     from server.pipeline.types import Box, Click, Template, Text
@@ -95,11 +95,9 @@ def _queries(args: argparse.Namespace, max_pixels: int, *, text_ok: bool = False
         elif kind == "box":
             out.append(Box(*parse_numbers(text, 4, "--box")))
         elif kind == "text":
-            if not text_ok:
-                from server.pipeline.errors import UnsupportedQueryError
-                from server.pipeline.text_query import TEXT_UNSUPPORTED
+            from server.pipeline.text_query import require_text_backend
 
-                raise UnsupportedQueryError(TEXT_UNSUPPORTED)
+            require_text_backend(clip_dir)
             words = Text(text)
             words.validate()  # before any model loads
             out.append(words)
@@ -120,9 +118,7 @@ def _track(args: argparse.Namespace, outputs: _Outputs) -> str:
     started = time.monotonic()
     overrides = {"vision": {"redetect": args.redetect}} if args.redetect else {}
     settings = load_settings(args.config, **overrides)
-    queries = _queries(
-        args, int(settings.server.template_max_mpx * 1e6), text_ok=settings.models.clip_dir is not None
-    )
+    queries = _queries(args, int(settings.server.template_max_mpx * 1e6), settings.models.clip_dir)
     source = open_source(args.source, paced=not args.fast)
     # the models first: a missing file is said before any work
     with source, build_track_session(settings) as session:

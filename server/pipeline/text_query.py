@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from server.pipeline.encodings import QueryEncoding
-from server.pipeline.errors import QueryError
+from server.pipeline.errors import QueryError, UnsupportedQueryError
 from server.pipeline.types import Frame, Mask, Text
 
 log = logging.getLogger(__name__)
@@ -22,6 +22,13 @@ TEXT_UNSUPPORTED = (
     "text queries need a CLIP checkpoint: set models.clip_dir to a Hugging Face CLIP directory "
     '(and install the torch extra: pip install -e ".[torch]"); none ships with the station'
 )
+
+
+def require_text_backend(clip_dir: object) -> None:
+    """UnsupportedQueryError (TEXT_UNSUPPORTED) unless a CLIP checkpoint is configured (`models.clip_dir`):
+    said where a text query is given, before any model loads."""
+    if clip_dir is None:
+        raise UnsupportedQueryError(TEXT_UNSUPPORTED)
 
 
 CROP_GROW = 0.1  # a region's crop: its box grown by this fraction of its size on each side (some context)
