@@ -202,6 +202,7 @@ def default_file_ok(cache_dir: Path, role: str, precision: str = "fp32") -> bool
 def verify_models(settings: ModelSettings) -> list[ModelStatus]:
     """Check each model in use: a file's presence, checksum (defaults) and the interface its stage expects;
     a checkpoint directory (backend torch, models.clip_dir) by loading it (role "dino", "sam", "clip")."""
+    dirs: list[ModelStatus] = []
     if settings.backend == "torch" or settings.clip_dir is not None:
         from server.pipeline.torch_backend.load import verify_checkpoints
 
@@ -209,10 +210,8 @@ def verify_models(settings: ModelSettings) -> list[ModelStatus]:
             ModelStatus(role, Path(path or "-"), True, error is None, error or "ok")
             for role, path, error in verify_checkpoints(settings)
         ]
-        if settings.backend == "torch":
-            return dirs
-    else:
-        dirs = []
+    if settings.backend == "torch":  # the ONNX files are not in use
+        return dirs
     paths = resolve_model_paths(settings)
     checks = {"dino": check_dino, "sam_encoder": check_encoder, "sam_decoder": check_decoder}
     user = {

@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from server.pipeline.errors import ModelError, first_line
-from server.pipeline.torch_backend.checkpoints import MODEL_TYPES, load_pretrained, model_type
+from server.pipeline.segment import DECODER_INPUTS
+from server.pipeline.torch_backend.checkpoints import MODEL_TYPES, load_pretrained
 from server.pipeline.torch_backend.modules import DinoTokens, SamImageEncoder, SamPromptDecoder
 
 ATOL = 1e-4  # an exported graph agrees with torch when |onnx - torch| <= ATOL + RTOL * |torch| everywhere
@@ -58,9 +59,8 @@ def export_checkpoint(src: Path, out: Path, progress: Progress = print) -> list[
             f"{src} holds a {kind!r} checkpoint: export takes DINOv2 or SAM "
             "(CLIP has no ONNX path here; it runs with torch through models.clip_dir)"
         )
-    model_type(src, setting)  # the weights are there
+    model = load_pretrained(src, setting, "cpu")  # checks the directory as its setting would (model_type)
     out.mkdir(parents=True, exist_ok=True)
-    model = load_pretrained(src, setting, "cpu")
     progress(f"{src}: a {kind} checkpoint")
     if setting == "dino_dir":
         from server.pipeline.torch_backend.load import check_descriptor_dim
@@ -118,14 +118,7 @@ def _export_sam(model: object, out: Path, progress: Progress) -> list[Exported]:
     ]
     with torch.inference_mode():
         emb = enc(torch.from_numpy(rng.standard_normal((1, 3, side, side)).astype(np.float32))).numpy()
-    names = [
-        "image_embeddings",
-        "point_coords",
-        "point_labels",
-        "mask_input",
-        "has_mask_input",
-        "orig_im_size",
-    ]
+    names = list(DECODER_INPUTS)  # SAM's ONNX decoder inputs, in the order SamPromptDecoder takes them
     grid = 4 * emb.shape[-1]
 
     def prompt(n: int, hw: tuple[int, int]) -> dict[str, np.ndarray]:

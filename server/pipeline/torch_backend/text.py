@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import torch
 
+from server.pipeline.describe import unit
 from server.pipeline.errors import ModelError, first_line
 from server.pipeline.types import Text
 
@@ -94,7 +95,7 @@ class TextMatcher:
             out = self.model.text_model(input_ids=tok["input_ids"].to(self.device),
                                         attention_mask=tok["attention_mask"].to(self.device))  # fmt: skip
             feats = self.model.text_projection(out.pooler_output)
-        return _unit(feats.float().cpu().numpy())
+        return unit(feats.float().cpu().numpy())
 
     def image_features(self, crops: list[np.ndarray]) -> np.ndarray:
         """(M, D) unit CLIP embeddings of HxWx3 uint8 RGB crops (each padded square, then resized)."""
@@ -104,7 +105,7 @@ class TextMatcher:
         with torch.inference_mode():
             out = self.model.vision_model(pixel_values=torch.from_numpy(x).to(self.device))
             feats = self.model.visual_projection(out.pooler_output)
-        return _unit(feats.float().cpu().numpy())
+        return unit(feats.float().cpu().numpy())
 
     def score(self, text: str, crops: list[np.ndarray]) -> TextScores:
         """How probably each crop shows `text` (module docstring: the rule)."""
@@ -182,7 +183,3 @@ def load_text_matcher(path: Path, device: str) -> TextMatcher:
                 f"models.clip_dir = {path}: preprocessor_config.json is unreadable ({exc})"
             ) from None
     return TextMatcher(model, tokenizer, image_size=size, mean=mean, std=std, device=device, name=str(path))
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return (v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)).astype(np.float32)
