@@ -7,6 +7,7 @@ refusals), not that anything is found for a reason."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,7 @@ from server.pipeline.models import load_describer, load_segmenter
 from server.pipeline.text_query import TextNotFoundError
 from server.pipeline.torch_backend.checkpoints import load_pretrained
 from server.pipeline.types import Box, Frame, Text
-from tests.pipeline.test_cli_detect import _run
+from tests.pipeline.test_cli_detect import _cli, _run
 
 
 def _settings(tiny_dirs: dict[str, Path], **kw) -> ModelSettings:
@@ -232,11 +233,10 @@ def test_track_text_that_is_nowhere_goes_idle_saying_so(tmp_path: Path) -> None:
         writer.write(np.roll(_picture()[:, :, ::-1], 4 * k, axis=1))
     writer.release()
     jsonl = tmp_path / "out.jsonl"
-    exe = Path(__import__("sys").executable).with_name("tar-gcs")
     done = subprocess.run(
-        [str(exe), "track", str(video), "--text", "a dark bottle", "--fast", "--jsonl", str(jsonl)],
+        [*_cli(), "track", str(video), "--text", "a dark bottle", "--fast", "--jsonl", str(jsonl)],
         capture_output=True, text=True, timeout=300, check=False,
-        env={**__import__("os").environ, "TAR_GCS_MODELS__CLIP_DIR": str(clip)},
+        env={**os.environ, "TAR_GCS_MODELS__CLIP_DIR": str(clip)},
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     rows = [json.loads(line) for line in jsonl.read_text().splitlines()]

@@ -116,15 +116,16 @@ def test_the_torch_backend_needs_its_directories() -> None:
 def test_models_verify_loads_each_checkpoint_directory(tiny_dirs: dict[str, Path]) -> None:
     import os
     import subprocess
-    import sys
 
-    exe = str(Path(sys.executable).with_name("tar-gcs"))
+    from tests.pipeline.test_cli_detect import _cli
 
     def verify(sam: Path) -> subprocess.CompletedProcess:
         dirs = {"DINO_DIR": tiny_dirs["dino"], "SAM_DIR": sam, "CLIP_DIR": tiny_dirs["clip"]}
         env = {**os.environ, "TAR_GCS_MODELS__BACKEND": "torch"}
         env.update({f"TAR_GCS_MODELS__{k}": str(v) for k, v in dirs.items()})
-        return subprocess.run([exe, "models", "verify"], capture_output=True, text=True, env=env, timeout=120)
+        return subprocess.run(
+            [*_cli(), "models", "verify"], capture_output=True, text=True, env=env, timeout=120
+        )
 
     good = verify(tiny_dirs["sam"])
     assert good.returncode == 0, good.stderr

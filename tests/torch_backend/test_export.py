@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +17,7 @@ from server.pipeline.runtime import OnnxModel
 from server.pipeline.segment import Segmenter
 from server.pipeline.torch_backend.export import export_checkpoint
 from server.pipeline.types import Box
-
-
-def _cli() -> list[str]:
-    exe = Path(sys.executable).with_name("tar-gcs")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "server.cli"]
+from tests.pipeline.test_cli_detect import _cli
 
 
 def _picture() -> np.ndarray:
