@@ -10,6 +10,12 @@ p(target | s) = 1 / (1 + exp(-(s - m) (mu_pos - mu_neg) / sigma^2)), m = (mu_pos
 priors. It rises with s and is 0.5 half-way between the two means. Besides it, `best_negative` is the
 highest negative of the recent frames: the nearest look-alike the background offered.
 
+Equal priors fit a box the tracker carried from a verified view. A candidate picked by a search is the best
+of every place a target-sized box can take in its frame, at most one of which holds the target, so before
+its score it is the target with probability `search_prior` (one over that number of places): its posterior
+adds the log prior odds, and its similarity must be that much further above the background to reach the
+same probability (the winner's curse of a maximum over many places of grass).
+
 The distractor memory (after DaSiamRPN) keeps box descriptors of look-alikes: the hardest negatives and
 regions that a re-detection adopted and the next check refused. A candidate that resembles one of them
 more than it resembles the target is refused, so the same patch of grass cannot win twice.
@@ -56,25 +62,26 @@ class Calibration:
     n_neg: int
     distractors: np.ndarray
 
-    def confidence(self, similarity: float) -> float:
-        """Probability (0..1) that a box of this similarity holds the target (see the module docstring).
+    def confidence(self, similarity: float, prior: float = 0.5) -> float:
+        """Probability (0..1) that a box of this similarity holds the target (see the module docstring),
+        for a box that held it with probability `prior` before its score (0.5: equal priors).
 
         Without both samples, or when the target does not score above its negatives (DINO cannot tell it
-        from its background), the model knows nothing: 0.5.
+        from its background), the model knows nothing: `prior`.
         """
         if not self.separable() or not math.isfinite(similarity):
-            return 0.5
+            return prior
         gap = self.mu_pos - self.mu_neg
-        z = (similarity - 0.5 * (self.mu_pos + self.mu_neg)) * gap / (self.sigma**2)
+        z = (similarity - 0.5 * (self.mu_pos + self.mu_neg)) * gap / (self.sigma**2) + logit(prior)
         return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z))))
 
-    def similarity_at(self, confidence: float) -> float:
-        """The similarity at which `confidence()` equals `confidence` (0..1): +inf when the target does not
-        stand out of its negatives, -1 when there are no samples yet."""
+    def similarity_at(self, confidence: float, prior: float = 0.5) -> float:
+        """The similarity at which `confidence(., prior)` equals `confidence` (0..1): +inf when the target
+        does not stand out of its negatives, -1 when there are no samples yet."""
         if not self.separable():
             return math.inf if self.n_pos and self.n_neg else -1.0
         mid = 0.5 * (self.mu_pos + self.mu_neg)
-        return mid + math.log(confidence / (1.0 - confidence)) * self.sigma**2 / (self.mu_pos - self.mu_neg)
+        return mid + (logit(confidence) - logit(prior)) * self.sigma**2 / (self.mu_pos - self.mu_neg)
 
     def separable(self) -> bool:
         """Whether the target scores above its background at all (else only geometry can tell it)."""
@@ -92,23 +99,47 @@ class Calibration:
         return float(np.max(self.distractors @ box_descriptor)) >= target_similarity
 
 
-def stands_out(similarity: float, negatives: np.ndarray, confidence: float) -> bool:
+def logit(p: float) -> float:
+    """log(p / (1 - p)) of a probability 0 < p < 1: the log odds."""
+    return math.log(p / (1.0 - p))
+
+
+def search_prior(target_area_px: float, frame_area_px: float) -> float:
+    """Probability, before its score, that a search's best candidate is the target (module docstring).
+
+    A search ranks every place a box of the target's size can take in the frame, about frame area /
+    target area of them (at least 2), and at most one holds the target.
+
+    Args:
+        target_area_px: the target's box area, px^2 (its last good or acquired box).
+        frame_area_px: the searched frame's area, px^2.
+
+    Returns:
+        1 / number of places, in (0, 0.5].
+    """
+    return 1.0 / max(2.0, frame_area_px / max(1.0, target_area_px))
+
+
+def stands_out(similarity: float, negatives: np.ndarray, confidence: float, prior: float = 0.5) -> bool:
     """Whether a region with no positives to compare with stands out of its own frame's negatives.
 
     The one-positive case of the model: with mu_pos = similarity, the confidence at it reaches
-    `confidence` when (similarity - mean(negatives)) >= sigma * sqrt(2 logit(confidence)); the region must
-    also beat every negative. (A template's region, whose object has not been seen tracked yet.)
+    `confidence` when (similarity - mean(negatives)) >= sigma * sqrt(2 (logit(confidence) - logit(prior)));
+    the region must also beat every negative. (A template's region, whose object has not been seen tracked
+    yet.)
 
     Args:
         similarity: the region's similarity (Detector.match_in_box to the query).
         negatives: (N,) similarities of calibration.negative_boxes around it on the same frame.
         confidence: the probability asked for (0..1).
+        prior: the region's probability of being the target before its score (search_prior for a region
+            picked from a whole frame; 0.5: equal priors).
     """
     neg = np.asarray(negatives, np.float64).ravel()
     if neg.size == 0:
         return True
     sigma = max(SIGMA_FLOOR, float(neg.std()))
-    need = sigma * math.sqrt(2.0 * math.log(confidence / (1.0 - confidence)))
+    need = sigma * math.sqrt(2.0 * max(0.0, logit(confidence) - logit(prior)))
     return similarity > float(neg.max()) and similarity - float(neg.mean()) >= need
 
 
@@ -151,12 +182,14 @@ class ScoreModel:
 
     def snapshot(self) -> Calibration:
         """The current model as an immutable Calibration."""
-        if not self._pos or not self._neg_frames:  # one sample alone: its mean, nothing pooled
+        if not self._pos or not self._neg_frames:  # one sample alone: its mean and its own spread
             base = empty_calibration()
             neg = np.concatenate(list(self._neg_frames)) if self._neg_frames else np.zeros(0)
             pos = np.asarray(self._pos, np.float64)
+            alone = pos if pos.size else neg
+            sigma = max(SIGMA_FLOOR, float(alone.std())) if alone.size > 1 else base.sigma
             return Calibration(float(pos.mean()) if pos.size else base.mu_pos,
-                               float(neg.mean()) if neg.size else base.mu_neg, base.sigma,
+                               float(neg.mean()) if neg.size else base.mu_neg, sigma,
                                self._best_negative(), int(pos.size), int(neg.size),
                                self._distractor_rows())  # fmt: skip
         pos = np.asarray(self._pos, np.float64)

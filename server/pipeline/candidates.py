@@ -58,7 +58,7 @@ def acceptable(job: Job, detector: DetectorLike, box: Box, score: float, tried: 
     if job.stand_out is not None and job.query_vec is not None:  # scored like its negatives and checks
         negs, _ = negatives(detector, job.frame, box, job.query_vec)
         own = float(detector.match_in_box(job.frame, job.query_vec, box))
-        if not stands_out(own, negs, job.stand_out):
+        if not stands_out(own, negs, job.stand_out, job.prior):
             tried.append(f"{where} {score:.2f} refused: does not stand out of its frame")
             return False
     if job.calibration is not None and job.box_query is not None and len(job.calibration.distractors):

@@ -91,7 +91,7 @@ def _passes(job: Job, result: Result, policy: TrackPolicy) -> float | None:
     if job.calibration is None or result.score is None:
         return None
     negs = result.negatives if result.negatives is not None else np.zeros(0)
-    conf = policy.check_confidence(job.calibration, result.score, negs)
+    conf = policy.check_confidence(job.calibration, result.score, negs, job.prior)
     return conf if policy.check_passes(conf, result.score) else None
 
 

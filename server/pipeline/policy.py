@@ -26,7 +26,7 @@ scenario.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
@@ -149,32 +149,41 @@ class TrackPolicy:
         if self.tau_frames < 1 or self.loss_checks < 1 or self.full_search_every < 1:
             raise ValueError("tau_frames, loss_checks and full_search_every must be >= 1")
 
-    def accept_similarity(self, cal: Calibration) -> float:
-        """Least similarity of a re-detection under `cal`: where the confidence reaches accept_confidence,
-        above the best negative of the recent frames (+ beat_negatives), never under floor_similarity."""
-        at = cal.similarity_at(self.accept_confidence)
+    def accept_similarity(self, cal: Calibration, prior: float = 0.5) -> float:
+        """Least similarity of a re-detection under `cal`: where the confidence of a candidate whose prior
+        probability is `prior` (calibration.search_prior for a search's) reaches accept_confidence, above
+        the best negative of the recent frames (+ beat_negatives), never under floor_similarity."""
+        at = cal.similarity_at(self.accept_confidence, prior)
         return max(at, cal.best_negative + self.beat_negatives, self.floor_similarity)
 
-    def unverified_accept(self, cal: Calibration, seed: float | None) -> float:
+    def unverified_accept(self, cal: Calibration, seed: float | None, prior: float = 0.5) -> float:
         """accept_similarity before any view of the target was verified (no positives yet), when the
         operator's region (or a keypoint placement) gave the lock: `seed` is that region's own similarity
-        on its frame. A re-detection must then also resemble that region more than the background: at or
-        above the midpoint of `seed` and the negatives' mean, the one-positive model's boundary at even
-        odds (standing out of its own frame alone let a patch of ground that merely differs from the rest
-        of its frame be adopted while the target was hidden). Without a seed, or with positives, it is
+        on its frame. A re-detection must then also resemble that region more than the background: the
+        one-positive model (the seed against the negatives, with their own spread) must give it
+        accept_confidence at `prior` (standing out of its own frame alone let a patch of ground that merely
+        differs from the rest of its frame be adopted while the target was hidden). The seed scores itself
+        (its descriptor was made from it), so this asks more than a later view of the target may give:
+        a re-detection that falls short waits for the next pass. Without a seed, or with positives, it is
         accept_similarity."""
-        base = self.accept_similarity(cal)
-        if seed is None or cal.n_pos or not cal.n_neg:
+        base = self.accept_similarity(cal, prior)
+        if seed is None or cal.n_pos or not cal.n_neg or seed <= cal.mu_neg:
             return base
-        return max(base, 0.5 * (seed + cal.mu_neg))
+        one = replace(cal, mu_pos=seed, n_pos=1)
+        return max(base, one.similarity_at(self.accept_confidence, prior))
 
-    def check_confidence(self, cal: Calibration, similarity: float, negatives: Any) -> float:
-        """Probability that a checked box of this `similarity` holds the target: the calibrated model's
-        once the target has verified views; before any, 0.99 when the box stands out of its own frame's
-        `negatives` ((N,) similarities, calibration.stands_out) at loss_confidence, else 0.01."""
+    def check_confidence(
+        self, cal: Calibration, similarity: float, negatives: Any, prior: float = 0.5
+    ) -> float:
+        """Probability that a checked box of this `similarity` holds the target, for a box that held it
+        with probability `prior` before the check (0.5 for one the tracker carried from the operator's
+        region or a verified view; calibration.search_prior for a search's candidate at its first check):
+        the calibrated model's once the target has verified views; before any, 0.99 when the box stands
+        out of its own frame's `negatives` ((N,) similarities, calibration.stands_out) at loss_confidence,
+        else 0.01."""
         if cal.n_pos:
-            return cal.confidence(similarity)
-        return 0.99 if stands_out(similarity, negatives, self.loss_confidence) else 0.01
+            return cal.confidence(similarity, prior)
+        return 0.99 if stands_out(similarity, negatives, self.loss_confidence, prior) else 0.01
 
     def check_passes(self, confidence: float, similarity: float) -> bool:
         """Whether a check with this confidence (check_confidence) and similarity keeps the target."""

@@ -122,6 +122,9 @@ class TrackSession(QueriesMixin, ResultsMixin):
         # The acquired region's own similarity on its frame, when the operator or keypoints placed it: the
         # only view of the target a search can compare with before a check verifies one (unverified_accept).
         self._seed_similarity: float | None = None
+        # Probability that the lock holds the target before its first check: 0.5 for the operator's region,
+        # keypoints or a re-find beside the last box; calibration.search_prior for a DINO search's pick.
+        self._lock_prior = 0.5
         self._confidence: float | None = None
         self._fails = self._lost_frames = self._redetections = self._search_passes = 0
         self._since = 0.0  # frame time the current phase began, s
@@ -254,6 +257,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
         self._drop_tracker()
         self._last_good = self._acquired_box = self._appearance = self._confidence = None
         self._templates, self._lock_evidence, self._seed_similarity = (), "appearance", None
+        self._lock_prior = 0.5
         self._lost_frames = self._search_passes = 0
         self.memory.reset()
         self.box_memory.reset()
@@ -318,6 +322,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
         if hit is None:
             return False
         self._start_tracker(frame, hit[1])
+        self._lock_prior = 0.5  # placed beside the box the tracker held: no search's winner
         if self._phase == Phase.TRACKING:
             self._transition(
                 Phase.VERIFYING, f"tracker failed ({why}); anchor re-found (ncc {hit[0]:.2f})", frame
@@ -333,25 +338,28 @@ class TrackSession(QueriesMixin, ResultsMixin):
                 self.memory.mark(frame.index)
                 self._worker.submit(Job(
                     "check", self._generation, frame, box=self._box, drift=self.level == RedetectLevel.AUTO,
-                    hard_above=self._hard_above(), **self._candidate_tests(frame),
+                    hard_above=self._hard_above(),
+                    **self._candidate_tests(frame, self._lock_prior if first else 0.5),
                 ))  # fmt: skip
         elif self._phase in SEARCHES:
             self._search_passes += 1
             full = self._appearance is None or self._search_passes % self.policy.full_search_every == 0
             self._worker.submit(Job(
                 "search", self._generation, frame, full=full, templates=self._templates,
-                geometry=self._geometry if self._templates else None, **self._candidate_tests(frame),
+                geometry=self._geometry if self._templates else None,
+                **self._candidate_tests(frame, self._search_prior(frame)),
             ))  # fmt: skip
 
-    def _candidate_tests(self, frame: Frame) -> dict[str, Any]:
+    def _candidate_tests(self, frame: Frame, prior: float = 0.5) -> dict[str, Any]:
         """What a job needs to judge a candidate found away from the tracked box, as a search's or a check's
-        re-centring (candidates.acceptable): the query, the calibrated accept, sizes, look-alikes and, while
-        the target has no verified view yet, that the candidate stands out of its frame."""
+        re-centring (candidates.acceptable): the query, the calibrated accept at `prior` (Job.prior: a
+        search's candidates, or a first check of a search's pick, at search_prior), sizes, look-alikes and,
+        while the target has no verified view yet, that the candidate stands out of its frame."""
         refs = tuple((b.x1 - b.x0, b.y1 - b.y0) for b in (self._last_good, self._acquired_box) if b)
         cal = self.scores.snapshot()
         return {
             "query_vec": self.memory.query(),
-            "accept": self.policy.unverified_accept(cal, self._seed_similarity),
+            "accept": self.policy.unverified_accept(cal, self._seed_similarity, prior), "prior": prior,
             "appearance": self._appearance, "size_refs": refs,
             "calibration": cal, "max_area_px": self._max_area(frame),
             "box_query": (self.box_memory if len(self.box_memory) else self.memory).query(),

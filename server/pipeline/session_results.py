@@ -11,11 +11,11 @@ import logging
 
 import numpy as np
 
-from server.pipeline.calibration import stands_out
+from server.pipeline.calibration import search_prior, stands_out
 from server.pipeline.policy import TRACKED, Phase
 from server.pipeline.quickfind import refind_near
 from server.pipeline.session_state import SessionState
-from server.pipeline.types import Frame, Mask, RedetectLevel
+from server.pipeline.types import Box, Frame, Mask, RedetectLevel
 from server.pipeline.worker import Result
 
 log = logging.getLogger("server.pipeline.session")
@@ -85,7 +85,8 @@ class ResultsMixin(SessionState):
             return False
         negs = r.negatives if r.negatives is not None else np.zeros(0)
         own = r.box_score if r.box_score is not None else -1.0
-        if not trusted and not stands_out(own, negs, self.policy.accept_confidence):
+        prior = self._search_prior(frame, r.box)  # a picture's best region: one of the frame's places
+        if not trusted and not stands_out(own, negs, self.policy.accept_confidence, prior):
             self._last_good = r.box
             self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
             return False
@@ -116,9 +117,15 @@ class ResultsMixin(SessionState):
             self._transition(Phase.ACQUIRE_SEARCH, f"{stale}: not beside its box, searching", frame)
             return
         self._start_tracker(frame, hit[1])
-        self._lock_evidence = r.evidence
+        self._lock_evidence, self._lock_prior = r.evidence, 0.5
         self.memory.mark(frame.index)
         self._transition(Phase.CONFIRMING, f"{stale}: re-found beside its box (ncc {hit[0]:.2f})", frame)
+
+    def _search_prior(self, frame: Frame, box: Box | None = None) -> float:
+        """calibration.search_prior of a candidate the size of `box` (else the target's last good or
+        acquired box; 0.5 when no size is known) on `frame`."""
+        ref = box or self._last_good or self._acquired_box
+        return search_prior(ref.area, frame.width * frame.height) if ref is not None else 0.5
 
     def _learn(self, r: Result) -> None:
         """The hardest negatives of the acquisition's frame as look-alikes. Its own box is no positive: the
@@ -144,6 +151,8 @@ class ResultsMixin(SessionState):
         self._start_tracker(frame, box, new)
         if r.kind != "check":  # a check's re-centring keeps the lock's evidence
             self._lock_evidence = r.evidence
+            # a DINO region picked from the whole frame is one of many places; keypoints are their own test
+            self._lock_prior = self._search_prior(frame, box) if r.evidence == "appearance" else 0.5
         self._tracker_at = frame.index
         if r.kind == "check":
             what = "refitted the box to its object's mask" if r.refit else "re-centred the tracker"
@@ -153,7 +162,8 @@ class ResultsMixin(SessionState):
         else:
             self._redetections += 1
             self._transition(Phase.VERIFYING, f"re-detected (similarity {r.score or 0.0:.2f})", frame)
-        self._confidence = self.scores.snapshot().confidence(r.score) if r.score is not None else None
+        cal = self.scores.snapshot()
+        self._confidence = cal.confidence(r.score, self._lock_prior) if r.score is not None else None
         self.memory.mark(frame.index)
         return True
 
@@ -167,7 +177,9 @@ class ResultsMixin(SessionState):
             r.score = r.box_score  # box the tracker is on, not the detection elsewhere
         cal = self.scores.snapshot()
         negs = r.negatives if r.negatives is not None else np.zeros(0)
-        conf = self.policy.check_confidence(cal, r.score, negs)  # a first check: it must stand out
+        # a first check judges the lock at its prior: a search's winner must prove itself on a fresh frame
+        prior = self._lock_prior if self._phase != Phase.TRACKING else 0.5
+        conf = self.policy.check_confidence(cal, r.score, negs, prior)  # no positives yet: it must stand out
         self.scores.add_negatives(negs)
         log.debug("check of frame %d: similarity %.3f, confidence %.2f (target %.2f, negatives %.2f +- %.2f)",
                   r.frame_index, r.score, conf, cal.mu_pos, cal.mu_neg, cal.sigma)  # fmt: skip

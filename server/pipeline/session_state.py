@@ -49,6 +49,7 @@ class SessionState:
     _appearance: np.ndarray | None
     _lock_evidence: str
     _seed_similarity: float | None
+    _lock_prior: float
     _confidence: float | None
     _fails: int
     _lost_frames: int

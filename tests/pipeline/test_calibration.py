@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from server.pipeline.calibration import ScoreModel, negative_boxes, stands_out
+from server.pipeline.calibration import ScoreModel, negative_boxes, search_prior, stands_out
 from server.pipeline.policy import RESTART, TRANSITIONS, Phase, TrackPolicy, allowed, public
 from server.pipeline.track import iou
 from server.pipeline.types import Box, TrackStatus
@@ -127,12 +127,68 @@ def test_policy_refuses_values_that_are_not_probabilities() -> None:
 
 def test_before_a_verified_view_a_redetection_must_resemble_the_operators_region_more_than_ground() -> None:
     """No positives yet: the operator's region (own similarity 0.95 on its frame) is the only view of the
-    target, so a candidate must lie above the midpoint of it and the negatives' mean (0.2): 0.575."""
+    target, so a candidate must reach accept_confidence in the model of that one view against the
+    negatives (mean 0.2, their own spread): above the midpoint 0.575 by logit(0.9) sigma^2 / gap."""
     policy = TrackPolicy()
     cal = _model([], [0.15, 0.2, 0.25]).snapshot()
     assert cal.n_pos == 0
     assert cal.mu_neg == pytest.approx(0.2)
     assert policy.unverified_accept(cal, None) == pytest.approx(policy.accept_similarity(cal))
-    assert policy.unverified_accept(cal, 0.95) == pytest.approx(0.575)
+    sigma = float(np.std([0.15, 0.2, 0.25]))
+    want = 0.575 + math.log(0.9 / 0.1) * sigma**2 / (0.95 - 0.2)
+    assert policy.unverified_accept(cal, 0.95) == pytest.approx(want)
+    assert policy.unverified_accept(cal, 0.95, search_prior(45 * 45, 640 * 480)) > want + 0.01
     verified = _model([0.7], [0.15, 0.2, 0.25]).snapshot()  # a check passed: the calibration decides
     assert policy.unverified_accept(verified, 0.95) == pytest.approx(policy.accept_similarity(verified))
+
+
+def test_a_search_prior_counts_the_places_a_target_sized_box_can_take() -> None:
+    assert search_prior(40 * 40, 640 * 480) == pytest.approx(1600 / (640 * 480))
+    assert search_prior(400 * 400, 640 * 480) == 0.5  # a target over half the frame: at most even odds
+    assert search_prior(0.0, 640 * 480) == pytest.approx(1 / (640 * 480))
+
+
+def test_a_searchs_pick_needs_the_log_prior_odds_more_evidence_for_the_same_probability() -> None:
+    cal = _model([0.7, 0.8, 0.9], [0.2, 0.3, 0.4, 0.5]).snapshot()
+    prior = search_prior(45 * 45, 640 * 480)
+    for s in (0.5, 0.55, 0.6):
+        shifted = math.log(cal.confidence(s, prior) / (1 - cal.confidence(s, prior)))
+        even = math.log(cal.confidence(s) / (1 - cal.confidence(s)))
+        assert shifted == pytest.approx(even + math.log(prior / (1 - prior)))
+    at = cal.similarity_at(0.9, prior)
+    assert at > cal.similarity_at(0.9)
+    assert cal.confidence(at, prior) == pytest.approx(0.9)
+    negatives = np.array([0.2, 0.3, 0.25, 0.35, 0.28])
+    assert stands_out(0.45, negatives, 0.9)
+    assert not stands_out(0.45, negatives, 0.9, prior)
+
+
+def test_negatives_alone_keep_their_own_spread() -> None:
+    m = ScoreModel()
+    m.add_negatives(np.array([0.1, 0.3, 0.5]))
+    assert m.snapshot().sigma == pytest.approx(np.std([0.1, 0.3, 0.5]))
+
+
+def test_a_patch_of_grass_adopted_as_the_target_in_tar_sims_turtle_fast_is_refused_at_its_prior() -> None:
+    """The numbers of a turtle_fast run (gcs.log): the operator's box scored itself 0.95 against negatives
+    0.28 +- 0.09 and hid; a search adopted grass at 0.63 (the even-odds midpoint asked 0.615) and the drone
+    followed it for 30 s. Later, with two verified views (0.71, 0.77; negatives 0.24 +- 0.10), a search's
+    grass pick checked at 0.56 passed with confidence 0.98. At a search's prior both are refused; the
+    target's own re-views of that run (0.74-0.92) still pass."""
+    policy, prior = TrackPolicy(), search_prior(45 * 45, 640 * 480)
+    rng = np.random.default_rng(0)
+    hidden = ScoreModel()
+    hidden.add_negatives(0.28 + 0.09 * rng.standard_normal(64))
+    cal = hidden.snapshot()
+    assert 0.5 * (0.95 + cal.mu_neg) < 0.63  # the old rule's accept
+    assert policy.unverified_accept(cal, 0.95, prior) > 0.63
+    assert policy.unverified_accept(cal, 0.95, prior) < 0.74
+    seen = ScoreModel()
+    for p in (0.709, 0.774):
+        seen.add_positive(p)
+    seen.add_negatives(0.24 + 0.10 * rng.standard_normal(128))
+    cal = seen.snapshot()
+    assert policy.check_passes(policy.check_confidence(cal, 0.559, np.zeros(0)), 0.559)  # equal priors
+    assert not policy.check_passes(policy.check_confidence(cal, 0.559, np.zeros(0), prior), 0.559)
+    for s in (0.74, 0.85, 0.92):
+        assert policy.check_passes(policy.check_confidence(cal, s, np.zeros(0), prior), s)
