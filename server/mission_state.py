@@ -260,6 +260,7 @@ def snapshot(m: Mission) -> dict[str, Any]:
         "offboard": {
             "engaged": m.offboard.state is SessionState.ENGAGED, "state": m.offboard.state.value,
             "reason": m.offboard.reason, "perception": m.perception,
+            "stale": m.offboard.stale, "data_age_s": m.offboard.data_age_s(),
             "command": {"forward_m_s": c.forward_m_s, "right_m_s": c.right_m_s, "down_m_s": c.down_m_s,
                         "yawspeed_deg_s": c.yawspeed_deg_s},
         },

@@ -96,7 +96,9 @@ function applyState(s) {
     : `video: ${st.error ? "down" : "-"}`, st.connected ? "ok" : "bad");
   const ob = s.offboard || {};
   // engaged: who engaged it is in the tooltip; off: why it stopped is the news ("watchdog: ...")
-  chip("offboard-state", ob.engaged ? "offboard: engaged" : `offboard: off${ob.reason ? " (" + ob.reason + ")" : ""}`,
+  // engaged on stale target data: the watchdog streams zero velocity, the drone holds its place
+  const held = ob.engaged && ob.stale ? `, holding: data ${(ob.data_age_s || 0).toFixed(1)} s old` : "";
+  chip("offboard-state", ob.engaged ? `offboard: engaged${held}` : `offboard: off${ob.reason ? " (" + ob.reason + ")" : ""}`,
     ob.engaged ? (ob.stale ? "warn" : "ok") : "");
   if (ob.engaged && ob.reason) $("offboard-state").title = `offboard: engaged (${ob.reason})`;
   if (st.width && st.height && (st.width !== state.frameW || st.height !== state.frameH)) setFrameSize(st.width, st.height);

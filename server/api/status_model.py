@@ -76,6 +76,8 @@ class OffboardStatus(_Section):
     state: str
     reason: str | None
     perception: str
+    stale: bool  # engaged, but the target data is older than flight.stale_after_s: zero velocity is sent
+    data_age_s: float | None  # while engaged: seconds since the newest target data's frame
     command: Command
 
 

@@ -178,6 +178,16 @@ class OffboardSession:
     def last_sent(self) -> VelocityCommand:
         return self._sent
 
+    def data_age_s(self) -> float | None:
+        """Seconds since the frame of the newest target data (session clock), while engaged; else None."""
+        return self._clock() - self._stamp if self._state is SessionState.ENGAGED else None
+
+    @property
+    def stale(self) -> bool:
+        """Engaged on target data older than stale_after_s: the stream sends zero velocity (the watchdog)."""
+        age = self.data_age_s()
+        return age is not None and age > self.stale_after_s
+
     def _event(self, kind: str, message: str, command: VelocityCommand | None = None, **data: float) -> None:
         ev = FlightEvent(self._clock(), kind, message, command, data)
         self.log.append(ev)

@@ -76,15 +76,22 @@ def test_watchdog_zeroes_stale_commands_then_holds() -> None:
             s.submit(VelocityCommand(forward_m_s=1.0), stamp=s._clock())
             await asyncio.sleep(0.03)
         assert s.last_sent.forward_m_s > 0.0
+        assert not s.stale  # what the operator's chip shows: fresh data
         last_data = s._clock()
         await asyncio.sleep(0.3)
         assert s.last_sent.forward_m_s == 0.0
+        assert s.stale
+        age = s.data_age_s()
+        assert age is not None
+        assert 0.3 <= age < 0.6
         zero_t = next(e.t for e in s.log if e.kind == "watchdog")
         assert zero_t - last_data <= 0.2 + 0.06  # within stale_after_s plus ~one tick
         await asyncio.sleep(0.5)
         assert s.state is SessionState.STOPPED
         assert "stop_offboard" in v.calls
         assert "watchdog" in s.reason
+        assert s.data_age_s() is None  # not engaged: no data to be stale
+        assert not s.stale
 
     run(scenario())
 

@@ -120,6 +120,7 @@ class ScriptedMission:
         self.boxes: list[Box | None] = []
         self._vehicle: dict[str, Any] = {"armed": False, "in_air": False, "flight_mode": "HOLD"}
         self.offboard_reason = ""
+        self.offboard_data_age_s: float | None = None  # while engaged: the target data's age (None: fresh)
         self._engaged = False
         self._target_since: float | None = None
         self._index = 0
@@ -164,6 +165,7 @@ class ScriptedMission:
         self._vehicle = {"armed": False, "in_air": False, "flight_mode": "HOLD"}
         self._engaged = False
         self.offboard_reason = ""
+        self.offboard_data_age_s = None
         self._target_since = None
 
     def set_stream(self, up: bool) -> None:
@@ -269,6 +271,8 @@ class ScriptedMission:
             "offboard": {
                 "engaged": self._engaged, "state": "engaged" if self._engaged else "idle",
                 "reason": self.offboard_reason, "perception": "pipeline",
+                "stale": self._engaged and (self.offboard_data_age_s or 0.0) > 0.3,
+                "data_age_s": (self.offboard_data_age_s or 0.03) if self._engaged else None,
                 "command": {"forward_m_s": 0.0, "right_m_s": 0.0, "down_m_s": 0.0, "yawspeed_deg_s": 0.0},
             },
             "truth": {**truth, "visible": True, "target_box": None},

@@ -471,3 +471,22 @@ def test_the_top_bar_shows_every_chip_whole(
     assert [c for c in fit if c["cut"] or not c["inside"]] == [], fit
     expect(page.get_by_test_id("video")).to_be_in_viewport()  # the bar grew, the video still shows
     screenshot(page, f"bar-{viewport['width']}x{viewport['height']}")
+
+
+def test_an_engaged_offboard_on_stale_target_data_says_the_drone_holds(
+    gcs: Gcs, open_page: Callable[..., Any]
+) -> None:
+    """Engaged while the watchdog streams zero velocity (target data older than flight.stale_after_s): the
+    chip says so in amber and how old the data is, whole; fresh data again turns it back to green."""
+    gcs.mission.reset()
+    gcs.mission._vehicle.update(armed=True, in_air=True, flight_mode="OFFBOARD")
+    gcs.mission._engaged = True
+    gcs.mission.offboard_data_age_s = 12.4
+    page = open_page(gcs, viewport={"width": 1400, "height": 900})
+    chip = page.get_by_test_id("offboard-state")
+    expect(chip).to_have_text("offboard: engaged, holding: data 12.4 s old", timeout=10_000)
+    expect(chip).to_have_class(re.compile(r"\bwarn\b"))
+    assert chip.evaluate("(c) => c.scrollWidth <= c.clientWidth"), "the chip's text is cut off"
+    gcs.mission.offboard_data_age_s = None
+    expect(chip).to_have_text("offboard: engaged", timeout=10_000)
+    expect(chip).to_have_class(re.compile(r"\bok\b"))
