@@ -32,6 +32,8 @@ from server.pipeline.text_query import TEXT_UNSUPPORTED
 from server.pipeline.types import Box, Click, Frame, Mask, Query, Template, Text
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from server.pipeline.model_settings import ModelSettings
 
 PROPOSAL_MODES = ("guided", "everything")
@@ -116,14 +118,14 @@ class Detector:
         self._cache.clear()
         self.last_timings_ms = {}
 
-    # ---- queries ------------------------------------------------------------------------------------
-
-    def encode(self, frame: Frame, query: Query) -> QueryEncoding:
+    def encode(
+        self, frame: Frame, query: Query, *, between: Callable[[], None] | None = None
+    ) -> QueryEncoding:
         """Turn an operator query into a descriptor.
 
         Click/Box -> SAM prompt on `frame` -> mask -> pooled descriptor. Template -> descriptor of the
-        picture's dominant object (`frame` unused). Text -> the whole frame's SAM regions scored by CLIP
-        (server.pipeline.text_query), the answer's mask pooled.
+        picture's dominant object (`frame` unused). Text -> SAM's whole-frame regions, CLIP, the answer's
+        mask pooled by DINO (text_query), with `between` (a job's checkpoint) before CLIP and before DINO.
 
         Raises:
             QueryError: the click/box lies outside the frame, the box is empty, the template is malformed,
@@ -135,7 +137,8 @@ class Detector:
                 raise UnsupportedQueryError(TEXT_UNSUPPORTED)
             from server.pipeline.text_query import encode_text
 
-            return encode_text(frame, query, self._everything(frame), self.texter, self._features(frame).pool)
+            regions = self._everything(frame)
+            return encode_text(frame, query, regions, self.texter, self._pool_on(frame), between=between)
         if isinstance(query, Template):
             return self.encode_template(query)
         if isinstance(query, Click):
@@ -276,7 +279,7 @@ class Detector:
         for d in self.candidates(frame, descriptors):
             if not prop.accepted(d.score, d.runner_up, self.threshold, self.margin):
                 continue
-            if all(_containment(d.mask.mask, k.mask.mask) <= self.same_object for k in out):
+            if all(prop.containment(d.mask.mask, k.mask.mask) <= self.same_object for k in out):
                 out.append(d)
         return out
 
@@ -364,6 +367,9 @@ class Detector:
             self.last_timings_ms["embed"] = (time.perf_counter() - t0) * 1e3
         return entry.embedding
 
+    def _pool_on(self, frame: Frame) -> Callable[[np.ndarray], np.ndarray]:  # DINO's pass when first used
+        return lambda mask: self._features(frame).pool(mask)
+
     def _features(self, frame: Frame) -> Any:
         entry = self._entry(frame)
         if entry.features is None:
@@ -391,9 +397,3 @@ def load_detector(models: ModelSettings, *, proposals: str, threshold: float, ma
         margin=margin,
         texter=text_matcher(models),
     )
-
-
-def _containment(a: np.ndarray, b: np.ndarray) -> float:
-    """Intersection over the smaller area of two HxW bool masks (subsampled)."""
-    _, cont = prop.overlap_matrices([a, b])
-    return float(cont[0, 1])

@@ -11,6 +11,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     import numpy as np
 
     from server.pipeline.encodings import Detection, QueryEncoding
@@ -20,7 +22,9 @@ if TYPE_CHECKING:
 class DetectorLike(Protocol):
     """The detector's methods the jobs use (their meaning: server.pipeline.detect.Detector)."""
 
-    def encode(self, frame: Frame, query: Query) -> QueryEncoding: ...
+    def encode(
+        self, frame: Frame, query: Query, *, between: Callable[[], None] | None = None
+    ) -> QueryEncoding: ...
 
     def describe_region(self, frame: Frame, box: Box) -> QueryEncoding: ...
 

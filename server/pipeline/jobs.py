@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -150,7 +151,10 @@ def _encode_all(job: Job, detector: DetectorLike) -> tuple[list[Query], list[Que
     encodings: list[QueryEncoding] = []
     for q in job.queries:
         try:
-            encodings.append(detector.encode(job.frame, q))
+            if isinstance(q, Text):  # SAM's grid, CLIP, DINO: a cancel stops it between them
+                encodings.append(detector.encode(job.frame, q, between=partial(checkpoint, job)))
+            else:
+                encodings.append(detector.encode(job.frame, q))
             queries.append(q)
         except TextNotFoundError as exc:
             if len(job.queries) == 1:

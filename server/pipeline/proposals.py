@@ -198,3 +198,9 @@ def unit_rows(x: np.ndarray, dim: int | None = None) -> np.ndarray:
     if not np.all(np.isfinite(a)) or np.any(norms == 0):
         raise ValueError("descriptors must be finite and non-zero")
     return a / norms
+
+
+def containment(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over the smaller area of two HxW bool masks (subsampled, overlap_matrices)."""
+    _, cont = overlap_matrices([a, b])
+    return float(cont[0, 1])

@@ -9,6 +9,7 @@ tracked, checked and re-detected as any other once found.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -52,7 +53,12 @@ class TextScorer(Protocol):
 
 
 def encode_text(
-    frame: Frame, query: Text, regions: list[Mask], scorer: TextScorer, pool: Any
+    frame: Frame,
+    query: Text,
+    regions: list[Mask],
+    scorer: TextScorer,
+    pool: Any,
+    between: Callable[[], None] | None = None,
 ) -> QueryEncoding:
     """The region of `regions` (frame-size masks) that CLIP finds to be `query.text`.
 
@@ -62,6 +68,8 @@ def encode_text(
         regions: candidate object masks (the detector's whole-frame SAM proposals).
         scorer: CLIP (score(text, crops) -> probabilities, best).
         pool: mask (HxW bool) -> (384,) DINO descriptor on `frame`.
+        between: called before CLIP and before the pooling (the stages after SAM's regions): a cancelled
+            job's checkpoint raises there, so a new query need not wait for CLIP and DINO.
 
     Returns:
         QueryEncoding of the region: descriptor, mask, box, score = CLIP's probability (0..1).
@@ -69,6 +77,8 @@ def encode_text(
     Raises:
         TextNotFoundError: no region reaches the scorer's `accept` probability.
     """
+    tick = between or (lambda: None)
+    tick()
     boxed = [(m, b) for m in regions if (b := m.box()) is not None]
     crops = [region_crop(frame.image, b.as_tuple()) for _, b in boxed]
     scores = scorer.score(query.text, crops)
@@ -84,6 +94,7 @@ def encode_text(
             top,
         )
     mask, box = boxed[scores.best]
+    tick()
     return QueryEncoding(pool(mask.mask), Mask(mask.mask, float(p[scores.best])), box, float(p[scores.best]))
 
 

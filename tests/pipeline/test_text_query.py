@@ -101,7 +101,7 @@ class _TextDetector(FakeDetector):
 
     probability: float = 0.8
 
-    def encode(self, frame: Frame, query) -> QueryEncoding:
+    def encode(self, frame: Frame, query, *, between=None) -> QueryEncoding:
         if not isinstance(query, Text):
             return super().encode(frame, query)
         self._enter("encode")
@@ -131,7 +131,7 @@ def test_a_text_query_is_tracked_like_a_found_object() -> None:
 class _NowhereDetector(FakeDetector):
     """CLIP finds no region for any text; other queries as FakeDetector."""
 
-    def encode(self, frame: Frame, query) -> QueryEncoding:
+    def encode(self, frame: Frame, query, *, between=None) -> QueryEncoding:
         if isinstance(query, Text):
             self._enter("encode")
             raise TextNotFoundError(f"no region of frame {frame.index} looks like {query.text!r}", 0.2)
@@ -165,3 +165,74 @@ def test_a_text_alone_that_names_nothing_ends_the_acquisition_saying_so() -> Non
     assert states[-1].state == TrackStatus.IDLE
     assert "looks like 'a unicorn'" in (states[-1].error or "")
     assert all(s.box is None for s in states)
+
+
+class _Stages:
+    """A Detector's models for a text query, recording the order they ran in: SAM's embedding and grid
+    (`sam`), DINO's feature pass (`dino`); CLIP (`clip`) is the _Scorer wrapped by `_ClipLog`."""
+
+    def __init__(self, log: list[str]) -> None:
+        self.log = log
+
+    def embed(self, image: np.ndarray) -> object:
+        self.log.append("sam")
+        return object()
+
+    def everything(self, embedding: object) -> list[Mask]:
+        return [_region(0, 0, 20, 20), _region(40, 30, 100, 90)]
+
+    def features(self, image: np.ndarray) -> object:
+        self.log.append("dino")
+        return self
+
+    def pool(self, mask: np.ndarray) -> np.ndarray:
+        return TARGET
+
+
+class _ClipLog(_Scorer):
+    def __init__(self, probs: list[float], log: list[str]) -> None:
+        super().__init__(probs)
+        self.log = log
+
+    def score(self, text: str, crops: list[np.ndarray]) -> _Scores:
+        self.log.append("clip")
+        return super().score(text, crops)
+
+
+@pytest.mark.parametrize("cancel_after", ["sam", "clip"])
+def test_a_cancelled_text_acquisition_stops_at_the_next_stage(cancel_after: str) -> None:
+    """A new query (or a clear) cancels the job: a text acquisition stops after SAM's grid, before CLIP,
+    or after CLIP, before DINO's pass, not only once the whole encoding is done."""
+    from server.pipeline.detect import Detector
+    from server.pipeline.jobs import run_job
+    from server.pipeline.worker import Job
+
+    log: list[str] = []
+    job = Job("acquire", 1, _frame(), queries=[Text("a grey box")])
+
+    class _Cancelling(list):  # the cancel arrives while the stage named `cancel_after` runs
+        def append(self, stage: str) -> None:
+            super().append(stage)
+            if stage == cancel_after:
+                job.cancelled.set()
+
+    log = _Cancelling()
+    stages = _Stages(log)
+    det = Detector(stages, stages, texter=_ClipLog([0.2, 0.9], log))
+    result = run_job(job, det)
+    assert result.box is None  # a cancelled job's empty result
+    assert result.descriptor is None
+    assert list(log) == (["sam"] if cancel_after == "sam" else ["sam", "clip"])
+
+
+def test_an_uncancelled_text_acquisition_runs_sam_then_clip_then_dino() -> None:
+    from server.pipeline.detect import Detector
+
+    log: list[str] = []
+    stages = _Stages(log)
+    det = Detector(stages, stages, texter=_ClipLog([0.2, 0.9], log))
+    ticks: list[int] = []
+    enc = det.encode(_frame(), Text("a grey box"), between=lambda: ticks.append(len(log)))
+    assert enc.box == Box(40, 30, 100, 90)
+    assert log == ["sam", "clip", "dino"]  # DINO only for the answer, after CLIP found one
+    assert ticks == [1, 2]  # once after SAM, once after CLIP
