@@ -68,7 +68,8 @@ class ResultsMixin(SessionState):
             self._back_to_search("no region of the frame matches the picture yet", frame)
             return False
         self.box_memory.reset(r.box_descriptor)
-        self._acquired_box = self._acquired_box or r.box
+        if trusted:  # a picture's DINO region is a size reference only once it stood out (below)
+            self._acquired_box = self._acquired_box or r.box
         # The operator's region or a keypoint placement is the target: learn from its frame. A picture's
         # best DINO region is a guess: its samples may be of the wrong place and its surround, so nothing
         # is learnt until a check verifies it (a first check with no positives must stand out, _on_check).
@@ -87,9 +88,9 @@ class ResultsMixin(SessionState):
         own = r.box_score if r.box_score is not None else -1.0
         prior = self._search_prior(frame, r.box)  # a picture's best region: one of the frame's places
         if not trusted and not stands_out(own, negs, self.policy.accept_confidence, prior):
-            self._last_good = r.box
             self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
-            return False
+            return False  # no size reference either: a region refused as the target has no size of it
+        self._acquired_box = self._acquired_box or r.box
         if r.tracker is None:  # only its box is stale: keep what it taught (if anything), re-find
             self._last_good = r.box  # the re-find's place and the search's size reference
             self._drop_tracker()
@@ -192,6 +193,8 @@ class ResultsMixin(SessionState):
             return False
         why = f"check failed {self._fails} time(s) (similarity {r.score:.2f}, confidence {conf:.2f})"
         if self._phase == Phase.CONFIRMING:
+            if self._lock_evidence == "appearance":  # a DINO guess, refused: its box is no size reference
+                self._last_good = self._acquired_box = None  # (a turtle's keypoints were refused for 50 s)
             self._back_to_search(f"first {why}", frame)
             # What the lock held is a known look-alike only when the operator or keypoints placed it (the
             # tracker then drifted onto it). A picture's DINO region that fails its first check may be the

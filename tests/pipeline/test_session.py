@@ -843,6 +843,41 @@ def test_a_template_region_that_fails_its_first_check_is_not_remembered_as_a_loo
     assert iou(out[-1][0].box, truth[39]) > 0.5
 
 
+def test_a_template_region_refused_at_its_first_check_leaves_no_size_for_the_search() -> None:
+    """A picture's best DINO region is a large patch (the target hidden), adopted, and its first check
+    reads it unlike the target. Its size is no reference for the search: when the much smaller target comes
+    into view, the search takes it (a tar-sim run refused a turtle's keypoint placements for 50 s for
+    their size against such a patch's)."""
+    frames, truth = make_frames(50, distractors=(), motion=scenes.ellipse_motion(rx=40, ry=20))
+    seen = {i: (b if i >= 20 else None) for i, b in truth.items()}
+    patch = Box(10, 10, 330, 260)
+    assert patch.area > 4 * max(b.area for b in truth.values() if b is not None)
+    det = _TemplateFake(seen)
+    plain_seen = det._seen
+
+    def patch_reads_as_target_at_first(frame: Frame, box: Box, own: bool) -> np.ndarray:
+        if iou(box, patch) > 0.5:
+            return TARGET if frame.index == 0 else OTHER  # the acquisition frame only
+        return plain_seen(frame, box, own)
+
+    def offers(frame: Frame, d: np.ndarray) -> list[Detection]:
+        if frame.index == 0:
+            return [Detection(patch, det._mask(frame, patch), 0.9, 0, None)]
+        t = seen.get(frame.index)
+        return [Detection(t, det._mask(frame, t), 0.9, 0, None)] if t is not None else []
+
+    det._seen = patch_reads_as_target_at_first  # type: ignore[method-assign]
+    det.detect = offers  # type: ignore[method-assign]
+    with _session(det, RedetectLevel.AUTO) as session:
+        session.set_queries([Template(np.full((100, 100, 3), 128, np.uint8))])
+        out = feed(session, frames, every=1)
+    phases = [s.phase for s, _ in out]
+    assert "confirming" in phases[:20]  # the patch was taken...
+    assert "acquire_search" in phases[phases.index("confirming") : 20]  # ...and refused at its first check
+    assert out[-1][0].state == TrackStatus.TRACKING
+    assert iou(out[-1][0].box, truth[49]) > 0.5
+
+
 class _GrassFake(FakeDetector):
     """While the target is hidden, a patch of ground scores `grass` against the target's memory, far above
     the rest of its frame (0): it stands out of that frame, yet is far less like the operator's box (1.0)."""
