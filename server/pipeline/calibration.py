@@ -67,10 +67,11 @@ class Calibration:
         for a box that held it with probability `prior` before its score (0.5: equal priors).
 
         Without both samples, or when the target does not score above its negatives (DINO cannot tell it
-        from its background), the model knows nothing: `prior`.
+        from its background), the model knows nothing: 0.5, whatever the prior (a search's pick is then
+        taken on other evidence: standing out of its frame, or keypoints; its score says "unknown").
         """
         if not self.separable() or not math.isfinite(similarity):
-            return prior
+            return 0.5
         gap = self.mu_pos - self.mu_neg
         z = (similarity - 0.5 * (self.mu_pos + self.mu_neg)) * gap / (self.sigma**2) + logit(prior)
         return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z))))

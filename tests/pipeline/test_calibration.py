@@ -192,3 +192,11 @@ def test_a_patch_of_grass_adopted_as_the_target_in_tar_sims_turtle_fast_is_refus
     assert not policy.check_passes(policy.check_confidence(cal, 0.559, np.zeros(0), prior), 0.559)
     for s in (0.74, 0.85, 0.92):
         assert policy.check_passes(policy.check_confidence(cal, s, np.zeros(0), prior), s)
+
+
+def test_a_model_that_knows_nothing_says_one_half_whatever_the_prior() -> None:
+    """No positives yet (a search's pick accepted by standing out of its frame): its score is "unknown"
+    (0.5), not the search prior of one place among hundreds."""
+    m = ScoreModel()
+    m.add_negatives(np.array([0.2, 0.3]))
+    assert m.snapshot().confidence(0.8, search_prior(45 * 45, 640 * 480)) == 0.5
