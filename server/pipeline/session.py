@@ -14,9 +14,8 @@ A box query is tracked from the frame it was drawn on (CONFIRMING); a click or a
 acquisition, carried to the present by a tracker caught up through the buffered frames, or, when that is
 not possible, searched for on fresh frames: a tracker is never started at a stale box.
 
-Memories: `memory` holds mask-pooled descriptors (the queries', the acquired region's): every box is
-scored against it (Detector.match_in_box); `box_memory` holds box-pooled descriptors of the verified target
-(the distractor test compares a candidate with it and with the look-alikes).
+Memories: `memory` holds mask-pooled descriptors (the queries', the acquired region's), which every box is
+scored against; `box_memory` the verified target's box-pooled ones (the distractor test compares with it).
 
 Re-detection levels: tracker (only the tracker; checks give the score, never a loss), operator (a loss
 waits for new queries), auto (a tracker failure first looks for the anchor beside the last box; a loss
@@ -337,8 +336,9 @@ class TrackSession(QueriesMixin, ResultsMixin):
             if first or self._fails or self.memory.due(frame.index):
                 self.memory.mark(frame.index)
                 self._worker.submit(Job(
-                    "check", self._generation, frame, box=self._box, drift=self.level == RedetectLevel.AUTO,
-                    hard_above=self._hard_above(),
+                    "check", self._generation, frame, box=self._box, hard_above=self._hard_above(),
+                    # a search's pick is verified, not re-centred: failing, it goes back to the search
+                    drift=self.level == RedetectLevel.AUTO and not (first and self._lock_prior < 0.5),
                     **self._candidate_tests(frame, self._lock_prior if first else 0.5),
                 ))  # fmt: skip
         elif self._phase in SEARCHES:

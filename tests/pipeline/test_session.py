@@ -17,6 +17,7 @@ from server.pipeline.errors import QueryError
 from server.pipeline.session import TrackSession
 from server.pipeline.track import BoxTracker, iou
 from server.pipeline.types import Box, Click, Frame, Mask, RedetectLevel, Template, TrackState, TrackStatus
+from server.pipeline.worker import Job
 from tests.pipeline import scenes
 
 TARGET = np.eye(384, dtype=np.float32)[0]
@@ -205,6 +206,33 @@ def test_auto_reacquires_after_occlusion(occluded) -> None:
     assert out[-1][0].redetections >= 1
     for s, _ in out[45:85]:  # hidden: never "tracking" the occluder for long, never reporting a box lost
         assert s.box is None or s.state == TrackStatus.TRACKING
+
+
+def test_a_searchs_pick_is_verified_at_its_prior_and_not_re_centred(occluded) -> None:
+    """After the occlusion a search picks the target again: its first check judges the pick at the search's
+    prior (one of the frame's target-sized places) and does not look for the target elsewhere (that is
+    the search's work: a failing pick goes back to it); the checks of the verified track may re-centre,
+    at equal priors."""
+    frames, truth = occluded
+    det = FakeDetector(truth)
+    checks: list[tuple[str, Job]] = []
+    with _session(det, RedetectLevel.AUTO) as session:
+        submit = session._worker.submit
+
+        def record(job: Job) -> None:
+            if job.kind == "check":
+                checks.append((session._phase.value, job))
+            submit(job)
+
+        session._worker.submit = record  # type: ignore[method-assign]
+        session.set_queries([truth[0]])
+        feed(session, frames)
+    picks = [j for phase, j in checks if phase == "verifying"]
+    tracked = [j for phase, j in checks if phase == "tracking"]
+    assert picks
+    assert tracked
+    assert all(not j.drift and j.prior < 0.5 for j in picks), [(j.drift, j.prior) for j in picks]
+    assert all(j.drift and j.prior == 0.5 for j in tracked)
 
 
 def _flaky_tracker(monkeypatch: pytest.MonkeyPatch, frames: list[Frame], fail_on: set[int]) -> None:
