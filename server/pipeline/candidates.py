@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from server.pipeline.calibration import negative_boxes, stands_out
+from server.pipeline.calibration import negative_boxes, search_prior, stands_out
 from server.pipeline.detector_like import DetectorLike
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.types import Box, Frame
@@ -58,7 +58,10 @@ def acceptable(job: Job, detector: DetectorLike, box: Box, score: float, tried: 
     if job.stand_out is not None and job.query_vec is not None:  # scored like its negatives and checks
         negs, _ = negatives(detector, job.frame, box, job.query_vec)
         own = float(detector.match_in_box(job.frame, job.query_vec, box))
-        if not stands_out(own, negs, job.stand_out, job.prior):
+        # a search's candidate: one of the frame's places of its own size (the target's may not be known)
+        frame_area = job.frame.width * job.frame.height
+        prior = search_prior(box.area, frame_area) if job.kind == "search" else job.prior
+        if not stands_out(own, negs, job.stand_out, prior):
             tried.append(f"{where} {score:.2f} refused: does not stand out of its frame")
             return False
     if job.calibration is not None and job.box_query is not None and len(job.calibration.distractors):

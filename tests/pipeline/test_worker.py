@@ -354,3 +354,30 @@ def test_a_box_that_lost_the_anchors_look_moves_to_where_quickfind_places_it() -
     result = _run(_check_job(frames[1], ground, anchor), det, buf)
     assert result.tracker is not None
     assert iou(result.box, t) > 0.6
+
+
+class _OneRegion:
+    """match_in_box: `own` inside `region`, elsewhere grass at about 0.24 +- 0.02 (repeatable by place)."""
+
+    def __init__(self, region: Box, own: float) -> None:
+        self.region, self.own = region, own
+
+    def match_in_box(self, frame: Frame, descriptor: np.ndarray, box: Box) -> float:
+        if iou(box, self.region) > 0.5:
+            return self.own
+        return 0.25 + 0.035 * float(np.sin(box.x0 * 0.37 + box.y0 * 0.11))
+
+
+@pytest.mark.parametrize(("kind", "accepted"), [("search", False), ("check", True)])
+def test_a_search_candidate_stands_out_at_the_prior_of_its_own_size(kind: str, accepted: bool) -> None:
+    """A 45 px region at 0.34 among grass at 0.24 +- 0.02 stands out of its frame at even odds, but a
+    search's candidate is one of the frame's ~150 places of its size: refused there, whatever prior the
+    job carries (the target's size may be unknown: a picture's refused region left none)."""
+    from server.pipeline.candidates import acceptable
+
+    region = Box(300, 200, 345, 245)
+    frame = Frame(np.zeros((480, 640, 3), np.uint8), 3, 0.1)
+    job = Job(kind, 1, frame, query_vec=np.ones(384, np.float32), stand_out=0.9, prior=0.5)
+    tried: list[str] = []
+    assert acceptable(job, _OneRegion(region, 0.34), region, 0.34, tried) is accepted  # type: ignore[arg-type]
+    assert accepted or "does not stand out" in tried[0]
