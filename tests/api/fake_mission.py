@@ -55,6 +55,7 @@ class FakeMission:
             },
             "offboard": {
                 "engaged": False, "state": "idle", "reason": None, "perception": "pipeline",
+                "stale": False, "data_age_s": None,
                 "command": {"forward_m_s": 0.0, "right_m_s": 0.0, "down_m_s": 0.0, "yawspeed_deg_s": 0.0},
             },
             "truth": None, "target_ground": None, "dtw": None, "run": {"id": None, "recording": False},
