@@ -68,8 +68,6 @@ class ResultsMixin(SessionState):
             self._back_to_search("no region of the frame matches the picture yet", frame)
             return False
         self.box_memory.reset(r.box_descriptor)
-        if trusted:  # a picture's DINO region is a size reference only once it stood out (below)
-            self._acquired_box = self._acquired_box or r.box
         # The operator's region or a keypoint placement is the target: learn from its frame. A picture's
         # best DINO region is a guess: its samples may be of the wrong place and its surround, so nothing
         # is learnt until a check verifies it (a first check with no positives must stand out, _on_check).
@@ -82,15 +80,15 @@ class ResultsMixin(SessionState):
                 log.debug("acquisition of frame %d: own similarity %.2f, negatives %.2f +- %.2f (max %.2f)",
                           r.frame_index, r.box_score, r.negatives.mean(), r.negatives.std(),
                           r.negatives.max())  # fmt: skip
-        if self._phase == Phase.CONFIRMING:  # a box query: the fast path already tracks it
-            return False
+        if self._phase == Phase.CONFIRMING:  # a box query: the fast path already tracks it, from its box
+            return False  # (which session_queries made the acquired box)
         negs = r.negatives if r.negatives is not None else np.zeros(0)
         own = r.box_score if r.box_score is not None else -1.0
         prior = self._search_prior(frame, r.box)  # a picture's best region: one of the frame's places
         if not trusted and not stands_out(own, negs, self.policy.accept_confidence, prior):
             self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
             return False  # no size reference either: a region refused as the target has no size of it
-        self._acquired_box = self._acquired_box or r.box
+        self._acquired_box = self._acquired_box or r.box  # a picture's region once it stood out
         if r.tracker is None:  # only its box is stale: keep what it taught (if anything), re-find
             self._last_good = r.box  # the re-find's place and the search's size reference
             self._drop_tracker()

@@ -64,8 +64,9 @@ class Job:
             no tracker is started, only the descriptors and the calibration samples are computed.
         stand_out: search/check: when set (a probability), a candidate must also stand out of its own frame's
             negatives with this confidence (calibration.stands_out): the target has no positives yet.
-        prior: search/check: the probability, before its score, that a candidate (a search's) or the checked
-            box (a first check of a search's pick) is the target (calibration.search_prior; 0.5: equal).
+        prior: check: the probability, before its score, that the checked box is the target (a first check
+            of a search's pick: calibration.search_prior; else 0.5); search: the prior its `accept` was set
+            at, from the target's size (each candidate stands out at the prior of its own size).
         hard_above: check: a negative scoring at least this is a look-alike of the target; its box
             descriptor comes back in Result.hard for the distractor memory.
         cancelled: set by Worker.cancel (a new query or a clear): the job stops at its next stage and
