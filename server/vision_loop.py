@@ -21,6 +21,7 @@ from server.pipeline.errors import PipelineError
 from server.pipeline.priority import name_this_thread, raise_fast_path
 from server.pipeline.source import FrameSource, SourceStats
 from server.pipeline.types import Frame, Query, TrackState, TrackStatus
+from server.stall_watch import StallWatch
 
 log = logging.getLogger(__name__)
 
@@ -110,14 +111,17 @@ class VisionLoop:
         self._last_out: tuple[float, int] | None = None  # (monotonic, frame index) of the last output
         self._slow: list[str] = []  # slow outputs not logged yet
         self._slow_logged = -float("inf")
+        self._watch = StallWatch(self._thread, "vision loop", self._frames_waiting)
 
     def start(self) -> None:
         gc_watch.install()  # a long garbage collection stops this loop too: it is said in the log
         self._thread.start()
+        self._watch.start()
         threading.Thread(target=self._load_session, name="vision-models", daemon=True).start()
 
     def stop(self, timeout_s: float = 5.0) -> None:
         self._stop.set()
+        self._watch.stop()
         self._thread.join(timeout_s)
         if self.session is not None:
             self.session.close()
@@ -164,6 +168,7 @@ class VisionLoop:
         name_this_thread()
         raise_fast_path(self.priority, self.realtime, "the vision loop (frame reader and tracker)")
         while not self._stop.is_set():
+            self._watch.beat()  # one pass of this loop must not take long (server.stall_watch)
             if self.source is None:
                 self.source = self._open_source()
                 continue
@@ -184,6 +189,13 @@ class VisionLoop:
             self._on_output(out)
             cpu = (cpu1 - cpu0, time.thread_time() - cpu1)
             self._note_timing(frame, (t_read, t_got, t_done, time.monotonic()), cpu)
+
+    def _frames_waiting(self) -> bool:
+        """The source has received a frame within the stall watch's `after_s`: the loop has work."""
+        src = self.source
+        stats = src.stats() if src is not None and hasattr(src, "stats") else None
+        age = stats.last_frame_age_s if stats is not None else None
+        return age is not None and age < self._watch.after_s
 
     def _note_timing(
         self, frame: Frame, t: tuple[float, float, float, float], cpu: tuple[float, float]

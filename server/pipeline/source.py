@@ -8,6 +8,7 @@ exponential backoff (0.5 s .. 5 s) and never blocks longer than its timeout.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 
@@ -35,6 +36,8 @@ __all__ = [
     "SourceStats",
     "open_source",
 ]
+
+log = logging.getLogger(__name__)
 
 BACKOFF_MIN_S = 0.5
 BACKOFF_MAX_S = 5.0
@@ -69,14 +72,21 @@ class _LiveSource(CloseOnExit):
                 image=image, index=self._count.frames, t=t if t is not None else now, received_monotonic=now
             )
             self._count.tick(now)
+            back = self._error is not None  # the first frame after a failure the log told of
             self._connected, self._error = True, None
             self._cond.notify_all()
+        if back:
+            log.warning("video: frames arriving again (reconnect %d)", self._reconnects)
 
     def _set_state(self, *, connected: bool, error: str | None = None) -> None:
+        """The reader's state; a new error is logged once (a retry that fails the same way is not)."""
         with self._cond:
             self._connected = connected
+            new = error is not None and error != self._error
             if error is not None:
                 self._error = error
+        if new:
+            log.warning("video: %s (retrying)", error)
 
     def read(self, timeout_s: float = 1.0) -> Frame | None:
         """The newest frame not returned before, or None when none arrives within timeout_s."""

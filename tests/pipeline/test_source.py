@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import logging
 import re
 import socket
 import threading
@@ -106,7 +107,8 @@ def test_slow_consumer_gets_the_latest_frame_not_a_backlog(fed: FedServer) -> No
 
 
 @pytest.mark.slow
-def test_rtsp_source_reconnects_after_the_server_restarts() -> None:
+def test_rtsp_source_reconnects_after_the_server_restarts(caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.WARNING, logger="server.pipeline.source")
     port = _free_port()
     server = FedServer(port=port, width=320, height=240).start()
     source = RtspSource(server.url, timeout_s=1.0)
@@ -130,6 +132,11 @@ def test_rtsp_source_reconnects_after_the_server_restarts() -> None:
         assert stats.connected
         assert stats.error is None
         assert stats.reconnects >= 2
+        said = [r.getMessage() for r in caplog.records]
+        # the log tells the drop and the return, and a retry that fails the same way is not said again
+        assert any("(retrying)" in m for m in said), said
+        assert sum("frames arriving again" in m for m in said) == 1, said
+        assert len(said) < 2 + stats.reconnects, said
     finally:
         source.close()
         server.stop()

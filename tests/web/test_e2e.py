@@ -31,6 +31,7 @@ from typing import Any
 
 import httpx
 import pytest
+from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import expect
 
 from tests.sim_process import GcsProcess, SimProcess
@@ -309,7 +310,28 @@ def test_box_on_live_video_tracks_follows_and_stops(
     assert page.e2e_errors == [], page.e2e_errors
 
 
-def test_sim_killed_then_restarted_comes_back_without_reload(page: Any, sim: SimProcess) -> None:
+def wait_painted(page: Any, url: str, after: int, more: int, timeout_s: float) -> None:
+    """Wait until the page painted `more` frames after its count `after`; else fail saying where the video
+    stopped: in the GCS (its last processed frame does not advance) or in the page (it does)."""
+    try:
+        page.wait_for_function(f"window.tarStats.frames > {after + more}", timeout=timeout_s * 1e3)
+        return
+    except PlaywrightError:
+        pass
+    s0 = status(url)
+    time.sleep(1.0)
+    s1 = status(url)
+    shown = page.evaluate("[window.tarStats.frames, (window.tarStats.lastHeader || {}).frame]")
+    raise AssertionError(
+        f"the page painted {shown[0] - after} frames in {timeout_s:.0f} s (wanted > {more}; its newest is "
+        f"frame {shown[1]}); the GCS's last processed frame went {s0['track']['frame']} -> "
+        f"{s1['track']['frame']} in 1 s, its stream: {s1['stream']}"
+    )
+
+
+def test_sim_killed_then_restarted_comes_back_without_reload(
+    page: Any, sim: SimProcess, gcs: GcsProcess
+) -> None:
     link, stale = page.get_by_test_id("link-state"), page.get_by_test_id("video-stale")
     errors_before = len(page.e2e_errors)  # the page is the module's: what the test before it left is its own
     expect(link).to_contain_text("connected", timeout=10_000)
@@ -323,7 +345,7 @@ def test_sim_killed_then_restarted_comes_back_without_reload(page: Any, sim: Sim
     sim.start()
     expect(link).to_contain_text("connected", timeout=30_000)
     expect(stale).to_be_hidden(timeout=30_000)
-    page.wait_for_function(f"window.tarStats.frames > {frames + 30}", timeout=20_000)
+    wait_painted(page, gcs.url, frames, 30, 20.0)
     assert page.evaluate("window.e2eSamePage === true"), "the page was reloaded"
     screenshot(page, "sim-back")
     assert page.e2e_errors[errors_before:] == [], page.e2e_errors[errors_before:]
