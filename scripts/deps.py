@@ -109,7 +109,7 @@ MISSION_PARTS = (
     "truth",
 )
 # helpers the mission shares with the entry points (api, eval-runs, cli)
-HELPERS = ("hub", "trajectory_buffer", "gc_watch", "pictures", "eventlog")
+HELPERS = ("hub", "trajectory_buffer", "gc_watch", "stall_watch", "pictures", "eventlog")
 LAYERS: tuple[Layer, ...] = (
     Layer("mavudp", 0, "shared", ("mavudp",), "MAVLink 2 over UDP, shared by tar-sim and the GCS"),
     Layer("pipeline", 1, "gcs", ("server.pipeline",), "vision; knows nothing of flight, web or sim"),
