@@ -121,13 +121,25 @@ def search_prior(target_area_px: float, frame_area_px: float) -> float:
     return 1.0 / max(2.0, frame_area_px / max(1.0, target_area_px))
 
 
-def stands_out(similarity: float, negatives: np.ndarray, confidence: float, prior: float = 0.5) -> bool:
+def stands_out(
+    similarity: float,
+    negatives: np.ndarray,
+    confidence: float,
+    prior: float = 0.5,
+    look: tuple[float, np.ndarray] | None = None,
+) -> bool:
     """Whether a region with no positives to compare with stands out of its own frame's negatives.
 
-    The one-positive case of the model: with mu_pos = similarity, the confidence at it reaches
-    `confidence` when (similarity - mean(negatives)) >= sigma * sqrt(2 (logit(confidence) - logit(prior)));
-    the region must also beat every negative. (A template's region, whose object has not been seen tracked
-    yet.)
+    The one-positive case of the model: with mu_pos = similarity, the log likelihood ratio of the target
+    against its background is z^2 / 2, z = (similarity - mean(negatives)) / sigma (negative below the
+    mean), and the confidence reaches `confidence` when that ratio reaches logit(confidence) -
+    logit(prior), i.e. (similarity - mean(negatives)) >= sigma * sqrt(2 (logit(confidence) -
+    logit(prior))); the region must also beat every negative. (A template's region, whose object has not
+    been seen tracked yet.)
+
+    A second cue of the same boxes (`look`: the correlation of the template picture's object, an evidence
+    DINO does not see) adds its ratio: independent cues' log likelihood ratios add (naive Bayes), and the
+    region must beat every negative box on the sum.
 
     Args:
         similarity: the region's similarity (Detector.match_in_box to the query).
@@ -135,13 +147,27 @@ def stands_out(similarity: float, negatives: np.ndarray, confidence: float, prio
         confidence: the probability asked for (0..1).
         prior: the region's probability of being the target before its score (search_prior for a region
             picked from a whole frame; 0.5: equal priors).
+        look: (the region's, its N negative boxes' (N,)) scores by a second cue (NaN: not scored there).
     """
-    neg = np.asarray(negatives, np.float64).ravel()
-    if neg.size == 0:
+    cues = [(similarity, np.asarray(negatives, np.float64).ravel())]
+    if look is not None:
+        cues.append((look[0], np.asarray(look[1], np.float64).ravel()))
+    own, rivals, scored = 0.0, np.zeros(cues[0][1].size), False
+    for value, neg in cues:
+        if not np.isfinite(value) or neg.size != rivals.size or not np.isfinite(neg).any():
+            continue  # a cue without its own background says nothing
+        mu, sigma = float(np.nanmean(neg)), max(SIGMA_FLOOR, float(np.nanstd(neg)))
+        own += float(_half_square((value - mu) / sigma))
+        rivals += np.nan_to_num(_half_square((neg - mu) / sigma))
+        scored = True
+    if not scored:
         return True
-    sigma = max(SIGMA_FLOOR, float(neg.std()))
-    need = sigma * math.sqrt(2.0 * max(0.0, logit(confidence) - logit(prior)))
-    return similarity > float(neg.max()) and similarity - float(neg.mean()) >= need
+    return bool(own > float(rivals.max()) and own >= logit(confidence) - logit(prior))
+
+
+def _half_square(z: float | np.ndarray) -> float | np.ndarray:
+    """The one-positive log likelihood ratio sign(z) z^2 / 2 of a standardised score z (stands_out)."""
+    return np.sign(z) * np.square(z) / 2.0
 
 
 def empty_calibration() -> Calibration:

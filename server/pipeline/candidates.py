@@ -12,6 +12,7 @@ import numpy as np
 from server.pipeline.calibration import negative_boxes, search_prior, stands_out
 from server.pipeline.detector_like import DetectorLike
 from server.pipeline.policy import TrackPolicy
+from server.pipeline.quickfind import look_in_boxes
 from server.pipeline.types import Box, Frame
 from server.pipeline.worker import Job
 
@@ -49,6 +50,18 @@ def negatives(
     return sims, [(float(sims[i]), detector.describe_box(frame, boxes[i])) for i in hardest]
 
 
+def look_scores(frame: Frame, box: Box, look: np.ndarray | None) -> tuple[float, np.ndarray] | None:
+    """(box's, its negatives' (N,)) correlation with a template's object picture `look`
+    (quickfind.look_in_boxes) on the boxes `negatives` scores, for calibration.stands_out; None without
+    one."""
+    if look is None:
+        return None
+    scores = look_in_boxes(
+        frame.image, [box, *negative_boxes(box, frame.width, frame.height, seed=frame.index)], look
+    )
+    return float(scores[0]), scores[1:]
+
+
 def acceptable(job: Job, detector: DetectorLike, box: Box, score: float, tried: list[str]) -> bool:
     """Size and distractor tests of a search candidate whose similarity `score` reached job.accept."""
     where = [round(v) for v in box.as_list()]
@@ -61,8 +74,10 @@ def acceptable(job: Job, detector: DetectorLike, box: Box, score: float, tried: 
         # a search's candidate: one of the frame's places of its own size (the target's may not be known)
         frame_area = job.frame.width * job.frame.height
         prior = search_prior(box.area, frame_area) if job.kind == "search" else job.prior
-        if not stands_out(own, negs, job.stand_out, prior):
-            tried.append(f"{where} {score:.2f} refused: does not stand out of its frame")
+        look = look_scores(job.frame, box, job.look)
+        if not stands_out(own, negs, job.stand_out, prior, look):
+            seen = f" (template look {look[0]:.2f})" if look is not None else ""
+            tried.append(f"{where} {score:.2f}{seen} refused: does not stand out of its frame")
             return False
     if job.calibration is not None and job.box_query is not None and len(job.calibration.distractors):
         desc = detector.describe_box(job.frame, box)

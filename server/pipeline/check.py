@@ -21,7 +21,7 @@ import logging
 import numpy as np
 
 from server.pipeline.calibration import stands_out
-from server.pipeline.candidates import acceptable, negatives
+from server.pipeline.candidates import acceptable, look_scores, negatives
 from server.pipeline.detector_like import DetectorLike
 from server.pipeline.policy import TrackPolicy
 from server.pipeline.quickfind import QuickHit, appearance_crop, ncc_at, quick_find
@@ -91,7 +91,7 @@ def _passes(job: Job, result: Result, policy: TrackPolicy) -> float | None:
     if job.calibration is None or result.score is None:
         return None
     negs = result.negatives if result.negatives is not None else np.zeros(0)
-    conf = policy.check_confidence(job.calibration, result.score, negs, job.prior)
+    conf = policy.check_confidence(job.calibration, result.score, negs, job.prior, result.look_scores)
     return conf if policy.check_passes(conf, result.score) else None
 
 
@@ -181,6 +181,8 @@ def _check(job: Job, detector: DetectorLike, policy: TrackPolicy) -> Result:
         return result
     result.score = detector.match_in_box(job.frame, job.query_vec, job.box)
     result.negatives, result.hard = negatives(detector, job.frame, job.box, job.query_vec, job.hard_above)
+    if job.stand_out is not None:  # no positives yet: the box must stand out, on the template's look too
+        result.look_scores = look_scores(job.frame, job.box, job.look)
     if not job.drift:
         return result
     anchor = job.appearance

@@ -21,14 +21,14 @@ from typing import Any
 import numpy as np
 
 from server.pipeline.calibration import SIGMA_FLOOR
-from server.pipeline.candidates import acceptable, negatives, size_consistent
+from server.pipeline.candidates import acceptable, look_scores, negatives, size_consistent
 from server.pipeline.check import run_check
 from server.pipeline.detector_like import DetectorLike
 from server.pipeline.encodings import QueryEncoding
 from server.pipeline.geometry import GeoMatch
 from server.pipeline.memory import unit_mean
 from server.pipeline.policy import TrackPolicy
-from server.pipeline.quickfind import quick_find
+from server.pipeline.quickfind import appearance_crop, quick_find
 from server.pipeline.text_query import TextNotFoundError
 from server.pipeline.types import Box, Mask, Query, Template, Text
 from server.pipeline.worker import Job, JobCancelledError, Result, checkpoint
@@ -168,6 +168,18 @@ def _encode_all(job: Job, detector: DetectorLike) -> tuple[list[Query], list[Que
     return queries, encodings
 
 
+def _look(queries: list[Query], encodings: list[QueryEncoding]) -> np.ndarray | None:
+    """Result.look: the first template query's object in its picture, grey, cut to its mask's bounding box
+    (the whole picture without a mask); None without a template (or one too small to correlate)."""
+    for q, e in zip(queries, encodings, strict=True):
+        if isinstance(q, Template):
+            h, w = q.image.shape[:2]
+            mask = getattr(e, "object_mask", None)
+            ys, xs = np.nonzero(mask) if mask is not None and mask.any() else ([0, h - 1], [0, w - 1])
+            return appearance_crop(q.image, Box(float(min(xs)), float(min(ys)), max(xs) + 1.0, max(ys) + 1.0))
+    return None
+
+
 def _acquire(job: Job, detector: DetectorLike) -> Result:
     """Encode the queries on the job's frame; the first click/box gives the region, else detection.
 
@@ -179,7 +191,7 @@ def _acquire(job: Job, detector: DetectorLike) -> Result:
         queries, encodings = _encode_all(job, detector)
     except TextNotFoundError as exc:  # the words name nothing here: an answer, said as such
         return Result("acquire", job.generation, job.frame.index, 0.0, not_found=str(exc))
-    templates = _template_features(job, queries, encodings)
+    templates, look = _template_features(job, queries, encodings), _look(queries, encodings)
     checkpoint(job)
     # The operator's own click or box before a region CLIP found for words (a guess of a model).
     located = sorted(
@@ -211,7 +223,7 @@ def _acquire(job: Job, detector: DetectorLike) -> Result:
         if not found:  # nothing in view yet: the descriptors let the session search the next frames
             extras = [e.descriptor for e in encodings[1:]]
             return Result("acquire", job.generation, job.frame.index, 0.0, original=encodings[0].descriptor,
-                          extras=extras, templates=templates)  # fmt: skip
+                          extras=extras, templates=templates, look=look)  # fmt: skip
         best = found[0]
         (chosen, original), box, mask, score = rows[best.query_index], best.box, best.mask, best.score
         region = detector.describe_region(job.frame, best.box).descriptor
@@ -230,5 +242,6 @@ def _acquire(job: Job, detector: DetectorLike) -> Result:
         "acquire", job.generation, job.frame.index, 0.0, box=box, mask=mask, score=score,
         descriptor=region, box_descriptor=box_desc, original=original, extras=extras, follow=job.catch_up,
         tracked_to=job.frame.index, negatives=negs, hard=hard, box_score=own, evidence=evidence,
-        templates=templates,
+        templates=templates, look=look,
+        look_scores=look_scores(job.frame, box, look) if evidence == "appearance" else None,
     )  # fmt: skip

@@ -173,17 +173,18 @@ class TrackPolicy:
         return max(base, one.similarity_at(self.accept_confidence, prior))
 
     def check_confidence(
-        self, cal: Calibration, similarity: float, negatives: Any, prior: float = 0.5
+        self, cal: Calibration, similarity: float, negatives: Any, prior: float = 0.5, look: Any = None
     ) -> float:
         """Probability that a checked box of this `similarity` holds the target, for a box that held it
         with probability `prior` before the check (0.5 for one the tracker carried from the operator's
         region or a verified view; calibration.search_prior for a search's candidate at its first check):
         the calibrated model's once the target has verified views; before any, 0.99 when the box stands
         out of its own frame's `negatives` ((N,) similarities, calibration.stands_out) at loss_confidence,
-        else 0.01."""
+        with a template's object picture as a second cue when given (`look`: Result.look_scores), else
+        0.01."""
         if cal.n_pos:
             return cal.confidence(similarity, prior)
-        return 0.99 if stands_out(similarity, negatives, self.loss_confidence, prior) else 0.01
+        return 0.99 if stands_out(similarity, negatives, self.loss_confidence, prior, look) else 0.01
 
     def check_passes(self, confidence: float, similarity: float) -> bool:
         """Whether a check with this confidence (check_confidence) and similarity keeps the target."""

@@ -123,6 +123,44 @@ def ncc_at(image: np.ndarray, box: Box, appearance: np.ndarray, slack_px: int = 
     return _best_match(window, _prepare(appearance))[0]
 
 
+def look_in_boxes(
+    image: np.ndarray, boxes: list[Box], look: np.ndarray, slack_px: float = 10.0
+) -> np.ndarray:
+    """The best masked NCC (any rotation of ANGLES_DEG) of a grey look resized to each box's area, within
+    the box grown by slack_px: one score per box, NaN where the window cannot hold the look (frame edge).
+
+    The look (a template picture's object) has a scale of its own, hence the resize (uniform). Each box's
+    window and the look are matched downscaled so that the look's longer side is at most MATCH_SIDE_PX.
+
+    Args:
+        image: HxWx3 uint8 RGB (or HxW grey) frame.
+        boxes: XYXY pixel boxes on it.
+        look: (h, w) uint8 grey picture of the object.
+
+    Returns:
+        (len(boxes),) float64 correlations in [-1, 1], or NaN.
+    """
+    img, out = grey(image), np.full(len(boxes), np.nan)
+    (height, width), (lh, lw) = img.shape, look.shape
+    prepared: dict[tuple[int, int], _Prepared] = {}  # boxes of one size (a box and its negatives) share one
+    for i, box in enumerate(boxes):
+        f = math.sqrt(max(box.area, 1.0) / (lh * lw))  # look pixels -> frame pixels
+        k = min(1.0, MATCH_SIDE_PX / (f * max(lh, lw)))  # frame pixels -> matched pixels
+        tw, th = round(lw * f * k), round(lh * f * k)
+        if min(tw, th) < MIN_SIDE_PX:
+            continue
+        if (tw, th) not in prepared:
+            small = cv2.resize(look, (tw, th), interpolation=cv2.INTER_AREA)
+            prepared[(tw, th)] = _Prepared((th, tw), 1.0, [_rotated(small, a) for a in ANGLES_DEG])
+        (cx, cy), hw, hh = box.center, (tw / 2.0 + slack_px * k) / k, (th / 2.0 + slack_px * k) / k
+        x0, y0 = max(0, round(cx - hw)), max(0, round(cy - hh))
+        crop = img[y0 : min(height, round(cy + hh)), x0 : min(width, round(cx + hw))]
+        window = cv2.resize(crop, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1.0 else crop
+        if window.shape[0] >= th and window.shape[1] >= tw:
+            out[i] = _best_match(window, prepared[(tw, th)])[0]
+    return out
+
+
 def quick_find(
     detector: DetectorLike,
     frame: Frame,

@@ -127,11 +127,11 @@ class TrackSession(QueriesMixin, ResultsMixin):
         self._confidence: float | None = None
         self._fails = self._lost_frames = self._redetections = self._search_passes = 0
         self._since = 0.0  # frame time the current phase began, s
-        self._worker_ms = 0.0
-        self._error: str | None = None
+        self._worker_ms, self._error = 0.0, None
         # template keypoints and homographies (where the jobs run; a model process has its own)
         self._geometry = GeometryMatcher()
         self._templates: tuple[Any, ...] = ()  # the template queries' keypoints, for the searches
+        self._look: np.ndarray | None = None  # a template's object picture (grey): Job.look
         self._worker = Worker(self._run_job, nice=worker_nice)
 
     # ---- public -------------------------------------------------------------------------------------
@@ -254,7 +254,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
 
     def _reset_target(self) -> None:
         self._drop_tracker()
-        self._last_good = self._acquired_box = self._appearance = self._confidence = None
+        self._last_good = self._acquired_box = self._appearance = self._confidence = self._look = None
         self._templates, self._lock_evidence, self._seed_similarity = (), "appearance", None
         self._lock_prior = 0.5
         self._lost_frames = self._search_passes = 0
@@ -360,7 +360,7 @@ class TrackSession(QueriesMixin, ResultsMixin):
         return {
             "query_vec": self.memory.query(),
             "accept": self.policy.unverified_accept(cal, self._seed_similarity, prior), "prior": prior,
-            "appearance": self._appearance, "size_refs": refs,
+            "appearance": self._appearance, "size_refs": refs, "look": self._look,
             "calibration": cal, "max_area_px": self._max_area(frame),
             "box_query": (self.box_memory if len(self.box_memory) else self.memory).query(),
             "size_ratio_max": self.policy.size_ratio_max,

@@ -54,7 +54,7 @@ class ResultsMixin(SessionState):
             self._error = r.not_found or "acquisition found no object for the query"
             self._transition(Phase.IDLE, self._error, frame)
             return False
-        self._templates = r.templates
+        self._templates, self._look = r.templates, r.look
         self.memory.reset(r.original)
         # A picture's best DINO region (evidence "appearance") is a guess: its descriptor never joins the
         # memory (the picture's own descriptors describe the target; verified views go to box_memory).
@@ -85,7 +85,10 @@ class ResultsMixin(SessionState):
         negs = r.negatives if r.negatives is not None else np.zeros(0)
         own = r.box_score if r.box_score is not None else -1.0
         prior = self._search_prior(frame, r.box)  # a picture's best region: one of the frame's places
-        if not trusted and not stands_out(own, negs, self.policy.accept_confidence, prior):
+        out = stands_out(own, negs, self.policy.accept_confidence, prior, r.look_scores)
+        if not trusted and r.look_scores is not None:
+            _log_look(r, float(stands_out(own, negs, self.policy.accept_confidence, prior)), float(out))
+        if not trusted and not out:
             self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
             return False  # no size reference either: a region refused as the target has no size of it
         self._acquired_box = self._acquired_box or r.box  # a picture's region once it stood out
@@ -178,7 +181,9 @@ class ResultsMixin(SessionState):
         negs = r.negatives if r.negatives is not None else np.zeros(0)
         # a first check judges the lock at its prior: a search's winner must prove itself on a fresh frame
         prior = self._lock_prior if self._phase != Phase.TRACKING else 0.5
-        conf = self.policy.check_confidence(cal, r.score, negs, prior)  # no positives yet: it must stand out
+        conf = self.policy.check_confidence(cal, r.score, negs, prior, r.look_scores)  # none yet: stand out
+        if not cal.n_pos and r.look_scores is not None:  # what the template's look added (for the log)
+            _log_look(r, self.policy.check_confidence(cal, r.score, negs, prior), conf)
         self.scores.add_negatives(negs)
         log.debug("check of frame %d: similarity %.3f, confidence %.2f (target %.2f, negatives %.2f +- %.2f)",
                   r.frame_index, r.score, conf, cal.mu_pos, cal.mu_neg, cal.sigma)  # fmt: skip
@@ -219,3 +224,13 @@ class ResultsMixin(SessionState):
             self.scores.add_distractor(desc, sim)
         if self._phase != Phase.TRACKING:
             self._transition(Phase.TRACKING, f"check passed (confidence {conf:.2f})", frame)
+
+
+def _log_look(r: Result, alone: float, joint: float) -> None:
+    """DEBUG: a template look's scores on a result's frame and the verdict with and without them."""
+    assert r.look_scores is not None
+    own, negs = r.look_scores
+    seen = negs[np.isfinite(negs)]
+    mean, best = (float(seen.mean()), float(seen.max())) if seen.size else (float("nan"), float("nan"))
+    log.debug("%s of frame %d: template look %.2f (negatives %.2f, best %.2f): %.2f with it, %.2f by DINO "
+              "alone", r.kind, r.frame_index, own, mean, best, joint, alone)  # fmt: skip

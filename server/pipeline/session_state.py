@@ -58,6 +58,7 @@ class SessionState:
     _error: str | None
     _geometry: GeometryMatcher
     _templates: tuple[Any, ...]
+    _look: np.ndarray | None
     _worker: Worker
 
     if TYPE_CHECKING:  # TrackSession's own methods, which the mixins call

@@ -64,6 +64,8 @@ class Job:
             no tracker is started, only the descriptors and the calibration samples are computed.
         stand_out: search/check: when set (a probability), a candidate must also stand out of its own frame's
             negatives with this confidence (calibration.stands_out): the target has no positives yet.
+        look: search/check: (h, w) uint8 grey picture of a template query's object (Result.look); while
+            the target has no positives, a candidate's and a check's box stand out on it as well.
         prior: check: the probability, before its score, that the checked box is the target (a first check
             of a search's pick: calibration.search_prior; else 0.5); search: the prior its `accept` was set
             at, from the target's size (each candidate stands out at the prior of its own size).
@@ -100,6 +102,7 @@ class Job:
     size_ratio_max: float = 2.5
     catch_up: bool = True
     stand_out: float | None = None
+    look: np.ndarray | None = None
     prior: float = 0.5
     hard_above: float = float("inf")
     geometry: Any = None
@@ -152,6 +155,10 @@ class Result:
         crop: check: (h, w) uint8 grey crop of the checked box (the session keeps the last one that passed
             as the search's `appearance`); acquire: the operator's acquired box's crop on the job's frame
             when the catch-up could not carry it (`gap`; set by caught_up).
+        look: acquire: (h, w) uint8 grey crop of the chosen template query's object in its picture (its
+            mask's bounding box; the whole picture without a mask), None for other queries.
+        look_scores: acquire/check: (the box's, its negatives' (N,)) correlation with the look
+            (quickfind.look_in_boxes, NaN where not scored), when the job had a look; else None.
         not_found: acquire: why nothing was found when that is an answer, not a failure (a text query that
             names nothing on its frame); the session goes idle saying it.
         error: one line when the job raised.
@@ -179,6 +186,8 @@ class Result:
     box_score: float | None = None
     evidence: str = "appearance"
     templates: tuple[Any, ...] = ()
+    look: np.ndarray | None = None
+    look_scores: tuple[float, np.ndarray] | None = None
     not_found: str | None = None
     error: str | None = None
 

@@ -200,3 +200,32 @@ def test_a_model_that_knows_nothing_says_one_half_whatever_the_prior() -> None:
     m = ScoreModel()
     m.add_negatives(np.array([0.2, 0.3]))
     assert m.snapshot().confidence(0.8, search_prior(45 * 45, 640 * 480)) == 0.5
+
+
+# A turtle template's DINO match at its background's level (paper suite, turtle_fan_dino_o): the region
+# scores 0.57 among grass boxes up to 0.59; its template picture's look correlates 0.70 with it and
+# 0.30-0.45 with the grass boxes (measured on rendered frames, docs/tracking.md).
+DINO_NEGS = np.array([0.45, 0.48, 0.50, 0.52, 0.55, 0.59, 0.47, 0.50])
+LOOK_NEGS = np.array([0.30, 0.35, 0.40, 0.38, 0.42, 0.45, 0.33, 0.36])
+PRIOR = 1 / 340  # one place of ~340 of its size
+
+
+def test_a_second_cue_adds_its_evidence_and_the_region_must_beat_every_box_on_the_sum() -> None:
+    assert not stands_out(0.57, DINO_NEGS, 0.5, PRIOR)  # under a negative by DINO alone
+    assert stands_out(0.57, DINO_NEGS, 0.5, PRIOR, (0.70, LOOK_NEGS))
+    assert not stands_out(0.57, DINO_NEGS, 0.5, PRIOR, (0.44, LOOK_NEGS))  # looks like the grass
+    # the best DINO negative with the best look among them: the region no longer beats it on the sum
+    rival = LOOK_NEGS.copy()
+    rival[5] = 0.72
+    assert not stands_out(0.57, DINO_NEGS, 0.5, PRIOR, (0.70, rival))
+
+
+def test_a_second_cue_without_its_own_scores_changes_nothing() -> None:
+    for sim in (0.57, 0.70):
+        alone = stands_out(sim, DINO_NEGS, 0.5, PRIOR)
+        assert stands_out(sim, DINO_NEGS, 0.5, PRIOR, (float("nan"), LOOK_NEGS)) is alone
+        assert stands_out(sim, DINO_NEGS, 0.5, PRIOR, (0.9, np.full(8, np.nan))) is alone
+        assert stands_out(sim, DINO_NEGS, 0.5, PRIOR, (0.9, LOOK_NEGS[:3])) is alone  # not the same boxes
+    partly = LOOK_NEGS.copy()
+    partly[[0, 5]] = np.nan  # boxes at the frame's edge: not scored there, the others still are
+    assert stands_out(0.57, DINO_NEGS, 0.5, PRIOR, (0.70, partly))

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from server.pipeline.quickfind import appearance_crop, quick_find, refind_near
+from server.pipeline.quickfind import appearance_crop, look_in_boxes, quick_find, refind_near
 from server.pipeline.track import iou
 from server.pipeline.types import Box, Frame
 from tests.pipeline import scenes
@@ -156,3 +156,40 @@ def test_refind_near_on_rendered_frames_finds_the_robot_and_not_grass() -> None:
         grass = Box(before.x0 + 3 * w, before.y0, before.x1 + 3 * w, before.y1)
         assert refind_near(image, grass, anchor) is None, i
     assert found >= 3
+
+
+def test_a_template_pictures_look_correlates_with_the_rendered_target_above_its_background() -> None:
+    """On tar-sim's own frames (sensor camera, a following drone at 6 m), the template picture the eval
+    gives (the texture rotated 20 deg on grey, at its own scale) at the truth box beats every negative box."""
+    from server.pipeline.calibration import negative_boxes
+    from sim.scenario import load_scenario
+    from sim.template import template_image
+    from tests.pipeline.sim_scenes import sim_sequence
+
+    picture = template_image(load_scenario("turtle_obstruction"))
+    ys, xs = np.nonzero(np.abs(picture[..., 0].astype(int) - 128) > 6)  # the object: not the grey behind it
+    look = appearance_crop(picture, Box(float(xs.min()), float(ys.min()), xs.max() + 1.0, ys.max() + 1.0))
+    assert look is not None
+    wins, seen = 0, 0
+    for i, (image, box) in enumerate(
+        sim_sequence("turtle_obstruction", 60, alt_m=6.0, sensor=True, t0_s=3.0)
+    ):
+        if i % 6 or box is None:
+            continue
+        negs = negative_boxes(box, image.shape[1], image.shape[0], seed=i)
+        scores = look_in_boxes(image, [box, *negs], look)
+        assert np.isfinite(scores[0])
+        seen += 1
+        wins += bool(scores[0] > np.nanmax(scores[1:]))
+    assert seen >= 8
+    assert wins >= seen - 1, f"the look beat its background on {wins} of {seen} frames"
+
+
+def test_look_in_boxes_says_nan_where_the_window_cannot_hold_the_look() -> None:
+    image = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    look = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)[40:80, 60:100].copy()
+    scores = look_in_boxes(
+        image, [Box(60, 40, 100, 80), Box(150, 110, 190, 150), Box(-50, -50, -10, -10)], look
+    )
+    assert scores[0] > 0.9
+    assert np.isnan(scores[2])
