@@ -60,9 +60,9 @@ TAKEOFF_M = 6.0
 FOLLOW_S = 25.0  # the issue's follow: long enough to go from one end of the 12 m path to the other
 HOG_LAG = (
     "issue 12: beside one busy loop per core the follow holds (tracked 100 %, tag in view 100 %, no "
-    "watchdog zero from the GCS) but tar-sim renders 17-20 fps and the P servo (the paper's) lags the "
-    "0.6 m/s tag by a 0.95-1.08 m 2nd-half mean against the test's 1.0 m: it passes in some runs "
-    "(docs/benchmarks.md, the live follow beside the page)"
+    "watchdog zero from the GCS), but the P servo (the paper's) lags the 0.6 m/s tag by a 2nd-half mean "
+    "near the test's 1.0 m: 0.95-1.08 m on 2026-12-17 (tar-sim at 17-20 fps), 0.82-0.90 m in 11 runs on "
+    "12-24 (30 fps); the test failed in that day's official CI run, on a busier machine (docs/benchmarks.md)"
 )
 CLOSE_IN_S = 5.0  # the drone's time to close in on where the tag was at engage (up to ~2.5 m at ~1 m/s)
 VIEWPORTS = {"alone": {"width": 1400, "height": 900}, "cpu-hog": {"width": 1920, "height": 1080}}
