@@ -29,6 +29,9 @@ SCALES = (1.0, 0.85, 1.18)  # the appearance at its own size, a little smaller a
 MIN_NCC = 0.5
 MAX_PEAKS = 3
 MIN_SIDE_PX = 8
+# look_in_boxes: a square object's axis-aligned box holds 1 to 2 times its area as it turns, so a look
+# resized to a box's area is off by up to sqrt(2) either way: scales 2^(k/4), k = -2..2
+LOOK_SCALES = tuple(2.0 ** (k / 4.0) for k in range(-2, 3))
 MATCH_SIDE_PX = 48  # templates with a longer side are matched downscaled to it
 REFIND_NCC = 0.7  # refind_near: least correlation of the anchor beside a failed tracker's last box
 AWAY_IOU = 0.3  # quick_find(away_from=): a placement overlapping that box this much is the same place
@@ -126,11 +129,13 @@ def ncc_at(image: np.ndarray, box: Box, appearance: np.ndarray, slack_px: int = 
 def look_in_boxes(
     image: np.ndarray, boxes: list[Box], look: np.ndarray, slack_px: float = 10.0
 ) -> np.ndarray:
-    """The best masked NCC (any rotation of ANGLES_DEG) of a grey look resized to each box's area, within
-    the box grown by slack_px: one score per box, NaN where the window cannot hold the look (frame edge).
+    """The best masked NCC (any rotation of ANGLES_DEG, any of LOOK_SCALES) of a grey look resized to each
+    box's area, within the box grown by slack_px: one score per box, NaN where no window can hold the look
+    (frame edge).
 
-    The look (a template picture's object) has a scale of its own, hence the resize (uniform). Each box's
-    window and the look are matched downscaled so that the look's longer side is at most MATCH_SIDE_PX.
+    The look (a template picture's object) has a scale of its own, hence the resize (uniform), and its box
+    and a box in the frame hold the object turned differently, hence the scales. Each box's window and the
+    look are matched downscaled so that the look's longer side is at most MATCH_SIDE_PX.
 
     Args:
         image: HxWx3 uint8 RGB (or HxW grey) frame.
@@ -142,22 +147,26 @@ def look_in_boxes(
     """
     img, out = grey(image), np.full(len(boxes), np.nan)
     (height, width), (lh, lw) = img.shape, look.shape
-    prepared: dict[tuple[int, int], _Prepared] = {}  # boxes of one size (a box and its negatives) share one
+    prepared: dict[tuple[int, int], _Prepared] = {}  # boxes of one size (a box and its negatives) share them
     for i, box in enumerate(boxes):
-        f = math.sqrt(max(box.area, 1.0) / (lh * lw))  # look pixels -> frame pixels
-        k = min(1.0, MATCH_SIDE_PX / (f * max(lh, lw)))  # frame pixels -> matched pixels
-        tw, th = round(lw * f * k), round(lh * f * k)
-        if min(tw, th) < MIN_SIDE_PX:
-            continue
-        if (tw, th) not in prepared:
-            small = cv2.resize(look, (tw, th), interpolation=cv2.INTER_AREA)
-            prepared[(tw, th)] = _Prepared((th, tw), 1.0, [_rotated(small, a) for a in ANGLES_DEG])
-        (cx, cy), hw, hh = box.center, (tw / 2.0 + slack_px * k) / k, (th / 2.0 + slack_px * k) / k
-        x0, y0 = max(0, round(cx - hw)), max(0, round(cy - hh))
-        crop = img[y0 : min(height, round(cy + hh)), x0 : min(width, round(cx + hw))]
-        window = cv2.resize(crop, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1.0 else crop
-        if window.shape[0] >= th and window.shape[1] >= tw:
-            out[i] = _best_match(window, prepared[(tw, th)])[0]
+        for scale in LOOK_SCALES:
+            f = scale * math.sqrt(max(box.area, 1.0) / (lh * lw))  # look pixels -> frame pixels
+            k = min(1.0, MATCH_SIDE_PX / (f * max(lh, lw)))  # frame pixels -> matched pixels
+            tw, th = round(lw * f * k), round(lh * f * k)
+            if min(tw, th) < MIN_SIDE_PX:
+                continue
+            if (tw, th) not in prepared:
+                small = cv2.resize(look, (tw, th), interpolation=cv2.INTER_AREA)
+                prepared[(tw, th)] = _Prepared((th, tw), 1.0, [_rotated(small, a) for a in ANGLES_DEG])
+            (cx, cy), hw, hh = box.center, (tw / 2.0 + slack_px * k) / k, (th / 2.0 + slack_px * k) / k
+            x0, y0 = max(0, round(cx - hw)), max(0, round(cy - hh))
+            x1, y1 = min(width, round(cx + hw)), min(height, round(cy + hh))
+            if x1 - x0 < tw or y1 - y0 < th:  # the window (clipped to the frame) cannot hold the look
+                continue
+            crop = img[y0:y1, x0:x1]
+            window = cv2.resize(crop, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1.0 else crop
+            if window.shape[0] >= th and window.shape[1] >= tw:
+                out[i] = np.fmax(out[i], _best_match(window, prepared[(tw, th)])[0])
     return out
 
 

@@ -158,22 +158,24 @@ def test_refind_near_on_rendered_frames_finds_the_robot_and_not_grass() -> None:
     assert found >= 3
 
 
-def test_a_template_pictures_look_correlates_with_the_rendered_target_above_its_background() -> None:
+@pytest.mark.parametrize("scenario", ["turtle_obstruction", "apriltag_obstruction"])
+def test_a_template_pictures_look_correlates_with_the_rendered_target_above_its_background(
+    scenario: str,
+) -> None:
     """On tar-sim's own frames (sensor camera, a following drone at 6 m), the template picture the eval
-    gives (the texture rotated 20 deg on grey, at its own scale) at the truth box beats every negative box."""
+    gives (the texture rotated 20 deg on grey, at its own scale) at the truth box beats every negative box
+    (the AprilTag's fine pattern only at the right scale: a look resized to the box's area alone did not)."""
     from server.pipeline.calibration import negative_boxes
     from sim.scenario import load_scenario
     from sim.template import template_image
     from tests.pipeline.sim_scenes import sim_sequence
 
-    picture = template_image(load_scenario("turtle_obstruction"))
+    picture = template_image(load_scenario(scenario))
     ys, xs = np.nonzero(np.abs(picture[..., 0].astype(int) - 128) > 6)  # the object: not the grey behind it
     look = appearance_crop(picture, Box(float(xs.min()), float(ys.min()), xs.max() + 1.0, ys.max() + 1.0))
     assert look is not None
     wins, seen = 0, 0
-    for i, (image, box) in enumerate(
-        sim_sequence("turtle_obstruction", 60, alt_m=6.0, sensor=True, t0_s=3.0)
-    ):
+    for i, (image, box) in enumerate(sim_sequence(scenario, 60, alt_m=6.0, sensor=True, t0_s=3.0)):
         if i % 6 or box is None:
             continue
         negs = negative_boxes(box, image.shape[1], image.shape[0], seed=i)
