@@ -149,6 +149,8 @@ def stands_out(
             picked from a whole frame; 0.5: equal priors).
         look: (the region's, its N negative boxes' (N,)) scores by a second cue (NaN: not scored there).
     """
+    if not math.isfinite(similarity):
+        return False  # no score is no evidence of the target
     cues = [(similarity, np.asarray(negatives, np.float64).ravel())]
     if look is not None:
         cues.append((look[0], np.asarray(look[1], np.float64).ravel()))

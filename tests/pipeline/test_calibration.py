@@ -75,6 +75,8 @@ def test_a_candidate_closer_to_a_known_look_alike_than_to_the_target_is_refused(
         (0.58, [0.3, 0.55, 0.5, 0.45], False),  # barely above the best negative: not with 0.9 confidence
         (0.5, [0.3, 0.55], False),  # under a negative
         (0.5, [], True),  # nothing to compare with
+        (float("nan"), [0.3, 0.35], False),  # no score
+        (float("nan"), [], False),
     ],
 )
 def test_a_region_must_stand_out_of_its_own_frame(
