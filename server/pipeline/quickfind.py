@@ -156,12 +156,11 @@ def look_in_boxes(
             if min(tw, th) < MIN_SIDE_PX:
                 continue
             if (tw, th) not in prepared:
-                small = cv2.resize(look, (tw, th), interpolation=cv2.INTER_AREA)
-                prepared[(tw, th)] = _Prepared((th, tw), 1.0, [_rotated(small, a) for a in ANGLES_DEG])
+                prepared[(tw, th)] = _prepare(cv2.resize(look, (tw, th), interpolation=cv2.INTER_AREA))
             (cx, cy), hw, hh = box.center, (tw / 2.0 + slack_px * k) / k, (th / 2.0 + slack_px * k) / k
             x0, y0 = max(0, round(cx - hw)), max(0, round(cy - hh))
             x1, y1 = min(width, round(cx + hw)), min(height, round(cy + hh))
-            if x1 - x0 < tw or y1 - y0 < th:  # the window (clipped to the frame) cannot hold the look
+            if x1 <= x0 or y1 <= y0:  # the window, clipped to the frame, is empty
                 continue
             crop = img[y0:y1, x0:x1]
             window = cv2.resize(crop, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1.0 else crop
