@@ -129,7 +129,9 @@ class VisionLoop:
             self.source.close()
 
     def stats(self) -> SourceStats | None:
-        return self.source.stats() if self.source is not None else None
+        """The frame source's counters (None before it opens, or for a source that keeps none)."""
+        src = self.source
+        return src.stats() if src is not None and hasattr(src, "stats") else None
 
     def set_queries(self, queries: list[Query], frame: int | None = None) -> None:
         """Hand queries to the session (applied on the next frame; given on video frame `frame`, None: the
@@ -192,8 +194,7 @@ class VisionLoop:
 
     def _frames_waiting(self) -> bool:
         """The source has received a frame within the stall watch's `after_s`: the loop has work."""
-        src = self.source
-        stats = src.stats() if src is not None and hasattr(src, "stats") else None
+        stats = self.stats()
         age = stats.last_frame_age_s if stats is not None else None
         return age is not None and age < self._watch.after_s
 
@@ -228,8 +229,7 @@ class VisionLoop:
         frames/s across the stretch; frames this loop skipped while busy were still received and counted
         in Frame.index, so one slow update here is not a break).
         """
-        src = self.source
-        stats = src.stats() if src is not None and hasattr(src, "stats") else None
+        stats = self.stats()
         reconnects = stats.reconnects if stats is not None else 0
         prev, self._prev = self._prev, (frame.index, frame.received_monotonic, reconnects)
         if prev is None or self.session is None:

@@ -85,10 +85,10 @@ class ResultsMixin(SessionState):
         negs = r.negatives if r.negatives is not None else np.zeros(0)
         own = r.box_score if r.box_score is not None else -1.0
         prior = self._search_prior(frame, r.box)  # a picture's best region: one of the frame's places
-        out = stands_out(own, negs, self.policy.accept_confidence, prior, r.look_scores)
+        out = trusted or stands_out(own, negs, self.policy.accept_confidence, prior, r.look_scores)
         if not trusted and r.look_scores is not None:
             _log_look(r, float(stands_out(own, negs, self.policy.accept_confidence, prior)), float(out))
-        if not trusted and not out:
+        if not out:
             self._back_to_search(f"the best region ({own:.2f}) does not stand out of its frame", frame)
             return False  # no size reference either: a region refused as the target has no size of it
         self._acquired_box = self._acquired_box or r.box  # a picture's region once it stood out
